@@ -1,0 +1,136 @@
+"""Box-only torchvision Mask R-CNN detectors for export, under the detector contract v1.
+
+The mask branch is removed: only boxes are needed, they are identical without it, and the mask
+head is a large share of the cost.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchvision.models import detection
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
+from torchvision.models.detection.rpn import AnchorGenerator
+from torchvision.ops import MultiScaleRoIAlign
+
+# torchvision's COCO category ids (91 slots; "N/A" marks ids COCO does not use).
+COCO_LABELS = [
+    "__background__", "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck",
+    "boat", "traffic light", "fire hydrant", "N/A", "stop sign", "parking meter", "bench", "bird", "cat",
+    "dog", "horse", "sheep", "cow", "elephant", "bear", "zebra", "giraffe", "N/A", "backpack", "umbrella",
+    "N/A", "N/A", "handbag", "tie", "suitcase", "frisbee", "skis", "snowboard", "sports ball", "kite",
+    "baseball bat", "baseball glove", "skateboard", "surfboard", "tennis racket", "bottle", "N/A",
+    "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple", "sandwich", "orange",
+    "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch", "potted plant", "bed",
+    "N/A", "dining table", "N/A", "N/A", "toilet", "N/A", "tv", "laptop", "mouse", "remote", "keyboard",
+    "cell phone", "microwave", "oven", "toaster", "sink", "N/A", "refrigerator", "N/A", "book", "clock",
+    "vase", "scissors", "teddy bear", "hair drier", "toothbrush",
+]  # fmt: skip
+
+# person, bicycle, car, motorcycle, bus, train, truck, traffic light, stop sign (model.tex).
+ROAD_CLASSES = [1, 2, 3, 4, 6, 7, 8, 10, 13]
+
+# torchvision's default box score threshold: keeps NMS input bounded (0 floods it).
+BOX_SCORE_THRESH = 0.05
+
+ARCHS = {
+    "maskrcnn_resnet50_fpn_v2": (detection.maskrcnn_resnet50_fpn_v2, detection.MaskRCNN_ResNet50_FPN_V2_Weights),
+    "maskrcnn_resnet50_fpn": (detection.maskrcnn_resnet50_fpn, detection.MaskRCNN_ResNet50_FPN_Weights),
+}
+
+
+class WeightsUnavailable(RuntimeError):
+    """Pretrained weights could not be obtained (e.g. no network)."""
+
+
+def strip_masks(model: detection.MaskRCNN) -> detection.MaskRCNN:
+    """Remove the mask branch; RoIHeads then returns boxes, labels and scores only."""
+    model.roi_heads.mask_roi_pool = None
+    model.roi_heads.mask_head = None
+    model.roi_heads.mask_predictor = None
+    return model
+
+
+def build_torchvision(arch: str, weights: str, min_size: int) -> detection.MaskRCNN:
+    """`weights` is "coco" (torchvision's pretrained download), "random", or a state_dict path."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown detector arch {arch!r}; choose from {', '.join(ARCHS)}")
+    builder, weight_enum = ARCHS[arch]
+    kwargs = {"min_size": min_size, "box_score_thresh": BOX_SCORE_THRESH}
+    if weights == "coco":
+        try:
+            model = builder(weights=weight_enum.COCO_V1, **kwargs)
+        except Exception as error:  # urllib/hub raise many types; all mean "no weights"
+            raise WeightsUnavailable(
+                f"could not obtain torchvision's COCO weights for {arch} ({type(error).__name__}: {error}); "
+                "on a machine without network access pass --weights PATH (a state_dict) or --weights random"
+            ) from error
+    else:
+        model = builder(weights=None, weights_backbone=None, **kwargs)
+        if weights != "random":
+            state = torch.load(weights, map_location="cpu", weights_only=True)
+            model.load_state_dict(state)
+    return strip_masks(model).eval()
+
+
+class TinyBackbone(nn.Sequential):
+    """Four strided convolutions to one 16-channel map at 1/16 resolution."""
+
+    def __init__(self, channels: int = 16) -> None:
+        layers: list[nn.Module] = []
+        in_channels = 3
+        for out_channels in (8, 12, channels, channels):
+            layers += [nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1), nn.ReLU()]
+            in_channels = out_channels
+        super().__init__(*layers)
+        self.out_channels = channels
+
+
+def build_tiny(seed: int, min_size: int = 320, max_size: int = 544) -> detection.MaskRCNN:
+    """A real torchvision Mask R-CNN (mask branch then removed) with a tiny backbone, random weights.
+
+    Untrained, its class scores would be near-uniform over the 91 COCO slots (about 1/91 each) and
+    nothing would pass any useful threshold. The classifier bias is therefore raised for the road
+    classes, so that the untrained detector yields road-class boxes that depend on the image content;
+    the metadata threshold is then chosen so each fixture clip gets between 3 and 40 of them.
+    """
+    torch.manual_seed(seed)
+    backbone = TinyBackbone()
+    anchors = AnchorGenerator(sizes=((32, 64, 128, 256),), aspect_ratios=((0.5, 1.0, 2.0),))
+    box_pool = MultiScaleRoIAlign(featmap_names=["0"], output_size=7, sampling_ratio=2)
+    mask_pool = MultiScaleRoIAlign(featmap_names=["0"], output_size=14, sampling_ratio=2)
+    representation = 64
+    model = detection.MaskRCNN(
+        backbone,
+        min_size=min_size,
+        max_size=max_size,
+        rpn_anchor_generator=anchors,
+        box_roi_pool=box_pool,
+        box_head=TwoMLPHead(backbone.out_channels * 7 * 7, representation),
+        box_predictor=FastRCNNPredictor(representation, len(COCO_LABELS)),
+        mask_roi_pool=mask_pool,
+        mask_predictor=MaskRCNNPredictor(256, 256, len(COCO_LABELS)),
+        rpn_pre_nms_top_n_test=300,
+        rpn_post_nms_top_n_test=100,
+        box_score_thresh=BOX_SCORE_THRESH,
+        box_detections_per_img=100,
+    )
+    predictor = model.roi_heads.box_predictor
+    with torch.no_grad():
+        predictor.cls_score.weight.mul_(4.0)  # class scores that vary with the image
+        predictor.cls_score.bias.zero_()
+        predictor.cls_score.bias[ROAD_CLASSES] = 3.0
+    return strip_masks(model).eval()
+
+
+class BoxOnlyDetector(nn.Module):
+    """image [3, h, w] in [0, 1] -> boxes [K, 4] (input pixels), labels int64 [K], scores [K]."""
+
+    def __init__(self, model: detection.MaskRCNN) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        result = self.model([image])[0]
+        return result["boxes"], result["labels"], result["scores"]

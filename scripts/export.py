@@ -1,0 +1,313 @@
+#!/usr/bin/env python3
+"""Export the importance model and the detector to ONNX under the importance-cli model contract v1.
+
+  export.py importance --preset paper|tiny (--checkpoint PATH | --random-init SEED)
+                       [--i3d-weights PATH] [--no-graph] [--no-global] [--no-self] --out FILE
+  export.py detector   --arch maskrcnn_resnet50_fpn_v2|maskrcnn_resnet50_fpn|tiny
+                       --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
+  export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
+
+Each export is verified against PyTorch with ONNX Runtime and fails (exit 1) on a mismatch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import json
+import os
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+import detector_model
+import importance_model
+
+EXPORTER_VERSION = "1"
+OPSET = 17
+MIN_OPSET = 16  # RoIAlign's half_pixel mode (aligned=True) arrived in opset 16; 15 computes it wrong
+IMPORTANCE_TOLERANCE = 1e-4
+DETECTOR_BOX_TOLERANCE_PX = 0.5
+METADATA_KEY = "importance-cli"
+
+# Fixed seeds of the committed fixture models (fixtures/models/*-tiny.onnx).
+FIXTURE_IMPORTANCE_SEED = 7
+FIXTURE_DETECTOR_SEED = 3
+# Chosen so that every fixture clip gets between 3 and 40 road-class detections (see README).
+FIXTURE_DETECTOR_THRESHOLD = 0.5
+
+
+class ExportError(RuntimeError):
+    """The export or its verification failed."""
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _onnx_bytes(module: torch.nn.Module, args: tuple[torch.Tensor, ...], **kwargs: object) -> bytes:
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        # Tracing warns about Python ints taken from static shapes; those are intended constants.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module, args, buffer, dynamo=False, opset_version=kwargs.pop("opset", OPSET), **kwargs)
+    return buffer.getvalue()
+
+
+def _write_with_metadata(model_bytes: bytes, metadata: dict[str, object], out: Path) -> None:
+    model = onnx.load_from_string(model_bytes)
+    del model.metadata_props[:]
+    entry = model.metadata_props.add()
+    entry.key = METADATA_KEY
+    entry.value = json.dumps(metadata, sort_keys=True)
+    onnx.checker.check_model(model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Write to a temporary name first so a failed export never leaves a half file behind.
+    with tempfile.NamedTemporaryFile(dir=out.parent, prefix=out.name, suffix=".tmp", delete=False) as tmp:
+        tmp.write(model.SerializeToString())
+    os.chmod(tmp.name, 0o644)
+    os.replace(tmp.name, out)
+
+
+def _session(path: Path) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def export_importance(
+    model: importance_model.ImportanceModel,
+    out: Path,
+    provenance: dict[str, object],
+    opset: int = OPSET,
+    verify_seed: int = 1234,
+) -> float:
+    """Export, attach metadata, verify against PyTorch at batch 1 and 2; returns max |delta score|."""
+    if opset < MIN_OPSET:
+        raise ExportError(f"opset {opset} < {MIN_OPSET}: RoIAlign aligned=True needs opset 16 or later")
+    preset = model.preset
+    model = model.eval()
+    clip, boxes = importance_model.synthetic_inputs(preset, batch=1, seed=verify_seed)
+    data = _onnx_bytes(
+        model,
+        (clip, boxes),
+        input_names=["clip", "boxes"],
+        output_names=["scores"],
+        dynamic_axes={"clip": {0: "batch"}, "boxes": {0: "batch"}, "scores": {0: "batch"}},
+        opset=opset,
+    )
+    metadata: dict[str, object] = {
+        "contract": 1,
+        "kind": "importance",
+        "frames": preset.frames,
+        "height": preset.height,
+        "width": preset.width,
+        "proposals": preset.proposals,
+        "hood_box": list(importance_model.HOOD_BOX),
+        "resize": "bilinear",
+        "preset": preset.name,
+        "channels": model.channels,
+        "ablation": model.describe()["ablation"],
+        "exporter_version": EXPORTER_VERSION,
+        "opset": opset,
+        "torch": torch.__version__,
+        **provenance,
+    }
+    _write_with_metadata(data, metadata, out)
+    session = _session(out)
+    worst = 0.0
+    for batch in (1, 2):
+        clip, boxes = importance_model.synthetic_inputs(preset, batch=batch, seed=verify_seed + batch)
+        with torch.no_grad():
+            expected = model(clip, boxes).numpy()
+        (got,) = session.run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
+        worst = max(worst, float(np.abs(got - expected).max()))
+    if worst > IMPORTANCE_TOLERANCE:
+        out.unlink(missing_ok=True)
+        raise ExportError(f"ONNX Runtime differs from PyTorch by {worst:.3g} > {IMPORTANCE_TOLERANCE}")
+    return worst
+
+
+def _match_detections(
+    ours: tuple[np.ndarray, np.ndarray, np.ndarray], theirs: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> str | None:
+    """Both detection sets must pair up one to one: same label, boxes within 0.5 px. None if so."""
+    boxes_a, labels_a, scores_a = ours
+    boxes_b, labels_b, _ = theirs
+    if len(boxes_a) != len(boxes_b):
+        return f"{len(boxes_a)} detections in PyTorch, {len(boxes_b)} in ONNX Runtime"
+    unmatched = list(range(len(boxes_b)))
+    for i in np.argsort(-scores_a, kind="stable"):
+        candidates = [j for j in unmatched if labels_b[j] == labels_a[i]]
+        distances = [float(np.abs(boxes_b[j] - boxes_a[i]).max()) for j in candidates]
+        if not distances or min(distances) > DETECTOR_BOX_TOLERANCE_PX:
+            return f"PyTorch detection {i} (label {labels_a[i]}, box {boxes_a[i].round(2).tolist()}) has no match"
+        unmatched.remove(candidates[int(np.argmin(distances))])
+    return None
+
+
+def verification_images(seed: int) -> list[torch.Tensor]:
+    """Two smooth random images of different sizes (the export has dynamic height and width)."""
+    generator = torch.Generator().manual_seed(seed)
+    images = []
+    for height, width in ((360, 640), (300, 420)):
+        coarse = torch.rand((1, 3, 12, 20), generator=generator)
+        image = torch.nn.functional.interpolate(coarse, size=(height, width), mode="bilinear")[0]
+        images.append((image + torch.rand(image.shape, generator=generator) * 0.1).clamp(0, 1))
+    return images
+
+
+def export_detector(
+    model: torch.nn.Module, out: Path, provenance: dict[str, object], score_threshold: float, verify_seed: int = 99
+) -> int:
+    """Export box-only, attach metadata, verify detections as sets; returns detections compared."""
+    wrapper = detector_model.BoxOnlyDetector(model).eval()
+    images = verification_images(verify_seed)
+    data = _onnx_bytes(
+        wrapper,
+        (images[0],),
+        input_names=["image"],
+        output_names=["boxes", "labels", "scores"],
+        dynamic_axes={"image": {1: "height", 2: "width"}, "boxes": {0: "detections"}, "labels": {0: "detections"},
+                      "scores": {0: "detections"}},
+    )  # fmt: skip
+    metadata: dict[str, object] = {
+        "contract": 1,
+        "kind": "detector",
+        "labels": {str(i): name for i, name in enumerate(detector_model.COCO_LABELS) if name not in ("N/A",)},
+        "keep": detector_model.ROAD_CLASSES,
+        "score_threshold": score_threshold,
+        "box_score_thresh": detector_model.BOX_SCORE_THRESH,
+        "exporter_version": EXPORTER_VERSION,
+        "opset": OPSET,
+        "torch": torch.__version__,
+        **provenance,
+    }
+    _write_with_metadata(data, metadata, out)
+    session = _session(out)
+    compared = 0
+    for image in images:
+        with torch.no_grad():
+            expected = tuple(t.numpy() for t in wrapper(image))
+        got = tuple(session.run(["boxes", "labels", "scores"], {"image": image.numpy()}))
+        problem = _match_detections(expected, got)  # type: ignore[arg-type]
+        if problem:
+            out.unlink(missing_ok=True)
+            raise ExportError(f"detector verification failed: {problem}")
+        compared += len(expected[0])
+    return compared
+
+
+def build_importance(args: argparse.Namespace) -> tuple[importance_model.ImportanceModel, dict[str, object]]:
+    ablation = importance_model.Ablation(
+        interaction_graph=not args.no_graph, global_descriptor=not args.no_global, self_term=not args.no_self
+    )
+    model = importance_model.build(args.preset, ablation)
+    provenance: dict[str, object] = {}
+    if args.checkpoint:
+        importance_model.load_checkpoint(model, args.checkpoint)
+        provenance.update(trained=True, checkpoint=Path(args.checkpoint).name, checkpoint_sha256=sha256_of(args.checkpoint))
+    else:
+        importance_model.random_init(model, args.random_init)
+        provenance.update(trained=False, random_init_seed=args.random_init)
+    if args.i3d_weights:
+        importance_model.load_i3d_backbone(model, args.i3d_weights)
+        provenance.update(i3d_weights=Path(args.i3d_weights).name, i3d_weights_sha256=sha256_of(args.i3d_weights))
+    return model.eval(), provenance
+
+
+def cmd_importance(args: argparse.Namespace) -> None:
+    started = time.perf_counter()
+    model, provenance = build_importance(args)
+    worst = export_importance(model, Path(args.out), provenance, opset=args.opset)
+    size = Path(args.out).stat().st_size
+    print(f"{args.out}: {size / 1e6:.1f} MB, max |ONNX - PyTorch| = {worst:.2e}, "
+          f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
+
+
+def cmd_detector(args: argparse.Namespace) -> None:
+    started = time.perf_counter()
+    if args.arch == "tiny":
+        model = detector_model.build_tiny(args.seed, min_size=args.min_size or 320)
+        provenance: dict[str, object] = {"arch": "tiny", "weights": "random", "seed": args.seed, "trained": False}
+    else:
+        model = detector_model.build_torchvision(args.arch, args.weights, args.min_size or 800)
+        provenance = {"arch": args.arch, "weights": Path(args.weights).name if args.weights not in ("coco", "random")
+                      else args.weights, "trained": args.weights != "random", "min_size": args.min_size or 800}  # fmt: skip
+    threshold = args.score_threshold
+    compared = export_detector(model, Path(args.out), provenance, threshold)
+    size = Path(args.out).stat().st_size
+    print(f"{args.out}: {size / 1e6:.1f} MB, {compared} detections matched within "
+          f"{DETECTOR_BOX_TOLERANCE_PX} px, {time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
+
+
+def cmd_fixtures(args: argparse.Namespace) -> None:
+    out_dir = Path(args.out_dir)
+    importance_args = argparse.Namespace(
+        preset="tiny", checkpoint=None, random_init=FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
+        no_graph=False, no_global=False, no_self=False, opset=OPSET, out=str(out_dir / "importance-tiny.onnx"),
+    )  # fmt: skip
+    cmd_importance(importance_args)
+    detector_args = argparse.Namespace(
+        arch="tiny", weights="random", seed=FIXTURE_DETECTOR_SEED, min_size=None,
+        score_threshold=FIXTURE_DETECTOR_THRESHOLD, out=str(out_dir / "detector-tiny.onnx"),
+    )  # fmt: skip
+    cmd_detector(detector_args)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    imp = sub.add_parser("importance", help="export the importance model")
+    imp.add_argument("--preset", choices=sorted(importance_model.PRESETS), default="paper")
+    source = imp.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", help="a state_dict of this model saved by torch.save")
+    source.add_argument("--random-init", type=int, metavar="SEED", help="deterministic untrained weights")
+    imp.add_argument("--i3d-weights", help="backbone init from the PyTorch I3D port (e.g. rgb_imagenet.pt)")
+    imp.add_argument("--no-graph", action="store_true", help="ablation: no interaction graph / graph conv")
+    imp.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
+    imp.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
+    imp.add_argument("--opset", type=int, default=OPSET)
+    imp.add_argument("--out", required=True)
+    imp.set_defaults(func=cmd_importance)
+
+    det = sub.add_parser("detector", help="export a box-only Mask R-CNN detector")
+    det.add_argument("--arch", choices=[*detector_model.ARCHS, "tiny"], default="maskrcnn_resnet50_fpn_v2")
+    det.add_argument("--weights", default="coco", help="coco (download), random, or a state_dict path")
+    det.add_argument("--min-size", type=int, default=None, help="shorter side the model resizes to (800)")
+    det.add_argument("--score-threshold", type=float, default=0.5, help="default threshold the CLI applies")
+    det.add_argument("--seed", type=int, default=0, help="seed for --arch tiny")
+    det.add_argument("--out", required=True)
+    det.set_defaults(func=cmd_detector)
+
+    fix = sub.add_parser("fixtures", help="regenerate the committed tiny fixture models")
+    fix.add_argument("--out-dir", default=str(Path(__file__).resolve().parent.parent / "fixtures" / "models"))
+    fix.set_defaults(func=cmd_fixtures)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        args.func(args)
+    except (ExportError, importance_model.CheckpointError, detector_model.WeightsUnavailable, OSError) as error:
+        print(f"export.py: {args.command}: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,406 @@
+"""The importance model of "Interaction Graphs for Object Importance Estimation in On-road
+Driving Videos" (ICRA 2020), in PyTorch.
+
+Inception-V1 I3D (TensorFlow "SAME" padding) up to Mixed_5c, a temporal Conv3d, RoIAlign 7x7 and
+spatial max pool per box, a learned interaction graph E = row-softmax(IS) + I, three graph-conv
+layers, a global descriptor and a shared MLP with a sigmoid. Layer names follow the widely used
+PyTorch port of I3D, so its `rgb_imagenet.pt` loads into `backbone` without renaming.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchvision.ops import roi_align
+
+# Inception-V1 branch widths (b0, b1a, b1b, b2a, b2b, b3b) of each mixing layer, as in I3D.
+INCEPTION_WIDTHS: dict[str, tuple[int, int, int, int, int, int]] = {
+    "Mixed_3b": (64, 96, 128, 16, 32, 32),
+    "Mixed_3c": (128, 128, 192, 32, 96, 64),
+    "Mixed_4b": (192, 96, 208, 16, 48, 64),
+    "Mixed_4c": (160, 112, 224, 24, 64, 64),
+    "Mixed_4d": (128, 128, 256, 24, 64, 64),
+    "Mixed_4e": (112, 144, 288, 32, 64, 64),
+    "Mixed_4f": (256, 160, 320, 32, 128, 128),
+    "Mixed_5b": (256, 160, 320, 32, 128, 128),
+    "Mixed_5c": (384, 192, 384, 48, 128, 128),
+}
+
+HOOD_BOX = (0.07, 0.91, 0.97, 1.0)
+
+# random_init: clips in the calibration batch, and the spread of logits across boxes it aims for.
+CALIBRATION_CLIPS = 16
+LOGIT_SPREAD = 1.5
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Input geometry and width of one model size."""
+
+    name: str
+    frames: int
+    height: int
+    width: int
+    proposals: int
+    width_mult: float
+
+    @property
+    def channels(self) -> int:
+        """Channels C of Mixed_5c (1024 for the paper)."""
+        return _mixed_out_channels(_scaled_widths("Mixed_5c", self.width_mult))
+
+
+PRESETS: dict[str, Preset] = {
+    "paper": Preset("paper", frames=16, height=200, width=320, proposals=40, width_mult=1.0),
+    "tiny": Preset("tiny", frames=16, height=64, width=96, proposals=40, width_mult=0.125),
+}
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """The paper's ablations (Table II), as constructor switches."""
+
+    interaction_graph: bool = True
+    global_descriptor: bool = True
+    self_term: bool = True
+
+
+def _scale(channels: int, mult: float) -> int:
+    return max(1, int(round(channels * mult)))
+
+
+def _scaled_widths(name: str, mult: float) -> tuple[int, ...]:
+    return tuple(_scale(c, mult) for c in INCEPTION_WIDTHS[name])
+
+
+def _mixed_out_channels(widths: tuple[int, ...]) -> int:
+    return widths[0] + widths[2] + widths[4] + widths[5]
+
+
+def same_padding(size: int, kernel: int, stride: int) -> tuple[int, int]:
+    """TensorFlow "SAME" padding (front, back) for one dimension; the back gets the extra one."""
+    if size % stride == 0:
+        total = max(kernel - stride, 0)
+    else:
+        total = max(kernel - size % stride, 0)
+    return total // 2, total - total // 2
+
+
+def _pad_same(x: torch.Tensor, kernel: tuple[int, int, int], stride: tuple[int, int, int]) -> torch.Tensor:
+    # Static shapes at export time make these Python ints, so the ONNX graph has constant pads.
+    pads: list[int] = []
+    for dim in (4, 3, 2):  # F.pad wants the last dimension first
+        front, back = same_padding(int(x.shape[dim]), kernel[dim - 2], stride[dim - 2])
+        pads += [front, back]
+    return F.pad(x, pads)
+
+
+class MaxPool3dSamePadding(nn.MaxPool3d):
+    """Max pooling with TF "SAME" padding (zero padding, as the I3D port does after ReLU)."""
+
+    def __init__(self, kernel_size: tuple[int, int, int], stride: tuple[int, int, int]) -> None:
+        super().__init__(kernel_size=kernel_size, stride=stride, padding=0)
+        self._kernel3 = kernel_size
+        self._stride3 = stride
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(_pad_same(x, self._kernel3, self._stride3))
+
+
+class Unit3D(nn.Module):
+    """Conv3d + BatchNorm + ReLU with "SAME" padding; attribute names match the I3D port."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel: tuple[int, int, int] = (1, 1, 1),
+        stride: tuple[int, int, int] = (1, 1, 1),
+        bn_momentum: float = 0.2,
+    ) -> None:
+        super().__init__()
+        self.kernel = kernel
+        self.stride = stride
+        self.conv3d = nn.Conv3d(in_channels, out_channels, kernel, stride, padding=0, bias=False)
+        # eps 0.001 as in the TF original; momentum 0.2 is Keras' "momentum 0.8" (model.tex).
+        self.bn = nn.BatchNorm3d(out_channels, eps=0.001, momentum=bn_momentum)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.bn(self.conv3d(_pad_same(x, self.kernel, self.stride))))
+
+
+class InceptionModule(nn.Module):
+    def __init__(self, in_channels: int, widths: tuple[int, ...], bn_momentum: float) -> None:
+        super().__init__()
+        w = widths
+        self.b0 = Unit3D(in_channels, w[0], bn_momentum=bn_momentum)
+        self.b1a = Unit3D(in_channels, w[1], bn_momentum=bn_momentum)
+        self.b1b = Unit3D(w[1], w[2], (3, 3, 3), bn_momentum=bn_momentum)
+        self.b2a = Unit3D(in_channels, w[3], bn_momentum=bn_momentum)
+        self.b2b = Unit3D(w[3], w[4], (3, 3, 3), bn_momentum=bn_momentum)
+        self.b3a = MaxPool3dSamePadding((3, 3, 3), (1, 1, 1))
+        self.b3b = Unit3D(in_channels, w[5], bn_momentum=bn_momentum)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat(
+            [self.b0(x), self.b1b(self.b1a(x)), self.b2b(self.b2a(x)), self.b3b(self.b3a(x))], dim=1
+        )
+
+
+class InceptionI3d(nn.Module):
+    """Inception-V1 I3D up to Mixed_5c. Submodule names are those of the PyTorch port."""
+
+    def __init__(self, width_mult: float = 1.0, bn_momentum: float = 0.2) -> None:
+        super().__init__()
+
+        def s(c: int) -> int:
+            return _scale(c, width_mult)
+
+        m = bn_momentum
+        self.Conv3d_1a_7x7 = Unit3D(3, s(64), (7, 7, 7), (2, 2, 2), m)
+        self.MaxPool3d_2a_3x3 = MaxPool3dSamePadding((1, 3, 3), (1, 2, 2))
+        self.Conv3d_2b_1x1 = Unit3D(s(64), s(64), bn_momentum=m)
+        self.Conv3d_2c_3x3 = Unit3D(s(64), s(192), (3, 3, 3), bn_momentum=m)
+        self.MaxPool3d_3a_3x3 = MaxPool3dSamePadding((1, 3, 3), (1, 2, 2))
+        channels = s(192)
+        self.mixed_names: list[str] = []
+        for name in INCEPTION_WIDTHS:
+            if name == "Mixed_4b":
+                self.MaxPool3d_4a_3x3 = MaxPool3dSamePadding((3, 3, 3), (2, 2, 2))
+            if name == "Mixed_5b":
+                self.MaxPool3d_5a_2x2 = MaxPool3dSamePadding((2, 2, 2), (2, 2, 2))
+            widths = _scaled_widths(name, width_mult)
+            self.add_module(name, InceptionModule(channels, widths, m))
+            self.mixed_names.append(name)
+            channels = _mixed_out_channels(widths)
+        self.out_channels = channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.MaxPool3d_2a_3x3(self.Conv3d_1a_7x7(x))
+        x = self.MaxPool3d_3a_3x3(self.Conv3d_2c_3x3(self.Conv3d_2b_1x1(x)))
+        for name in self.mixed_names:
+            if name == "Mixed_4b":
+                x = self.MaxPool3d_4a_3x3(x)
+            if name == "Mixed_5b":
+                x = self.MaxPool3d_5a_2x2(x)
+            x = getattr(self, name)(x)
+        return x
+
+
+class InteractionGraph(nn.Module):
+    """E = row-softmax(IS) + I with IS_ij = phi(Gamma(v_i) || Gamma'(v_j))."""
+
+    def __init__(self, channels: int, self_term: bool = True) -> None:
+        super().__init__()
+        self.gamma = nn.Linear(channels, channels)
+        self.gamma_prime = nn.Linear(channels, channels)
+        self.phi = nn.Linear(2 * channels, 1)
+        self.self_term = self_term
+
+    def interaction_scores(self, nodes: torch.Tensor) -> torch.Tensor:
+        """IS, [B, N, N]. phi is linear, so phi(a || b) = phi_a . a + phi_b . b + bias."""
+        channels = self.gamma.out_features
+        phi_w = self.phi.weight[0]
+        left = self.gamma(nodes) @ phi_w[:channels]  # [B, N]: the Gamma(v_i) part
+        right = self.gamma_prime(nodes) @ phi_w[channels:]  # [B, N]: the Gamma'(v_j) part
+        return left.unsqueeze(2) + right.unsqueeze(1) + self.phi.bias
+
+    def forward(self, nodes: torch.Tensor) -> torch.Tensor:
+        edges = torch.softmax(self.interaction_scores(nodes), dim=2)
+        if self.self_term:
+            edges = edges + torch.eye(nodes.shape[1], dtype=nodes.dtype, device=nodes.device)
+        return edges
+
+
+class GraphConv(nn.Module):
+    """V' = ReLU(E V W), C' = C."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.weight = nn.Linear(channels, channels, bias=False)
+
+    def forward(self, edges: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.weight(edges @ nodes))
+
+
+class ImportanceModel(nn.Module):
+    """clip [B,3,T,H,W] in [-1,1], boxes [B,N,4] normalised (x1,y1,x2,y2) -> scores [B,N]."""
+
+    def __init__(self, preset: Preset, ablation: Ablation = Ablation(), bn_momentum: float = 0.2) -> None:
+        super().__init__()
+        if preset.frames % 8 != 0:
+            raise ValueError(f"frames must be a multiple of 8 (I3D downsamples time by 8), got {preset.frames}")
+        self.preset = preset
+        self.ablation = ablation
+        self.backbone = InceptionI3d(preset.width_mult, bn_momentum)
+        channels = self.backbone.out_channels
+        self.channels = channels
+        span = preset.frames // 8  # Mixed_5c's temporal length
+        self.temporal = nn.Conv3d(channels, channels, (span, 1, 1), stride=(span, 1, 1))
+        if ablation.interaction_graph:
+            self.graph = InteractionGraph(channels, ablation.self_term)
+            self.gcn = nn.ModuleList([GraphConv(channels) for _ in range(3)])
+        head_in = 2 * channels if ablation.global_descriptor else channels
+        self.mlp = nn.Sequential(nn.Linear(head_in, channels), nn.ReLU(), nn.Linear(channels, 1))
+
+    def node_features(self, features: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """RoIAlign 7x7 on the temporally aggregated map, then spatial max pool: [B, N, C]."""
+        aggregated = F.relu(self.temporal(features)).squeeze(2)  # [B, C, h, w]
+        batch, num = boxes.shape[0], boxes.shape[1]
+        height, width = aggregated.shape[2], aggregated.shape[3]
+        scale = torch.tensor([width, height, width, height], dtype=boxes.dtype, device=boxes.device)
+        index = torch.arange(batch, dtype=boxes.dtype, device=boxes.device)
+        index = index.view(batch, 1, 1).expand(batch, num, 1)
+        rois = torch.cat([index, boxes * scale], dim=2).reshape(batch * num, 5)
+        pooled = roi_align(aggregated, rois, output_size=(7, 7), spatial_scale=1.0, sampling_ratio=-1, aligned=True)
+        return pooled.amax(dim=(2, 3)).reshape(batch, num, self.channels)
+
+    def forward(self, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        features = self.backbone(clip)  # [B, C, T/8, H/32, W/32]
+        nodes = self.node_features(features, boxes)
+        if self.ablation.interaction_graph:
+            edges = self.graph(nodes)
+            for layer in self.gcn:
+                nodes = layer(edges, nodes)
+        if self.ablation.global_descriptor:
+            descriptor = features.mean(dim=(2, 3, 4))  # [B, C]
+            tiled = descriptor.unsqueeze(1).expand(-1, nodes.shape[1], -1)
+            nodes = torch.cat([nodes, tiled], dim=2)
+        return torch.sigmoid(self.mlp(nodes).squeeze(2))
+
+    def describe(self) -> dict[str, object]:
+        return {"preset": asdict(self.preset), "ablation": asdict(self.ablation), "channels": self.channels}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint whose keys or shapes do not fit the model."""
+
+
+def _check_and_load(module: nn.Module, state: Mapping[str, torch.Tensor], ignored_prefixes: tuple[str, ...]) -> None:
+    expected = module.state_dict()
+    state = {k: v for k, v in state.items() if not k.startswith(ignored_prefixes)}
+    missing = sorted(k for k in expected if k not in state and not k.endswith("num_batches_tracked"))
+    unexpected = sorted(k for k in state if k not in expected)
+    mis_shaped = sorted(
+        f"{k} (checkpoint {tuple(v.shape)}, model {tuple(expected[k].shape)})"
+        for k, v in state.items()
+        if k in expected and tuple(v.shape) != tuple(expected[k].shape)
+    )
+    problems = []
+    if missing:
+        problems.append("missing keys: " + ", ".join(missing))
+    if unexpected:
+        problems.append("unexpected keys: " + ", ".join(unexpected))
+    if mis_shaped:
+        problems.append("mis-shaped keys: " + ", ".join(mis_shaped))
+    if problems:
+        raise CheckpointError("; ".join(problems))
+    module.load_state_dict(state, strict=False)
+
+
+def _read_state_dict(path: str) -> dict[str, torch.Tensor]:
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
+        state = state["state_dict"]
+    if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError(f"{path}: not a state_dict of tensors")
+    return dict(state)
+
+
+def load_checkpoint(model: ImportanceModel, path: str) -> None:
+    """A full checkpoint of this model (a state_dict saved by torch.save), loaded strictly."""
+    _check_and_load(model, _read_state_dict(path), ignored_prefixes=())
+
+
+def load_i3d_backbone(model: ImportanceModel, path: str) -> None:
+    """Backbone-only initialisation from the PyTorch I3D port's checkpoint (e.g. rgb_imagenet.pt).
+
+    Its classifier (`logits.*`) is not part of this model and is ignored; anything else that does
+    not fit stops with an error listing the keys.
+    """
+    _check_and_load(model.backbone, _read_state_dict(path), ignored_prefixes=("logits.",))
+
+
+def random_init(model: ImportanceModel, seed: int) -> None:
+    """A deterministic untrained initialisation whose scores differ across boxes.
+
+    PyTorch's default init gives nearly the same score for every box, which makes every comparison
+    vacuous. He init keeps activations alive through the deep backbone; BatchNorm statistics are
+    calibrated on one synthetic batch; the last layer is rescaled so its logits spread around 0.
+    """
+    generator = torch.Generator().manual_seed(seed)
+    for module in model.modules():
+        if isinstance(module, (nn.Conv3d, nn.Linear)):
+            fan_in = module.weight[0].numel()
+            std = math.sqrt(2.0 / fan_in)
+            with torch.no_grad():
+                module.weight.copy_(torch.randn(module.weight.shape, generator=generator) * std)
+                if module.bias is not None:
+                    module.bias.copy_(torch.randn(module.bias.shape, generator=generator) * 0.1)
+        elif isinstance(module, nn.BatchNorm3d):
+            with torch.no_grad():
+                module.weight.fill_(1.0)
+                module.bias.zero_()
+    clip, boxes = synthetic_inputs(model.preset, batch=CALIBRATION_CLIPS, seed=seed + 1)
+    momenta = {}
+    for name, module in model.named_modules():
+        if isinstance(module, nn.BatchNorm3d):
+            momenta[name] = module.momentum
+            module.reset_running_stats()
+            module.momentum = None  # cumulative average: one pass gives this batch's statistics
+    model.train()
+    with torch.no_grad():
+        model(clip, boxes)
+    for name, module in model.named_modules():
+        if isinstance(module, nn.BatchNorm3d):
+            module.momentum = momenta[name]
+    model.eval()
+    _calibrate_last_layer(model, clip, boxes)
+
+
+def _calibrate_last_layer(model: ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> None:
+    """Rescale the last layer so that its logits spread around 0 over a varied batch of clips.
+
+    With E = softmax(IS) + I every row of the softmax is the same (phi is linear), so each graph
+    layer adds one vector common to all nodes; at random init it dominates, and whole clips differ
+    far more than the boxes within one. Unscaled, every box of a clip saturates to the same score.
+    """
+    last = model.mlp[2]
+    captured: list[torch.Tensor] = []
+    hook = last.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
+    with torch.no_grad():
+        model(clip, boxes)
+    hook.remove()
+    logits = captured[0]
+    spread = float(logits.std().clamp_min(1e-12)) / LOGIT_SPREAD
+    with torch.no_grad():
+        last.weight.div_(spread)
+        last.bias.copy_((last.bias - logits.mean()) / spread)
+
+
+def synthetic_inputs(preset: Preset, batch: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A smooth random clip in [-1, 1] and valid random boxes, for calibration and verification."""
+    generator = torch.Generator().manual_seed(seed)
+    coarse = torch.rand((batch, 3, preset.frames, 8, 8), generator=generator) * 2 - 1
+    clip = F.interpolate(coarse, size=(preset.frames, preset.height, preset.width), mode="trilinear")
+    noise = torch.rand(clip.shape, generator=generator) * 0.4 - 0.2
+    # Clips differ in contrast and brightness, as real ones do.
+    contrast = torch.rand((batch, 1, 1, 1, 1), generator=generator) * 0.8 + 0.2
+    brightness = torch.rand((batch, 1, 1, 1, 1), generator=generator) * 0.8 - 0.4
+    clip = ((clip + noise) * contrast + brightness).clamp(-1, 1)
+    corners = torch.rand((batch, preset.proposals, 2, 2), generator=generator)
+    low = corners.min(dim=2).values
+    high = corners.max(dim=2).values.clamp_min(low + 0.05).clamp_max(1.0)
+    boxes = torch.cat([low, high], dim=2)
+    return clip, boxes
+
+
+def build(preset_name: str, ablation: Ablation = Ablation()) -> ImportanceModel:
+    if preset_name not in PRESETS:
+        raise ValueError(f"unknown preset {preset_name!r}; choose from {', '.join(PRESETS)}")
+    return ImportanceModel(PRESETS[preset_name], ablation).eval()

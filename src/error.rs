@@ -1,0 +1,137 @@
+//! Typed errors of the library and the exit codes they map to.
+//!
+//! Every message reads `<stage>: <file>: <cause>` so that the binary can print it as one line
+//! after `importance-cli: ` and a user can tell which stage failed on which file.
+
+use std::path::{Path, PathBuf};
+
+use crate::video::VideoError;
+
+/// The documented exit codes (README "Exit codes").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExitCode {
+    Success = 0,
+    /// Anything not covered below.
+    Failure = 1,
+    /// Bad command line (clap's own errors too).
+    Usage = 2,
+    /// Bad input: the clip or the proposals file.
+    BadInput = 3,
+    /// Model problem, ONNX Runtime not found included.
+    Model = 4,
+}
+
+impl ExitCode {
+    pub fn code(self) -> i32 {
+        self as i32
+    }
+}
+
+/// What went wrong with a model file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("no such file (pass --{flag} FILE, or export one with scripts/export.py)")]
+    NotFound { flag: &'static str },
+    #[error("cannot read: {0}")]
+    Unreadable(String),
+    #[error("not an ONNX model ({reason}); expected {contract}")]
+    NotOnnx {
+        reason: String,
+        contract: &'static str,
+    },
+    #[error("{found}; expected {contract}")]
+    WrongKind {
+        found: String,
+        contract: &'static str,
+    },
+    #[error("bad `importance-cli` metadata: {reason}; expected {contract}")]
+    BadMetadata {
+        reason: String,
+        contract: &'static str,
+    },
+    #[error("{reason}; expected {contract}")]
+    Contract {
+        reason: String,
+        contract: &'static str,
+    },
+    #[error("inference failed: {0}")]
+    Inference(String),
+}
+
+/// Errors of the library; each knows its stage, its file and its exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The clip: missing, unreadable, not a video, corrupt, too short.
+    #[error("decode: {0}")]
+    Video(#[from] VideoError),
+    /// The `--proposals` file.
+    #[error("proposals: {}: {reason}", path.display())]
+    Proposals { path: PathBuf, reason: String },
+    /// An importance or detector model (`stage` is `model`, `detect` or `importance`).
+    #[error("{stage}: {}: {source}", path.display())]
+    Model {
+        stage: &'static str,
+        path: PathBuf,
+        #[source]
+        source: ModelError,
+    },
+    /// No usable ONNX Runtime shared library.
+    #[error("onnxruntime: {}: {reason}", path.display())]
+    Runtime { path: PathBuf, reason: String },
+    /// A setting that is not valid (for callers that build a `Settings` by hand).
+    #[error("settings: {0}")]
+    Settings(String),
+}
+
+impl Error {
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            Error::Video(_) | Error::Proposals { .. } => ExitCode::BadInput,
+            Error::Model { .. } | Error::Runtime { .. } => ExitCode::Model,
+            Error::Settings(_) => ExitCode::Usage,
+        }
+    }
+
+    pub(crate) fn model(stage: &'static str, path: &Path, source: ModelError) -> Self {
+        Error::Model {
+            stage,
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    pub(crate) fn proposals(path: &Path, reason: impl Into<String>) -> Self {
+        Error::Proposals {
+            path: path.to_path_buf(),
+            reason: reason.into(),
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_name_stage_and_file() {
+        let e = Error::proposals(Path::new("p.json"), "expected a JSON array");
+        assert_eq!(e.to_string(), "proposals: p.json: expected a JSON array");
+        assert_eq!(e.exit_code(), ExitCode::BadInput);
+
+        let e = Error::model(
+            "model",
+            Path::new("m.onnx"),
+            ModelError::NotFound {
+                flag: "importance-model",
+            },
+        );
+        assert!(e.to_string().starts_with("model: m.onnx: no such file"));
+        assert_eq!(e.exit_code().code(), 4);
+
+        let e = Error::from(VideoError::NotFound(PathBuf::from("c.mp4")));
+        assert_eq!(e.to_string(), "decode: c.mp4: no such file or directory");
+        assert_eq!(e.exit_code().code(), 3);
+    }
+}

@@ -1,0 +1,932 @@
+//! ONNX Runtime set-up, model sessions, the `importance-cli` metadata and the contract checks
+//! (DESIGN §2). The rest of the crate knows models only through the types here.
+
+use std::collections::BTreeMap;
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::value::{TensorElementType, ValueType};
+use serde_json::Value;
+use sha2::{Digest, Sha256};
+
+use crate::error::{Error, ModelError, Result};
+
+/// The one contract version this build reads.
+pub const CONTRACT_VERSION: u64 = 1;
+/// The ONNX `metadata_props` key that holds the JSON metadata.
+pub const METADATA_KEY: &str = "importance-cli";
+
+pub const IMPORTANCE_CONTRACT: &str = "an importance model (contract v1: inputs `clip` float32 \
+    [B,3,T,H,W] and `boxes` float32 [B,N,4], output `scores` float32 [B,N])";
+pub const DETECTOR_CONTRACT: &str = "a detector model (contract v1: input `image` float32 [3,h,w], \
+    outputs `boxes` float32 [K,4], `labels` int64 [K], `scores` float32 [K])";
+
+/// Paper defaults (DESIGN §1), used for models without metadata.
+pub const PAPER_HOOD_BOX: [f32; 4] = [0.07, 0.91, 0.97, 1.0];
+pub const PAPER_ROAD_CLASSES: [i64; 9] = [1, 2, 3, 4, 6, 7, 8, 10, 13];
+pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
+
+/// Where `scripts/fetch_ort.sh` puts the library, fixed at compile time so that a binary built in
+/// a checkout finds that checkout's library wherever it is run from.
+pub const PROJECT_ORT_LIB: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/.ort/lib/libonnxruntime.so");
+const ORT_LIB_NAME: &str = "libonnxruntime.so";
+const HOW_TO_GET_ORT: &str = "get it with scripts/fetch_ort.sh (or scripts/setup.sh), \
+    or point --ort-lib or ORT_DYLIB_PATH at libonnxruntime.so";
+
+// ---------------------------------------------------------------------------------------------
+// Finding and loading ONNX Runtime
+
+/// Find the ONNX Runtime library: `--ort-lib`, then `ORT_DYLIB_PATH`, then the project-local
+/// `.ort/lib`, then beside the executable. A path the user named that does not exist is an
+/// error rather than a reason to look further, so that a typo is never silently bypassed.
+pub fn find_runtime(flag: Option<&Path>) -> Result<PathBuf> {
+    let exe_dir = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf));
+    find_runtime_in(
+        flag,
+        std::env::var_os("ORT_DYLIB_PATH"),
+        Path::new(PROJECT_ORT_LIB),
+        exe_dir.as_deref(),
+    )
+}
+
+fn find_runtime_in(
+    flag: Option<&Path>,
+    env: Option<OsString>,
+    project: &Path,
+    exe_dir: Option<&Path>,
+) -> Result<PathBuf> {
+    let named = |path: &Path, source: &str| -> Result<PathBuf> {
+        if path.is_file() {
+            Ok(path.to_path_buf())
+        } else {
+            Err(Error::Runtime {
+                path: path.to_path_buf(),
+                reason: format!("no such file (from {source}); {HOW_TO_GET_ORT}"),
+            })
+        }
+    };
+    if let Some(path) = flag {
+        return named(path, "--ort-lib");
+    }
+    if let Some(env) = env.filter(|v| !v.is_empty()) {
+        return named(Path::new(&env), "ORT_DYLIB_PATH");
+    }
+    if project.is_file() {
+        return Ok(project.to_path_buf());
+    }
+    if let Some(beside) = exe_dir.map(|d| d.join(ORT_LIB_NAME)) {
+        if beside.is_file() {
+            return Ok(beside);
+        }
+    }
+    Err(Error::Runtime {
+        path: PathBuf::from(ORT_LIB_NAME),
+        reason: format!(
+            "not found (looked at --ort-lib, ORT_DYLIB_PATH, {}, and beside the executable); {HOW_TO_GET_ORT}",
+            project.display()
+        ),
+    })
+}
+
+/// Process-wide: ONNX Runtime allows one environment per process, and the library is loaded once.
+static ENVIRONMENT: Mutex<Option<Environment>> = Mutex::new(None);
+
+/// The loaded ONNX Runtime: one environment, shared by every session of the process.
+pub struct Runtime {
+    env: Environment,
+    lib: PathBuf,
+    threads: Option<usize>,
+}
+
+impl Runtime {
+    /// Load the library at `lib` (once per process; later calls reuse the first library) and
+    /// create the environment. `threads` limits each session's intra-op thread pool.
+    pub fn load(lib: &Path, threads: Option<usize>) -> Result<Runtime> {
+        let runtime_err = |reason: String| Error::Runtime {
+            path: lib.to_path_buf(),
+            reason,
+        };
+        let mut slot = ENVIRONMENT
+            .lock()
+            .map_err(|_| runtime_err("environment lock poisoned".into()))?;
+        let env = match slot.as_ref() {
+            Some(env) => env.clone(),
+            None => {
+                let builder = ort::init_from(lib).map_err(|e| {
+                    runtime_err(format!("cannot load the library: {e}; {HOW_TO_GET_ORT}"))
+                })?;
+                let env = builder
+                    .with_name("importance-cli")
+                    .with_telemetry(false)
+                    .build()
+                    .map_err(|e| runtime_err(format!("cannot create the environment: {e}")))?;
+                *slot = Some(env.clone());
+                env
+            }
+        };
+        Ok(Runtime {
+            env,
+            lib: lib.to_path_buf(),
+            threads,
+        })
+    }
+
+    pub fn library(&self) -> &Path {
+        &self.lib
+    }
+
+    /// Read, hash and load the model at `path` as a session; `flag` names the option that
+    /// chooses it, for the "not found" message.
+    fn session(
+        &self,
+        path: &Path,
+        flag: &'static str,
+        contract: &'static str,
+    ) -> Result<(Session, ModelFile)> {
+        let err = |source| Error::model("model", path, source);
+        let bytes = match std::fs::read(path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(err(ModelError::NotFound { flag }))
+            }
+            Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
+        };
+        let file = ModelFile {
+            path: path.to_path_buf(),
+            sha256: format!("{:x}", Sha256::digest(&bytes)),
+        };
+        // ort's builder errors carry the builder and are not Send/Sync: turn them into text here.
+        let mut builder = Session::builder(&self.env)
+            .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
+        if let Some(n) = self.threads {
+            builder = builder
+                .with_intra_threads(n)
+                .and_then(|b| b.with_inter_threads(1))
+                .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
+        }
+        let session = builder.commit_from_memory(&bytes).map_err(|e| {
+            err(ModelError::NotOnnx {
+                reason: one_line(&e.to_string()),
+                contract,
+            })
+        })?;
+        Ok((session, file))
+    }
+
+    /// Load an importance model and check it against the contract and its own metadata.
+    pub fn load_importance(&self, path: &Path) -> Result<ImportanceModel> {
+        let (session, file) = self.session(path, "importance-model", IMPORTANCE_CONTRACT)?;
+        let err = |source| Error::model("model", path, source);
+        let io = Signature::of(&session);
+        let meta = match read_metadata(&session) {
+            Some(json) => match parse_metadata(&json).map_err(err)? {
+                Metadata::Importance(meta) => meta,
+                Metadata::Detector(_) => {
+                    return Err(err(ModelError::WrongKind {
+                        found: "is a detector model (metadata kind \"detector\")".into(),
+                        contract: IMPORTANCE_CONTRACT,
+                    }))
+                }
+            },
+            None => ImportanceMeta::from_shapes(&io).map_err(err)?,
+        };
+        check_importance(&meta, &io).map_err(err)?;
+        Ok(ImportanceModel {
+            session,
+            file,
+            meta,
+        })
+    }
+
+    /// Load a detector and check it against the contract.
+    pub fn load_detector(&self, path: &Path) -> Result<DetectorModel> {
+        let (session, file) = self.session(path, "detector-model", DETECTOR_CONTRACT)?;
+        let err = |source| Error::model("model", path, source);
+        let io = Signature::of(&session);
+        let meta = match read_metadata(&session) {
+            Some(json) => match parse_metadata(&json).map_err(err)? {
+                Metadata::Detector(meta) => meta,
+                Metadata::Importance(_) => {
+                    return Err(err(ModelError::WrongKind {
+                        found: "is an importance model (metadata kind \"importance\")".into(),
+                        contract: DETECTOR_CONTRACT,
+                    }))
+                }
+            },
+            None => DetectorMeta::defaults(),
+        };
+        check_detector(&io).map_err(err)?;
+        Ok(DetectorModel {
+            session,
+            file,
+            meta,
+        })
+    }
+}
+
+/// ORT messages can span lines; ours are one line.
+pub(crate) fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn read_metadata(session: &Session) -> Option<String> {
+    session.metadata().ok()?.custom(METADATA_KEY)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Loaded models
+
+/// A model file as the output reports it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelFile {
+    pub path: PathBuf,
+    /// Hex SHA-256 of the file's bytes.
+    pub sha256: String,
+}
+
+/// A checked importance model; scored by [`crate::importance::score`].
+pub struct ImportanceModel {
+    pub(crate) session: Session,
+    pub file: ModelFile,
+    pub meta: ImportanceMeta,
+}
+
+/// A checked detector; run by [`crate::detect::detect`].
+pub struct DetectorModel {
+    pub(crate) session: Session,
+    pub file: ModelFile,
+    pub meta: DetectorMeta,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Metadata
+
+/// What the importance model needs from the CLI.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImportanceMeta {
+    pub frames: usize,
+    pub height: usize,
+    pub width: usize,
+    pub proposals: usize,
+    pub hood_box: [f32; 4],
+    /// `trained` from the metadata; `None` when absent.
+    pub trained: Option<bool>,
+    /// False when the model had no metadata and the paper defaults were used.
+    pub from_metadata: bool,
+}
+
+/// What the CLI needs to know about a detector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DetectorMeta {
+    /// Label ids to keep.
+    pub keep: Vec<i64>,
+    /// Label names by id; `None` means the torchvision COCO names.
+    pub labels: Option<BTreeMap<i64, String>>,
+    pub score_threshold: Option<f32>,
+    pub from_metadata: bool,
+}
+
+impl DetectorMeta {
+    /// A detector without metadata: the paper's road classes, COCO names, threshold 0.5.
+    pub fn defaults() -> DetectorMeta {
+        DetectorMeta {
+            keep: PAPER_ROAD_CLASSES.to_vec(),
+            labels: None,
+            score_threshold: None,
+            from_metadata: false,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Metadata {
+    Importance(ImportanceMeta),
+    Detector(DetectorMeta),
+}
+
+/// Parse and validate the `importance-cli` metadata JSON (required keys, contract, kind).
+pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
+    let bad = |reason: String, contract| ModelError::BadMetadata { reason, contract };
+    let value: Value =
+        serde_json::from_str(json).map_err(|e| bad(format!("not JSON ({e})"), "contract v1"))?;
+    let obj = value
+        .as_object()
+        .ok_or_else(|| bad("not a JSON object".into(), "contract v1"))?;
+    let kind = obj.get("kind").and_then(Value::as_str);
+    let contract = match kind {
+        Some("detector") => DETECTOR_CONTRACT,
+        _ => IMPORTANCE_CONTRACT,
+    };
+    match obj.get("contract") {
+        None => return Err(bad("missing key `contract`".into(), contract)),
+        Some(v) if v.as_u64() == Some(CONTRACT_VERSION) => {}
+        Some(v) => {
+            return Err(bad(
+                format!("contract {v} is not supported (this build reads contract 1)"),
+                contract,
+            ))
+        }
+    }
+    let positive = |key: &str| -> Result<usize, ModelError> {
+        match obj.get(key) {
+            None => Err(bad(format!("missing key `{key}`"), contract)),
+            Some(v) => v
+                .as_u64()
+                .filter(|&n| n > 0)
+                .and_then(|n| usize::try_from(n).ok())
+                .ok_or_else(|| bad(format!("`{key}` must be a positive integer, got {v}"), contract)),
+        }
+    };
+    match kind {
+        Some("importance") => {
+            let frames = positive("frames")?;
+            let height = positive("height")?;
+            let width = positive("width")?;
+            let proposals = positive("proposals")?;
+            let hood = obj
+                .get("hood_box")
+                .ok_or_else(|| bad("missing key `hood_box`".into(), contract))?;
+            let hood_box = parse_box01(hood).ok_or_else(|| {
+                bad(
+                    format!("`hood_box` must be [x1,y1,x2,y2] in [0,1], got {hood}"),
+                    contract,
+                )
+            })?;
+            // Only one resize is implemented; a model asking for another would be fed wrong input.
+            if let Some(resize) = obj.get("resize") {
+                if resize.as_str() != Some("bilinear") {
+                    return Err(bad(
+                        format!("`resize` {resize} is not supported (only \"bilinear\")"),
+                        contract,
+                    ));
+                }
+            }
+            Ok(Metadata::Importance(ImportanceMeta {
+                frames,
+                height,
+                width,
+                proposals,
+                hood_box,
+                trained: obj.get("trained").and_then(Value::as_bool),
+                from_metadata: true,
+            }))
+        }
+        Some("detector") => {
+            let keep = obj
+                .get("keep")
+                .ok_or_else(|| bad("missing key `keep`".into(), contract))?;
+            let keep = keep
+                .as_array()
+                .and_then(|a| a.iter().map(Value::as_i64).collect::<Option<Vec<_>>>())
+                .ok_or_else(|| {
+                    bad(format!("`keep` must be an array of label ids, got {keep}"), contract)
+                })?;
+            let labels = match obj.get("labels") {
+                None | Some(Value::Null) => None,
+                Some(v) => Some(parse_labels(v).ok_or_else(|| {
+                    bad(
+                        "`labels` must map label ids (as strings) to names".into(),
+                        contract,
+                    )
+                })?),
+            };
+            let score_threshold = match obj.get("score_threshold") {
+                None | Some(Value::Null) => None,
+                Some(v) => Some(
+                    v.as_f64()
+                        .filter(|p| (0.0..=1.0).contains(p))
+                        .map(|p| p as f32)
+                        .ok_or_else(|| {
+                            bad(
+                                format!("`score_threshold` must be a number in [0,1], got {v}"),
+                                contract,
+                            )
+                        })?,
+                ),
+            };
+            Ok(Metadata::Detector(DetectorMeta {
+                keep,
+                labels,
+                score_threshold,
+                from_metadata: true,
+            }))
+        }
+        None => Err(bad("missing key `kind`".into(), contract)),
+        Some(other) => Err(bad(
+            format!("unknown kind {other:?} (expected \"importance\" or \"detector\")"),
+            contract,
+        )),
+    }
+}
+
+fn parse_box01(v: &Value) -> Option<[f32; 4]> {
+    let a = v.as_array().filter(|a| a.len() == 4)?;
+    let mut b = [0f32; 4];
+    for (dst, src) in b.iter_mut().zip(a) {
+        let x = src.as_f64().filter(|x| (0.0..=1.0).contains(x))?;
+        *dst = x as f32;
+    }
+    (b[0] <= b[2] && b[1] <= b[3]).then_some(b)
+}
+
+fn parse_labels(v: &Value) -> Option<BTreeMap<i64, String>> {
+    v.as_object()?
+        .iter()
+        .map(|(k, name)| Some((k.parse().ok()?, name.as_str()?.to_string())))
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Contract checks, on a plain description of the model's inputs and outputs so they can be tested
+// without ONNX Runtime.
+
+/// Element type of a model input or output.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Elem {
+    F32,
+    I64,
+    Other(String),
+}
+
+/// One input or output: name, element type, dims (`-1` where dynamic).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TensorSpec {
+    pub name: String,
+    pub elem: Elem,
+    pub dims: Vec<i64>,
+}
+
+impl TensorSpec {
+    pub fn new(name: &str, elem: Elem, dims: &[i64]) -> TensorSpec {
+        TensorSpec {
+            name: name.into(),
+            elem,
+            dims: dims.to_vec(),
+        }
+    }
+}
+
+/// A model's inputs and outputs.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Signature {
+    pub inputs: Vec<TensorSpec>,
+    pub outputs: Vec<TensorSpec>,
+}
+
+impl Signature {
+    fn of(session: &Session) -> Signature {
+        let spec = |o: &ort::value::Outlet| {
+            let (elem, dims) = match o.dtype() {
+                ValueType::Tensor { ty, shape, .. } => (
+                    match ty {
+                        TensorElementType::Float32 => Elem::F32,
+                        TensorElementType::Int64 => Elem::I64,
+                        other => Elem::Other(format!("{other:?}")),
+                    },
+                    shape.to_vec(),
+                ),
+                other => (Elem::Other(format!("{other:?}")), vec![]),
+            };
+            TensorSpec {
+                name: o.name().to_string(),
+                elem,
+                dims,
+            }
+        };
+        Signature {
+            inputs: session.inputs().iter().map(spec).collect(),
+            outputs: session.outputs().iter().map(spec).collect(),
+        }
+    }
+
+    fn input(&self, name: &str) -> Option<&TensorSpec> {
+        self.inputs.iter().find(|t| t.name == name)
+    }
+
+    fn output(&self, name: &str) -> Option<&TensorSpec> {
+        self.outputs.iter().find(|t| t.name == name)
+    }
+
+    fn input_names(&self) -> String {
+        let names: Vec<_> = self.inputs.iter().map(|t| format!("`{}`", t.name)).collect();
+        if names.is_empty() {
+            "none".into()
+        } else {
+            names.join(", ")
+        }
+    }
+}
+
+fn contract_err(reason: String, contract: &'static str) -> ModelError {
+    ModelError::Contract { reason, contract }
+}
+
+/// Type and rank of one tensor, and the wrong-kind hint when the other contract's input is there.
+fn expect_tensor<'a>(
+    sig: &'a Signature,
+    name: &str,
+    input: bool,
+    elem: Elem,
+    rank: usize,
+    contract: &'static str,
+) -> Result<&'a TensorSpec, ModelError> {
+    let (what, found) = if input {
+        ("input", sig.input(name))
+    } else {
+        ("output", sig.output(name))
+    };
+    let t = found.ok_or_else(|| {
+        contract_err(
+            format!("has no {what} `{name}` (inputs: {})", sig.input_names()),
+            contract,
+        )
+    })?;
+    if t.elem != elem {
+        return Err(contract_err(
+            format!("{what} `{name}` is {:?}, not {elem:?}", t.elem),
+            contract,
+        ));
+    }
+    if t.dims.len() != rank {
+        return Err(contract_err(
+            format!("{what} `{name}` has shape {:?}, not rank {rank}", t.dims),
+            contract,
+        ));
+    }
+    Ok(t)
+}
+
+/// A static dim must equal `want`; a dynamic one (-1) is accepted.
+fn dim_agrees(got: i64, want: usize) -> bool {
+    got < 0 || usize::try_from(got).is_ok_and(|g| g == want)
+}
+
+impl ImportanceMeta {
+    /// A model without metadata: T, H, W, N from its static input shapes, paper hood box.
+    pub fn from_shapes(sig: &Signature) -> Result<ImportanceMeta, ModelError> {
+        if sig.input("image").is_some() && sig.input("clip").is_none() {
+            return Err(ModelError::WrongKind {
+                found: "looks like a detector model (input `image`, no metadata)".into(),
+                contract: IMPORTANCE_CONTRACT,
+            });
+        }
+        let c = IMPORTANCE_CONTRACT;
+        let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
+        let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
+        let fixed = |d: i64, what: &str| -> Result<usize, ModelError> {
+            usize::try_from(d).ok().filter(|&d| d > 0).ok_or_else(|| {
+                contract_err(
+                    format!("has no `importance-cli` metadata and its {what} dimension is not static"),
+                    c,
+                )
+            })
+        };
+        Ok(ImportanceMeta {
+            frames: fixed(clip.dims[2], "`clip` T")?,
+            height: fixed(clip.dims[3], "`clip` H")?,
+            width: fixed(clip.dims[4], "`clip` W")?,
+            proposals: fixed(boxes.dims[1], "`boxes` N")?,
+            hood_box: PAPER_HOOD_BOX,
+            trained: None,
+            from_metadata: false,
+        })
+    }
+}
+
+/// The importance model's inputs and outputs agree with the contract and with `meta`.
+pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), ModelError> {
+    let c = IMPORTANCE_CONTRACT;
+    if sig.input("image").is_some() && sig.input("clip").is_none() {
+        return Err(ModelError::WrongKind {
+            found: "looks like a detector model (input `image`)".into(),
+            contract: c,
+        });
+    }
+    let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
+    let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
+    let scores = expect_tensor(sig, "scores", false, Elem::F32, 2, c)?;
+    if let Some(extra) = sig
+        .inputs
+        .iter()
+        .find(|t| t.name != "clip" && t.name != "boxes")
+    {
+        return Err(contract_err(
+            format!("has an unexpected input `{}`", extra.name),
+            c,
+        ));
+    }
+    let mismatch = |what: &str, got: i64, want: usize, key: &str| {
+        contract_err(
+            format!("{what} is {got} but the metadata says {key} = {want}"),
+            c,
+        )
+    };
+    // Batch: we feed one clip; a static batch of more could not be fed.
+    for (name, t) in [("clip", clip), ("boxes", boxes), ("scores", scores)] {
+        if !dim_agrees(t.dims[0], 1) {
+            return Err(contract_err(
+                format!("`{name}` has a static batch of {}, expected 1 or dynamic", t.dims[0]),
+                c,
+            ));
+        }
+    }
+    if !dim_agrees(clip.dims[1], 3) {
+        return Err(contract_err(
+            format!("`clip` has {} channels, expected 3 (RGB)", clip.dims[1]),
+            c,
+        ));
+    }
+    for (i, key, want) in [
+        (2, "frames", meta.frames),
+        (3, "height", meta.height),
+        (4, "width", meta.width),
+    ] {
+        if !dim_agrees(clip.dims[i], want) {
+            return Err(mismatch(
+                &format!("`clip` dimension {i} ({key})"),
+                clip.dims[i],
+                want,
+                key,
+            ));
+        }
+    }
+    if !dim_agrees(boxes.dims[1], meta.proposals) {
+        return Err(mismatch(
+            "`boxes` dimension 1 (N)",
+            boxes.dims[1],
+            meta.proposals,
+            "proposals",
+        ));
+    }
+    if !dim_agrees(boxes.dims[2], 4) {
+        return Err(contract_err(
+            format!("`boxes` has {} coordinates per box, expected 4", boxes.dims[2]),
+            c,
+        ));
+    }
+    if !dim_agrees(scores.dims[1], meta.proposals) {
+        return Err(mismatch(
+            "`scores` dimension 1 (N)",
+            scores.dims[1],
+            meta.proposals,
+            "proposals",
+        ));
+    }
+    Ok(())
+}
+
+/// The detector's inputs and outputs agree with the contract.
+pub fn check_detector(sig: &Signature) -> Result<(), ModelError> {
+    let c = DETECTOR_CONTRACT;
+    if sig.input("clip").is_some() && sig.input("image").is_none() {
+        return Err(ModelError::WrongKind {
+            found: "looks like an importance model (input `clip`)".into(),
+            contract: c,
+        });
+    }
+    let image = expect_tensor(sig, "image", true, Elem::F32, 3, c)?;
+    if sig.inputs.len() != 1 {
+        return Err(contract_err(
+            format!("has inputs {}, expected only `image`", sig.input_names()),
+            c,
+        ));
+    }
+    if !dim_agrees(image.dims[0], 3) {
+        return Err(contract_err(
+            format!("`image` has {} channels, expected 3 (RGB)", image.dims[0]),
+            c,
+        ));
+    }
+    let boxes = expect_tensor(sig, "boxes", false, Elem::F32, 2, c)?;
+    if !dim_agrees(boxes.dims[1], 4) {
+        return Err(contract_err(
+            format!("output `boxes` has shape {:?}, expected [K,4]", boxes.dims),
+            c,
+        ));
+    }
+    expect_tensor(sig, "labels", false, Elem::I64, 1, c)?;
+    expect_tensor(sig, "scores", false, Elem::F32, 1, c)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD_IMPORTANCE: &str = r#"{"contract":1,"kind":"importance","frames":16,"height":64,
+        "width":96,"proposals":40,"hood_box":[0.07,0.91,0.97,1.0],"resize":"bilinear",
+        "trained":false,"preset":"tiny"}"#;
+    const GOOD_DETECTOR: &str = r#"{"contract":1,"kind":"detector","labels":{"1":"person","3":"car"},
+        "keep":[1,3],"score_threshold":0.3,"arch":"x"}"#;
+
+    fn importance_sig(t: i64, h: i64, w: i64, n: i64) -> Signature {
+        Signature {
+            inputs: vec![
+                TensorSpec::new("clip", Elem::F32, &[-1, 3, t, h, w]),
+                TensorSpec::new("boxes", Elem::F32, &[-1, n, 4]),
+            ],
+            outputs: vec![TensorSpec::new("scores", Elem::F32, &[-1, n])],
+        }
+    }
+
+    fn detector_sig() -> Signature {
+        Signature {
+            inputs: vec![TensorSpec::new("image", Elem::F32, &[3, -1, -1])],
+            outputs: vec![
+                TensorSpec::new("boxes", Elem::F32, &[-1, 4]),
+                TensorSpec::new("labels", Elem::I64, &[-1]),
+                TensorSpec::new("scores", Elem::F32, &[-1]),
+            ],
+        }
+    }
+
+    fn importance(json: &str) -> ImportanceMeta {
+        match parse_metadata(json) {
+            Ok(Metadata::Importance(m)) => m,
+            other => panic!("expected importance metadata, got {other:?}"),
+        }
+    }
+
+    fn with_key(json: &str, key: &str, value: Option<&str>) -> String {
+        let mut v: Value = serde_json::from_str(json).unwrap();
+        let obj = v.as_object_mut().unwrap();
+        match value {
+            Some(val) => {
+                obj.insert(key.into(), serde_json::from_str(val).unwrap());
+            }
+            None => {
+                obj.remove(key);
+            }
+        }
+        v.to_string()
+    }
+
+    #[test]
+    fn parses_good_importance_metadata() {
+        let m = importance(GOOD_IMPORTANCE);
+        assert_eq!((m.frames, m.height, m.width, m.proposals), (16, 64, 96, 40));
+        assert_eq!(m.hood_box, [0.07, 0.91, 0.97, 1.0]);
+        assert_eq!(m.trained, Some(false));
+        assert!(m.from_metadata);
+        check_importance(&m, &importance_sig(16, 64, 96, 40)).unwrap();
+        // `trained` is informational: absent means unknown.
+        let m = importance(&with_key(GOOD_IMPORTANCE, "trained", None));
+        assert_eq!(m.trained, None);
+    }
+
+    #[test]
+    fn parses_good_detector_metadata() {
+        let Ok(Metadata::Detector(m)) = parse_metadata(GOOD_DETECTOR) else {
+            panic!("expected detector metadata");
+        };
+        assert_eq!(m.keep, vec![1, 3]);
+        assert_eq!(m.score_threshold, Some(0.3));
+        assert_eq!(m.labels.as_ref().unwrap()[&3], "car");
+        check_detector(&detector_sig()).unwrap();
+        // `labels` and `score_threshold` are optional.
+        let json = with_key(&with_key(GOOD_DETECTOR, "labels", None), "score_threshold", None);
+        let Ok(Metadata::Detector(m)) = parse_metadata(&json) else {
+            panic!("expected detector metadata");
+        };
+        assert_eq!((m.labels, m.score_threshold), (None, None));
+    }
+
+    #[test]
+    fn missing_required_keys_are_named() {
+        for key in ["contract", "kind", "frames", "height", "width", "proposals", "hood_box"] {
+            let err = parse_metadata(&with_key(GOOD_IMPORTANCE, key, None)).unwrap_err();
+            let msg = err.to_string();
+            assert!(msg.contains(&format!("missing key `{key}`")), "{key}: {msg}");
+            assert!(msg.contains("contract v1"), "{msg}");
+        }
+        let err = parse_metadata(&with_key(GOOD_DETECTOR, "keep", None)).unwrap_err();
+        assert!(err.to_string().contains("missing key `keep`"));
+    }
+
+    #[test]
+    fn bad_values_are_refused() {
+        for (key, value) in [
+            ("contract", "2"),
+            ("kind", "\"segmenter\""),
+            ("frames", "0"),
+            ("height", "\"64\""),
+            ("hood_box", "[0.1,0.2,0.3]"),
+            ("hood_box", "[0.5,0.9,0.4,1.0]"),
+            ("hood_box", "[0.0,0.9,1.0,1.5]"),
+            ("resize", "\"nearest\""),
+        ] {
+            let json = with_key(GOOD_IMPORTANCE, key, Some(value));
+            assert!(
+                matches!(parse_metadata(&json), Err(ModelError::BadMetadata { .. })),
+                "{key} = {value}"
+            );
+        }
+        for (key, value) in [("keep", "[1,\"car\"]"), ("score_threshold", "1.5"), ("labels", "[1]")] {
+            let json = with_key(GOOD_DETECTOR, key, Some(value));
+            assert!(parse_metadata(&json).is_err(), "{key} = {value}");
+        }
+        assert!(parse_metadata("not json").is_err());
+        assert!(parse_metadata("[1,2]").is_err());
+    }
+
+    #[test]
+    fn shapes_must_agree_with_metadata() {
+        let m = importance(GOOD_IMPORTANCE);
+        for sig in [
+            importance_sig(8, 64, 96, 40),
+            importance_sig(16, 200, 96, 40),
+            importance_sig(16, 64, 320, 40),
+            importance_sig(16, 64, 96, 20),
+        ] {
+            let err = check_importance(&m, &sig).unwrap_err();
+            assert!(
+                err.to_string().contains("but the metadata says"),
+                "{err}"
+            );
+        }
+        // Dynamic dims are fine when the metadata says what to feed.
+        check_importance(&m, &importance_sig(-1, -1, -1, -1)).unwrap();
+        // A static batch other than 1 cannot be fed.
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.inputs[0].dims[0] = 2;
+        assert!(check_importance(&m, &sig).is_err());
+        // Wrong element type.
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.inputs[1].elem = Elem::I64;
+        assert!(check_importance(&m, &sig).is_err());
+    }
+
+    #[test]
+    fn wrong_kind_is_refused_both_ways() {
+        let m = importance(GOOD_IMPORTANCE);
+        let err = check_importance(&m, &detector_sig()).unwrap_err();
+        assert!(matches!(err, ModelError::WrongKind { .. }));
+        assert!(err.to_string().contains("expected an importance model"), "{err}");
+        let err = check_detector(&importance_sig(16, 64, 96, 40)).unwrap_err();
+        assert!(err.to_string().contains("expected a detector model"), "{err}");
+        assert!(ImportanceMeta::from_shapes(&detector_sig()).is_err());
+    }
+
+    #[test]
+    fn no_metadata_needs_static_shapes() {
+        let m = ImportanceMeta::from_shapes(&importance_sig(16, 200, 320, 40)).unwrap();
+        assert_eq!((m.frames, m.height, m.width, m.proposals), (16, 200, 320, 40));
+        assert_eq!(m.hood_box, PAPER_HOOD_BOX);
+        assert!(!m.from_metadata);
+        let err = ImportanceMeta::from_shapes(&importance_sig(-1, 200, 320, 40)).unwrap_err();
+        assert!(err.to_string().contains("not static"), "{err}");
+    }
+
+    #[test]
+    fn detector_contract_checks() {
+        let mut sig = detector_sig();
+        sig.outputs[1].elem = Elem::F32;
+        assert!(check_detector(&sig).is_err());
+        let mut sig = detector_sig();
+        sig.outputs.remove(2);
+        assert!(check_detector(&sig).unwrap_err().to_string().contains("`scores`"));
+        let mut sig = detector_sig();
+        sig.inputs[0].dims = vec![1, 3, -1, -1];
+        assert!(check_detector(&sig).is_err());
+    }
+
+    #[test]
+    fn runtime_lookup_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let lib = |name: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, b"").unwrap();
+            p
+        };
+        let (flag, env, project) = (lib("flag.so"), lib("env.so"), lib("project.so"));
+        let exe_dir = dir.path().join("bin");
+        std::fs::create_dir(&exe_dir).unwrap();
+        std::fs::write(exe_dir.join(ORT_LIB_NAME), b"").unwrap();
+        let missing = dir.path().join("missing.so");
+        let env_os = || Some(env.clone().into_os_string());
+
+        let found = |f: Option<&Path>, e: Option<OsString>, p: &Path| {
+            find_runtime_in(f, e, p, Some(&exe_dir))
+        };
+        assert_eq!(found(Some(&flag), env_os(), &project).unwrap(), flag);
+        assert_eq!(found(None, env_os(), &project).unwrap(), env);
+        assert_eq!(found(None, None, &project).unwrap(), project);
+        assert_eq!(found(None, Some("".into()), &project).unwrap(), project);
+        assert_eq!(found(None, None, &missing).unwrap(), exe_dir.join(ORT_LIB_NAME));
+        // A named path that does not exist is an error, not a reason to look further.
+        for err in [
+            found(Some(&missing), env_os(), &project).unwrap_err(),
+            found(None, Some(missing.clone().into_os_string()), &project).unwrap_err(),
+        ] {
+            assert_eq!(err.exit_code().code(), 4);
+            assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
+        }
+        let err = find_runtime_in(None, None, &missing, None).unwrap_err();
+        assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
+    }
+}
