@@ -34,6 +34,9 @@ ROAD_CLASSES = [1, 2, 3, 4, 6, 7, 8, 10, 13]
 # torchvision's default box score threshold: keeps NMS input bounded (0 floods it).
 BOX_SCORE_THRESH = 0.05
 
+# Spread of the tiny detector's class logits over RoIs at its untrained calibration.
+CLASS_LOGIT_SPREAD = 2.0
+
 ARCHS = {
     "maskrcnn_resnet50_fpn_v2": (detection.maskrcnn_resnet50_fpn_v2, detection.MaskRCNN_ResNet50_FPN_V2_Weights),
     "maskrcnn_resnet50_fpn": (detection.maskrcnn_resnet50_fpn, detection.MaskRCNN_ResNet50_FPN_Weights),
@@ -116,12 +119,45 @@ def build_tiny(seed: int, min_size: int = 320, max_size: int = 544) -> detection
         box_score_thresh=BOX_SCORE_THRESH,
         box_detections_per_img=100,
     )
+    model = strip_masks(model).eval()
+    _calibrate_classifier(model, torch.Generator().manual_seed(seed))
+    return model
+
+
+def _calibrate_classifier(model: detection.MaskRCNN, generator: torch.Generator) -> None:
+    """Give the untrained classifier road-class scores that spread over (0, 1) with the content.
+
+    Logit rows are random directions scaled to a fixed spread over the RoIs of two synthetic
+    images; the 82 other COCO slots get a very low bias, so softmax competes among the road
+    classes and the background instead of flattening every score to about 1/91.
+    """
+    captured: list[torch.Tensor] = []
+    hook = model.roi_heads.box_head.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
+    with torch.no_grad():
+        model(synthetic_images(generator))
+    hook.remove()
+    features = torch.cat(captured)  # [RoIs, representation]
+    classes = len(COCO_LABELS)
+    weight = torch.randn((classes, features.shape[1]), generator=generator)
+    logits = features @ weight.T
+    scale = CLASS_LOGIT_SPREAD / logits.std(dim=0).clamp_min(1e-6)
+    bias = torch.full((classes,), -20.0)
+    bias[ROAD_CLASSES] = 0.0
+    bias[0] = 1.0  # background: most RoIs stay below a useful threshold
     predictor = model.roi_heads.box_predictor
     with torch.no_grad():
-        predictor.cls_score.weight.mul_(4.0)  # class scores that vary with the image
-        predictor.cls_score.bias.zero_()
-        predictor.cls_score.bias[ROAD_CLASSES] = 3.0
-    return strip_masks(model).eval()
+        predictor.cls_score.weight.copy_(weight * scale.unsqueeze(1))
+        predictor.cls_score.bias.copy_(bias - logits.mean(dim=0) * scale)
+
+
+def synthetic_images(generator: torch.Generator) -> list[torch.Tensor]:
+    """Two smooth random images of different sizes, values in [0, 1]."""
+    images = []
+    for height, width in ((360, 640), (300, 420)):
+        coarse = torch.rand((1, 3, 12, 20), generator=generator)
+        image = torch.nn.functional.interpolate(coarse, size=(height, width), mode="bilinear")[0]
+        images.append((image + torch.rand(image.shape, generator=generator) * 0.1).clamp(0, 1))
+    return images
 
 
 class BoxOnlyDetector(nn.Module):

@@ -42,7 +42,7 @@ METADATA_KEY = "importance-cli"
 FIXTURE_IMPORTANCE_SEED = 7
 FIXTURE_DETECTOR_SEED = 3
 # Chosen so that every fixture clip gets between 3 and 40 road-class detections (see README).
-FIXTURE_DETECTOR_THRESHOLD = 0.5
+FIXTURE_DETECTOR_THRESHOLD = 0.95
 
 
 class ExportError(RuntimeError):
@@ -158,23 +158,12 @@ def _match_detections(
     return None
 
 
-def verification_images(seed: int) -> list[torch.Tensor]:
-    """Two smooth random images of different sizes (the export has dynamic height and width)."""
-    generator = torch.Generator().manual_seed(seed)
-    images = []
-    for height, width in ((360, 640), (300, 420)):
-        coarse = torch.rand((1, 3, 12, 20), generator=generator)
-        image = torch.nn.functional.interpolate(coarse, size=(height, width), mode="bilinear")[0]
-        images.append((image + torch.rand(image.shape, generator=generator) * 0.1).clamp(0, 1))
-    return images
-
-
 def export_detector(
     model: torch.nn.Module, out: Path, provenance: dict[str, object], score_threshold: float, verify_seed: int = 99
 ) -> int:
     """Export box-only, attach metadata, verify detections as sets; returns detections compared."""
     wrapper = detector_model.BoxOnlyDetector(model).eval()
-    images = verification_images(verify_seed)
+    images = detector_model.synthetic_images(torch.Generator().manual_seed(verify_seed))
     data = _onnx_bytes(
         wrapper,
         (images[0],),
@@ -218,7 +207,9 @@ def build_importance(args: argparse.Namespace) -> tuple[importance_model.Importa
     provenance: dict[str, object] = {}
     if args.checkpoint:
         importance_model.load_checkpoint(model, args.checkpoint)
-        provenance.update(trained=True, checkpoint=Path(args.checkpoint).name, checkpoint_sha256=sha256_of(args.checkpoint))
+        provenance.update(
+            trained=True, checkpoint=Path(args.checkpoint).name, checkpoint_sha256=sha256_of(args.checkpoint)
+        )
     else:
         importance_model.random_init(model, args.random_init)
         provenance.update(trained=False, random_init_seed=args.random_init)
@@ -244,8 +235,13 @@ def cmd_detector(args: argparse.Namespace) -> None:
         provenance: dict[str, object] = {"arch": "tiny", "weights": "random", "seed": args.seed, "trained": False}
     else:
         model = detector_model.build_torchvision(args.arch, args.weights, args.min_size or 800)
-        provenance = {"arch": args.arch, "weights": Path(args.weights).name if args.weights not in ("coco", "random")
-                      else args.weights, "trained": args.weights != "random", "min_size": args.min_size or 800}  # fmt: skip
+        named = args.weights in ("coco", "random")
+        provenance = {
+            "arch": args.arch,
+            "weights": args.weights if named else Path(args.weights).name,
+            "trained": args.weights != "random",
+            "min_size": args.min_size or 800,
+        }
     threshold = args.score_threshold
     compared = export_detector(model, Path(args.out), provenance, threshold)
     size = Path(args.out).stat().st_size

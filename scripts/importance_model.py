@@ -147,9 +147,7 @@ class InceptionModule(nn.Module):
         self.b3b = Unit3D(in_channels, w[5], bn_momentum=bn_momentum)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.cat(
-            [self.b0(x), self.b1b(self.b1a(x)), self.b2b(self.b2a(x)), self.b3b(self.b3a(x))], dim=1
-        )
+        return torch.cat([self.b0(x), self.b1b(self.b1a(x)), self.b2b(self.b2a(x)), self.b3b(self.b3a(x))], dim=1)
 
 
 class InceptionI3d(nn.Module):
@@ -386,8 +384,15 @@ def _calibrate_last_layer(model: ImportanceModel, clip: torch.Tensor, boxes: tor
 def synthetic_inputs(preset: Preset, batch: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     """A smooth random clip in [-1, 1] and valid random boxes, for calibration and verification."""
     generator = torch.Generator().manual_seed(seed)
-    coarse = torch.rand((batch, 3, preset.frames, 8, 8), generator=generator) * 2 - 1
-    clip = F.interpolate(coarse, size=(preset.frames, preset.height, preset.width), mode="trilinear")
+    size = (preset.frames, preset.height, preset.width)
+    parts = []
+    for item in range(batch):
+        # Alternate smooth and blocky content of varying scale: natural frames and flat graphics.
+        cells = 2 + int(torch.randint(0, 12, (1,), generator=generator))
+        coarse = torch.rand((1, 3, preset.frames, cells, cells), generator=generator) * 2 - 1
+        mode = "trilinear" if item % 2 == 0 else "nearest"
+        parts.append(F.interpolate(coarse, size=size, mode=mode))
+    clip = torch.cat(parts)
     noise = torch.rand(clip.shape, generator=generator) * 0.4 - 0.2
     # Clips differ in contrast and brightness, as real ones do.
     contrast = torch.rand((batch, 1, 1, 1, 1), generator=generator) * 0.8 + 0.2

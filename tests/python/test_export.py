@@ -1,0 +1,169 @@
+"""ONNX export of both models under contract v1, and the committed fixture models."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+import detector_model
+import export
+import importance_model as im
+
+REPO = Path(__file__).resolve().parents[2]
+FIXTURE_MODELS = REPO / "fixtures" / "models"
+REQUIRED_IMPORTANCE_KEYS = {"contract", "kind", "frames", "height", "width", "proposals", "hood_box"}
+
+
+def metadata_of(path: Path) -> dict[str, object]:
+    entries = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert set(entries) == {"importance-cli"}
+    return json.loads(entries["importance-cli"])
+
+
+def static_dims(path: Path, name: str) -> list[object]:
+    graph = onnx.load(str(path)).graph
+    (value,) = [v for v in graph.input if v.name == name]
+    return [d.dim_param or d.dim_value for d in value.type.tensor_type.shape.dim]
+
+
+def session(path: Path) -> ort.InferenceSession:
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def check_importance_contract(path: Path, preset: im.Preset) -> dict[str, object]:
+    meta = metadata_of(path)
+    assert REQUIRED_IMPORTANCE_KEYS <= set(meta)
+    assert meta["contract"] == 1 and meta["kind"] == "importance"
+    assert meta["hood_box"] == [0.07, 0.91, 0.97, 1.0]
+    assert static_dims(path, "clip") == ["batch", 3, meta["frames"], meta["height"], meta["width"]]
+    assert static_dims(path, "boxes") == ["batch", meta["proposals"], 4]
+    assert (meta["frames"], meta["height"], meta["width"], meta["proposals"]) == (
+        preset.frames, preset.height, preset.width, preset.proposals,
+    )  # fmt: skip
+    names = [o.name for o in onnx.load(str(path)).graph.output]
+    assert names == ["scores"]
+    return meta
+
+
+def test_tiny_preset_exports_and_verifies(tmp_path) -> None:
+    model = im.build("tiny")
+    im.random_init(model, 3)
+    out = tmp_path / "tiny.onnx"
+    worst = export.export_importance(model, out, {"trained": False})
+    assert worst <= export.IMPORTANCE_TOLERANCE
+    assert out.stat().st_size <= 5 * 1024 * 1024
+    meta = check_importance_contract(out, model.preset)
+    assert meta["trained"] is False and meta["opset"] == export.OPSET
+
+
+def test_paper_preset_exports_and_verifies(tmp_path) -> None:
+    out = tmp_path / "paper.onnx"
+    assert export.main(["importance", "--preset", "paper", "--random-init", "0", "--out", str(out)]) == 0
+    check_importance_contract(out, im.PRESETS["paper"])
+    assert 80e6 < out.stat().st_size < 95e6
+    clip, boxes = im.synthetic_inputs(im.PRESETS["paper"], batch=2, seed=11)
+    (scores,) = session(out).run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
+    assert scores.shape == (2, 40)
+
+
+def test_opset_below_16_is_refused(tmp_path) -> None:
+    with pytest.raises(export.ExportError, match="opset 15"):
+        export.export_importance(im.build("tiny"), tmp_path / "x.onnx", {}, opset=15)
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_a_mismatch_fails_the_export(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(export, "IMPORTANCE_TOLERANCE", -1.0)
+    model = im.build("tiny")
+    im.random_init(model, 3)
+    with pytest.raises(export.ExportError, match="differs from PyTorch"):
+        export.export_importance(model, tmp_path / "y.onnx", {})
+    assert not (tmp_path / "y.onnx").exists()
+
+
+def test_checkpoint_export_is_marked_trained(tmp_path) -> None:
+    model = im.build("tiny")
+    im.random_init(model, 2)
+    checkpoint = tmp_path / "ckpt.pt"
+    torch.save(model.state_dict(), checkpoint)
+    out = tmp_path / "from_ckpt.onnx"
+    args = ["importance", "--preset", "tiny", "--checkpoint", str(checkpoint), "--out", str(out)]
+    assert export.main(args) == 0
+    meta = metadata_of(out)
+    assert meta["trained"] is True and meta["checkpoint_sha256"] == export.sha256_of(checkpoint)
+
+
+def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.pt"
+    torch.save({"nonsense.weight": torch.zeros(1)}, bad)
+    out = tmp_path / "never.onnx"
+    assert export.main(["importance", "--preset", "tiny", "--checkpoint", str(bad), "--out", str(out)]) == 1
+    assert "unexpected keys: nonsense.weight" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_tiny_detector_exports_under_the_contract(tmp_path) -> None:
+    out = tmp_path / "det.onnx"
+    model = detector_model.build_tiny(seed=1)
+    assert export.export_detector(model, out, {"arch": "tiny"}, score_threshold=0.9) > 0
+    meta = metadata_of(out)
+    assert meta["kind"] == "detector" and meta["contract"] == 1
+    assert meta["keep"] == [1, 2, 3, 4, 6, 7, 8, 10, 13]
+    assert meta["labels"]["3"] == "car" and meta["labels"]["13"] == "stop sign" and len(meta["labels"]) == 81
+    assert static_dims(out, "image") == [3, "height", "width"]
+    assert [o.name for o in onnx.load(str(out)).graph.output] == ["boxes", "labels", "scores"]
+    assert out.stat().st_size <= 5 * 1024 * 1024
+
+
+def test_resnet50_detector_exports_box_only(tmp_path) -> None:
+    out = tmp_path / "r50.onnx"
+    args = [
+        "detector",
+        "--arch",
+        "maskrcnn_resnet50_fpn",
+        "--weights",
+        "random",
+        "--min-size",
+        "320",
+        "--out",
+        str(out),
+    ]
+    assert export.main(args) == 0
+    graph = onnx.load(str(out)).graph
+    assert not any("mask" in node.name.lower() for node in graph.node)
+    boxes, labels, scores = session(out).run(
+        None, {"image": np.random.default_rng(0).random((3, 240, 320), np.float32)}
+    )
+    assert boxes.shape[1] == 4 and labels.dtype == np.int64 and len(scores) == len(boxes)
+
+
+def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch-home"))  # no cached weights
+    out = tmp_path / "coco.onnx"
+    assert export.main(["detector", "--arch", "maskrcnn_resnet50_fpn", "--weights", "coco", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "could not obtain torchvision's COCO weights" in err and "--weights" in err
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_fixture_models_regenerate_identically(tmp_path) -> None:
+    assert export.main(["fixtures", "--out-dir", str(tmp_path)]) == 0
+    clip, boxes = im.synthetic_inputs(im.PRESETS["tiny"], batch=2, seed=77)
+    feeds = {"clip": clip.numpy(), "boxes": boxes.numpy()}
+    (committed,) = session(FIXTURE_MODELS / "importance-tiny.onnx").run(["scores"], feeds)
+    (fresh,) = session(tmp_path / "importance-tiny.onnx").run(["scores"], feeds)
+    assert np.abs(committed - fresh).max() <= 1e-5
+    image = detector_model.synthetic_images(torch.Generator().manual_seed(8))[0].numpy()
+    committed_det = session(FIXTURE_MODELS / "detector-tiny.onnx").run(None, {"image": image})
+    fresh_det = session(tmp_path / "detector-tiny.onnx").run(None, {"image": image})
+    assert np.array_equal(committed_det[1], fresh_det[1])
+    for a, b in zip(committed_det[::2], fresh_det[::2], strict=True):
+        assert np.abs(a - b).max() <= 1e-5
+    assert metadata_of(FIXTURE_MODELS / "detector-tiny.onnx") == metadata_of(tmp_path / "detector-tiny.onnx")
