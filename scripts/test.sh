@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Sets everything up, then runs every check: formatting, lints, Rust tests, Python lint and tests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+export ORT_DYLIB_PATH="$PWD/.ort/lib/libonnxruntime.so"
+cargo fmt --check
+cargo clippy --locked --all-targets --quiet -- -D warnings
+cargo test --locked --release
+.venv/bin/ruff check scripts tests/python
+.venv/bin/ruff format --check scripts tests/python
+.venv/bin/python -m pytest -q

@@ -1,0 +1,83 @@
+"""The Python reference pipeline, and parity of the Rust CLI with it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import reference
+
+REPO = Path(__file__).resolve().parents[2]
+CLIPS = REPO / "fixtures" / "clips"
+MODELS = REPO / "fixtures" / "models"
+BINARY = REPO / "target" / "release" / "importance-cli"
+SCORE_TOLERANCE = 1e-3
+BOX_TOLERANCE_PX = 0.5
+
+
+@pytest.mark.parametrize(("src", "dst"), [((37, 61), (64, 96)), ((360, 640), (64, 96)), ((5, 7), (200, 320))])
+def test_resize_matches_torch_bilinear_without_antialias(src: tuple[int, int], dst: tuple[int, int]) -> None:
+    image = np.random.default_rng(0).integers(0, 256, (*src, 3), dtype=np.uint8)
+    ours = reference.resize_bilinear(image, *dst)
+    tensor = torch.from_numpy(image.astype(np.float32)).permute(2, 0, 1)[None]
+    theirs = torch.nn.functional.interpolate(tensor, size=dst, mode="bilinear", align_corners=False, antialias=False)
+    # torch computes source coordinates in float32 (about 6e-5 px of rounding at x = 600).
+    assert np.abs(ours - theirs[0].permute(1, 2, 0).numpy()).max() < 0.02
+
+
+def test_natural_sort_orders_numbers_by_value() -> None:
+    names = ["frame_10.png", "frame_2.png", "frame_1.png", "Frame_3.png"]
+    assert sorted(names, key=reference.natural_key) == ["frame_1.png", "frame_2.png", "Frame_3.png", "frame_10.png"]
+
+
+def run_reference(clip: Path, *extra: str) -> dict[str, object]:
+    args = [str(clip), "--importance-model", str(MODELS / "importance-tiny.onnx")]
+    args += ["--detector-model", str(MODELS / "detector-tiny.onnx"), *extra]
+    return reference.score(reference.parse_args(args))
+
+
+def run_cli(clip: Path, *extra: str) -> dict[str, object]:
+    assert BINARY.exists(), f"{BINARY} missing: build it with `cargo build --release` (scripts/setup.sh does)"
+    command = [str(BINARY), "score", str(clip), "--importance-model", str(MODELS / "importance-tiny.onnx")]
+    command += ["--detector-model", str(MODELS / "detector-tiny.onnx"), *extra]
+    env = dict(os.environ)
+    env.setdefault("ORT_DYLIB_PATH", str(REPO / ".ort" / "lib" / "libonnxruntime.so"))
+    done = subprocess.run(command, capture_output=True, text=True, env=env, check=False)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def test_reference_window_is_the_last_frames() -> None:
+    result = run_reference(CLIPS / "textured.mp4")
+    frame = {"index": 29, "timestamp_s": pytest.approx(29 / 30, abs=1e-3), "width": 640, "height": 360}
+    assert result["frame"] == frame
+    assert result["window"] == {"first_index": 14, "frames": 16, "padded": False}
+    objects = result["objects"]
+    assert 3 <= len(objects) <= 40
+    importances = [o["importance"] for o in objects]
+    assert importances == sorted(importances, reverse=True)
+
+
+@pytest.mark.parametrize("clip", ["textured.mp4", "textured.mkv", "frames"])
+def test_rust_cli_matches_the_reference(clip: str) -> None:
+    expected = run_reference(CLIPS / clip)
+    got = run_cli(CLIPS / clip)
+    assert got["frame"]["index"] == expected["frame"]["index"]
+    assert got["window"] == expected["window"]
+    assert len(got["objects"]) == len(expected["objects"])
+    # Match objects by box: near-equal importances may legitimately swap places in the sorted list.
+    for i, want in enumerate(expected["objects"]):
+        distances = [max(abs(a - b) for a, b in zip(o["box"], want["box"], strict=True)) for o in got["objects"]]
+        best = int(np.argmin(distances))
+        have = got["objects"][best]
+        where = f"{clip}: reference object {i} ({want['label']} at {want['box']})"
+        assert distances[best] <= BOX_TOLERANCE_PX, f"{where}: no Rust box within {BOX_TOLERANCE_PX} px"
+        assert have["label_id"] == want["label_id"], where
+        assert abs(have["importance"] - want["importance"]) <= SCORE_TOLERANCE, f"{where}: importance"
+        assert abs(have["detector_score"] - want["detector_score"]) <= SCORE_TOLERANCE, f"{where}: detector_score"
