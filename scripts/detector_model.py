@@ -14,19 +14,8 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
 from torchvision.models.detection.rpn import AnchorGenerator
 from torchvision.ops import MultiScaleRoIAlign
 
-# torchvision's COCO category ids (91 slots; "N/A" marks ids COCO does not use).
-COCO_LABELS = [
-    "__background__", "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck",
-    "boat", "traffic light", "fire hydrant", "N/A", "stop sign", "parking meter", "bench", "bird", "cat",
-    "dog", "horse", "sheep", "cow", "elephant", "bear", "zebra", "giraffe", "N/A", "backpack", "umbrella",
-    "N/A", "N/A", "handbag", "tie", "suitcase", "frisbee", "skis", "snowboard", "sports ball", "kite",
-    "baseball bat", "baseball glove", "skateboard", "surfboard", "tennis racket", "bottle", "N/A",
-    "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple", "sandwich", "orange",
-    "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch", "potted plant", "bed",
-    "N/A", "dining table", "N/A", "N/A", "toilet", "N/A", "tv", "laptop", "mouse", "remote", "keyboard",
-    "cell phone", "microwave", "oven", "toaster", "sink", "N/A", "refrigerator", "N/A", "book", "clock",
-    "vase", "scissors", "teddy bear", "hair drier", "toothbrush",
-]  # fmt: skip
+# torchvision's COCO category names by id (91 slots; "N/A" marks ids COCO does not use).
+COCO_LABELS: list[str] = list(detection.MaskRCNN_ResNet50_FPN_Weights.COCO_V1.meta["categories"])
 
 # person, bicycle, car, motorcycle, bus, train, truck, traffic light, stop sign (model.tex).
 ROAD_CLASSES = [1, 2, 3, 4, 6, 7, 8, 10, 13]

@@ -28,7 +28,7 @@ METADATA_KEY = "importance-cli"
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 FRAME_DIR_FPS = 30.0  # frame directories carry no timing; the Rust side assumes the same
 # Must match the Rust decoder's YUV->RGB conversion (see src/video.rs).
-FFMPEG_RGB_ARGS = ["-f", "rawvideo", "-pix_fmt", "rgb24", "-fps_mode", "passthrough"]
+FFMPEG_RGB_ARGS = ["-f", "rawvideo", "-pix_fmt", "rgb24", "-sws_flags", "area", "-fps_mode", "passthrough"]
 
 
 @dataclass
@@ -45,16 +45,17 @@ def natural_key(name: str) -> list[object]:
 def _probe(path: Path) -> tuple[int, int, list[float]]:
     """Width, height and every frame's presentation time (display order) of the first video stream."""
     out = subprocess.run(
-        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries", "stream=width,height:frame=pts_time,"
-         "best_effort_timestamp_time", "-of", "json", str(path)],
+        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries",
+         "stream=width,height,time_base:frame=pts,best_effort_timestamp", "-of", "json", str(path)],
         capture_output=True, text=True, check=True,
     ).stdout  # fmt: skip
     info = json.loads(out)
     stream = info["streams"][0]
+    numerator, denominator = (int(v) for v in stream["time_base"].split("/"))
     times = []
     for frame in info.get("frames", []):
-        value = frame.get("pts_time", frame.get("best_effort_timestamp_time"))
-        times.append(float(value) if value is not None else float("nan"))
+        value = frame.get("pts", frame.get("best_effort_timestamp"))
+        times.append(int(value) * numerator / denominator if value is not None else float("nan"))
     return int(stream["width"]), int(stream["height"]), sorted(times)
 
 

@@ -63,17 +63,18 @@ pub enum ModelError {
 pub enum Error {
     /// The clip: missing, unreadable, not a video, corrupt, too short.
     #[error("decode: {0}")]
-    Video(#[from] VideoError),
+    Video(VideoError),
     /// The `--proposals` file.
     #[error("proposals: {}: {reason}", path.display())]
     Proposals { path: PathBuf, reason: String },
     /// An importance or detector model (`stage` is `model`, `detect` or `importance`).
-    #[error("{stage}: {}: {source}", path.display())]
+    // The problem is part of this message rather than a `source`, so that printing the error
+    // chain does not repeat it.
+    #[error("{stage}: {}: {problem}", path.display())]
     Model {
         stage: &'static str,
         path: PathBuf,
-        #[source]
-        source: ModelError,
+        problem: ModelError,
     },
     /// No usable ONNX Runtime shared library.
     #[error("onnxruntime: {}: {reason}", path.display())]
@@ -81,6 +82,9 @@ pub enum Error {
     /// A setting that is not valid (for callers that build a `Settings` by hand).
     #[error("settings: {0}")]
     Settings(String),
+    /// A broken invariant between stages (a bug, not bad input).
+    #[error("internal: {0}")]
+    Internal(String),
 }
 
 impl Error {
@@ -89,14 +93,15 @@ impl Error {
             Error::Video(_) | Error::Proposals { .. } => ExitCode::BadInput,
             Error::Model { .. } | Error::Runtime { .. } => ExitCode::Model,
             Error::Settings(_) => ExitCode::Usage,
+            Error::Internal(_) => ExitCode::Failure,
         }
     }
 
-    pub(crate) fn model(stage: &'static str, path: &Path, source: ModelError) -> Self {
+    pub(crate) fn model(stage: &'static str, path: &Path, problem: ModelError) -> Self {
         Error::Model {
             stage,
             path: path.to_path_buf(),
-            source,
+            problem,
         }
     }
 
@@ -105,6 +110,12 @@ impl Error {
             path: path.to_path_buf(),
             reason: reason.into(),
         }
+    }
+}
+
+impl From<VideoError> for Error {
+    fn from(e: VideoError) -> Self {
+        Error::Video(e)
     }
 }
 

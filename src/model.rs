@@ -21,17 +21,21 @@ pub const METADATA_KEY: &str = "importance-cli";
 
 pub const IMPORTANCE_CONTRACT: &str = "an importance model (contract v1: inputs `clip` float32 \
     [B,3,T,H,W] and `boxes` float32 [B,N,4], output `scores` float32 [B,N])";
-pub const DETECTOR_CONTRACT: &str = "a detector model (contract v1: input `image` float32 [3,h,w], \
+pub const DETECTOR_CONTRACT: &str =
+    "a detector model (contract v1: input `image` float32 [3,h,w], \
     outputs `boxes` float32 [K,4], `labels` int64 [K], `scores` float32 [K])";
 
 /// Paper defaults (DESIGN §1), used for models without metadata.
 pub const PAPER_HOOD_BOX: [f32; 4] = [0.07, 0.91, 0.97, 1.0];
 pub const PAPER_ROAD_CLASSES: [i64; 9] = [1, 2, 3, 4, 6, 7, 8, 10, 13];
 pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
+/// Largest `frames`, `height`, `width` or `proposals` a model may ask for.
+pub const MAX_DIM: u64 = 4096;
 
 /// Where `scripts/fetch_ort.sh` puts the library, fixed at compile time so that a binary built in
 /// a checkout finds that checkout's library wherever it is run from.
-pub const PROJECT_ORT_LIB: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/.ort/lib/libonnxruntime.so");
+pub const PROJECT_ORT_LIB: &str =
+    concat!(env!("CARGO_MANIFEST_DIR"), "/.ort/lib/libonnxruntime.so");
 const ORT_LIB_NAME: &str = "libonnxruntime.so";
 const HOW_TO_GET_ORT: &str = "get it with scripts/fetch_ort.sh (or scripts/setup.sh), \
     or point --ort-lib or ORT_DYLIB_PATH at libonnxruntime.so";
@@ -117,7 +121,10 @@ impl Runtime {
         let env = match slot.as_ref() {
             Some(env) => env.clone(),
             None => {
-                let builder = ort::init_from(lib).map_err(|e| {
+                // Absolute, so that a relative path means relative to the working directory
+                // (ort would otherwise try the executable's directory first).
+                let lib = std::path::absolute(lib).unwrap_or_else(|_| lib.to_path_buf());
+                let builder = ort::init_from(&lib).map_err(|e| {
                     runtime_err(format!("cannot load the library: {e}; {HOW_TO_GET_ORT}"))
                 })?;
                 let env = builder
@@ -164,10 +171,10 @@ impl Runtime {
         let mut builder = Session::builder(&self.env)
             .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
         if let Some(n) = self.threads {
-            builder = builder
-                .with_intra_threads(n)
-                .and_then(|b| b.with_inter_threads(1))
-                .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
+            let builder_err =
+                |e: ort::Error<_>| err(ModelError::Inference(one_line(&e.to_string())));
+            builder = builder.with_intra_threads(n).map_err(builder_err)?;
+            builder = builder.with_inter_threads(1).map_err(builder_err)?;
         }
         let session = builder.commit_from_memory(&bytes).map_err(|e| {
             err(ModelError::NotOnnx {
@@ -332,14 +339,21 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
             ))
         }
     }
+    // The bound keeps a corrupt or hostile model from making us allocate without limit; it is
+    // far above any real input (the paper's is 16 × 200 × 320 with 40 boxes).
     let positive = |key: &str| -> Result<usize, ModelError> {
         match obj.get(key) {
             None => Err(bad(format!("missing key `{key}`"), contract)),
             Some(v) => v
                 .as_u64()
-                .filter(|&n| n > 0)
+                .filter(|&n| n > 0 && n <= MAX_DIM)
                 .and_then(|n| usize::try_from(n).ok())
-                .ok_or_else(|| bad(format!("`{key}` must be a positive integer, got {v}"), contract)),
+                .ok_or_else(|| {
+                    bad(
+                        format!("`{key}` must be an integer in 1..={MAX_DIM}, got {v}"),
+                        contract,
+                    )
+                }),
         }
     };
     match kind {
@@ -384,7 +398,10 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 .as_array()
                 .and_then(|a| a.iter().map(Value::as_i64).collect::<Option<Vec<_>>>())
                 .ok_or_else(|| {
-                    bad(format!("`keep` must be an array of label ids, got {keep}"), contract)
+                    bad(
+                        format!("`keep` must be an array of label ids, got {keep}"),
+                        contract,
+                    )
                 })?;
             let labels = match obj.get("labels") {
                 None | Some(Value::Null) => None,
@@ -513,7 +530,11 @@ impl Signature {
     }
 
     fn input_names(&self) -> String {
-        let names: Vec<_> = self.inputs.iter().map(|t| format!("`{}`", t.name)).collect();
+        let names: Vec<_> = self
+            .inputs
+            .iter()
+            .map(|t| format!("`{}`", t.name))
+            .collect();
         if names.is_empty() {
             "none".into()
         } else {
@@ -579,12 +600,18 @@ impl ImportanceMeta {
         let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
         let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
         let fixed = |d: i64, what: &str| -> Result<usize, ModelError> {
-            usize::try_from(d).ok().filter(|&d| d > 0).ok_or_else(|| {
-                contract_err(
-                    format!("has no `importance-cli` metadata and its {what} dimension is not static"),
-                    c,
-                )
-            })
+            let bounded = u64::try_from(d).ok().filter(|&d| d > 0 && d <= MAX_DIM);
+            bounded
+                .and_then(|d| usize::try_from(d).ok())
+                .ok_or_else(|| {
+                    contract_err(
+                        format!(
+                        "has no `importance-cli` metadata and its {what} dimension is not static \
+                         (or not in 1..={MAX_DIM})"
+                    ),
+                        c,
+                    )
+                })
         };
         Ok(ImportanceMeta {
             frames: fixed(clip.dims[2], "`clip` T")?,
@@ -630,7 +657,10 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
     for (name, t) in [("clip", clip), ("boxes", boxes), ("scores", scores)] {
         if !dim_agrees(t.dims[0], 1) {
             return Err(contract_err(
-                format!("`{name}` has a static batch of {}, expected 1 or dynamic", t.dims[0]),
+                format!(
+                    "`{name}` has a static batch of {}, expected 1 or dynamic",
+                    t.dims[0]
+                ),
                 c,
             ));
         }
@@ -665,7 +695,10 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
     }
     if !dim_agrees(boxes.dims[2], 4) {
         return Err(contract_err(
-            format!("`boxes` has {} coordinates per box, expected 4", boxes.dims[2]),
+            format!(
+                "`boxes` has {} coordinates per box, expected 4",
+                boxes.dims[2]
+            ),
             c,
         ));
     }
@@ -789,7 +822,11 @@ mod tests {
         assert_eq!(m.labels.as_ref().unwrap()[&3], "car");
         check_detector(&detector_sig()).unwrap();
         // `labels` and `score_threshold` are optional.
-        let json = with_key(&with_key(GOOD_DETECTOR, "labels", None), "score_threshold", None);
+        let json = with_key(
+            &with_key(GOOD_DETECTOR, "labels", None),
+            "score_threshold",
+            None,
+        );
         let Ok(Metadata::Detector(m)) = parse_metadata(&json) else {
             panic!("expected detector metadata");
         };
@@ -798,10 +835,21 @@ mod tests {
 
     #[test]
     fn missing_required_keys_are_named() {
-        for key in ["contract", "kind", "frames", "height", "width", "proposals", "hood_box"] {
+        for key in [
+            "contract",
+            "kind",
+            "frames",
+            "height",
+            "width",
+            "proposals",
+            "hood_box",
+        ] {
             let err = parse_metadata(&with_key(GOOD_IMPORTANCE, key, None)).unwrap_err();
             let msg = err.to_string();
-            assert!(msg.contains(&format!("missing key `{key}`")), "{key}: {msg}");
+            assert!(
+                msg.contains(&format!("missing key `{key}`")),
+                "{key}: {msg}"
+            );
             assert!(msg.contains("contract v1"), "{msg}");
         }
         let err = parse_metadata(&with_key(GOOD_DETECTOR, "keep", None)).unwrap_err();
@@ -814,6 +862,7 @@ mod tests {
             ("contract", "2"),
             ("kind", "\"segmenter\""),
             ("frames", "0"),
+            ("frames", "100000000"),
             ("height", "\"64\""),
             ("hood_box", "[0.1,0.2,0.3]"),
             ("hood_box", "[0.5,0.9,0.4,1.0]"),
@@ -826,7 +875,11 @@ mod tests {
                 "{key} = {value}"
             );
         }
-        for (key, value) in [("keep", "[1,\"car\"]"), ("score_threshold", "1.5"), ("labels", "[1]")] {
+        for (key, value) in [
+            ("keep", "[1,\"car\"]"),
+            ("score_threshold", "1.5"),
+            ("labels", "[1]"),
+        ] {
             let json = with_key(GOOD_DETECTOR, key, Some(value));
             assert!(parse_metadata(&json).is_err(), "{key} = {value}");
         }
@@ -844,10 +897,7 @@ mod tests {
             importance_sig(16, 64, 96, 20),
         ] {
             let err = check_importance(&m, &sig).unwrap_err();
-            assert!(
-                err.to_string().contains("but the metadata says"),
-                "{err}"
-            );
+            assert!(err.to_string().contains("but the metadata says"), "{err}");
         }
         // Dynamic dims are fine when the metadata says what to feed.
         check_importance(&m, &importance_sig(-1, -1, -1, -1)).unwrap();
@@ -866,16 +916,25 @@ mod tests {
         let m = importance(GOOD_IMPORTANCE);
         let err = check_importance(&m, &detector_sig()).unwrap_err();
         assert!(matches!(err, ModelError::WrongKind { .. }));
-        assert!(err.to_string().contains("expected an importance model"), "{err}");
+        assert!(
+            err.to_string().contains("expected an importance model"),
+            "{err}"
+        );
         let err = check_detector(&importance_sig(16, 64, 96, 40)).unwrap_err();
-        assert!(err.to_string().contains("expected a detector model"), "{err}");
+        assert!(
+            err.to_string().contains("expected a detector model"),
+            "{err}"
+        );
         assert!(ImportanceMeta::from_shapes(&detector_sig()).is_err());
     }
 
     #[test]
     fn no_metadata_needs_static_shapes() {
         let m = ImportanceMeta::from_shapes(&importance_sig(16, 200, 320, 40)).unwrap();
-        assert_eq!((m.frames, m.height, m.width, m.proposals), (16, 200, 320, 40));
+        assert_eq!(
+            (m.frames, m.height, m.width, m.proposals),
+            (16, 200, 320, 40)
+        );
         assert_eq!(m.hood_box, PAPER_HOOD_BOX);
         assert!(!m.from_metadata);
         let err = ImportanceMeta::from_shapes(&importance_sig(-1, 200, 320, 40)).unwrap_err();
@@ -889,7 +948,10 @@ mod tests {
         assert!(check_detector(&sig).is_err());
         let mut sig = detector_sig();
         sig.outputs.remove(2);
-        assert!(check_detector(&sig).unwrap_err().to_string().contains("`scores`"));
+        assert!(check_detector(&sig)
+            .unwrap_err()
+            .to_string()
+            .contains("`scores`"));
         let mut sig = detector_sig();
         sig.inputs[0].dims = vec![1, 3, -1, -1];
         assert!(check_detector(&sig).is_err());
@@ -917,7 +979,10 @@ mod tests {
         assert_eq!(found(None, env_os(), &project).unwrap(), env);
         assert_eq!(found(None, None, &project).unwrap(), project);
         assert_eq!(found(None, Some("".into()), &project).unwrap(), project);
-        assert_eq!(found(None, None, &missing).unwrap(), exe_dir.join(ORT_LIB_NAME));
+        assert_eq!(
+            found(None, None, &missing).unwrap(),
+            exe_dir.join(ORT_LIB_NAME)
+        );
         // A named path that does not exist is an error, not a reason to look further.
         for err in [
             found(Some(&missing), env_os(), &project).unwrap_err(),

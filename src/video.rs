@@ -1,15 +1,71 @@
 //! Decoding: the last T frames of a clip (video file or frame directory), in display order.
 //!
 //! INTERFACE (owned by the video helper; keep these signatures stable).
+//!
+//! # RGB parity with the ffmpeg CLI
+//!
+//! Video frames are converted to RGB24 by libswscale with `SWS_AREA` (the flag video-rs uses),
+//! no resizing, and the input colour matrix and range taken from each decoded frame, as the
+//! ffmpeg CLI's scale filter does. The frames returned here are bit-identical to
+//!
+//! ```text
+//! ffmpeg -v error -i CLIP -f rawvideo -pix_fmt rgb24 -sws_flags area -fps_mode passthrough -
+//! ```
+//!
+//! (checked by `tests/frames.rs` on the fixture clips, H.264 yuv420p, and on BT.709 and
+//! full-range clips made on the fly). `-fps_mode passthrough` keeps the CLI from dropping or
+//! duplicating frames to a constant rate, so its n-th output frame is display index n here.
+//!
+//! video-rs' own `Decoder` is not used, only its re-export of ffmpeg-next: its packet reader
+//! skips demuxer errors (a truncated file would read as a shorter clip), its converter ignores
+//! the frame's colour matrix (BT.709 clips would differ from the CLI), and its flush timestamps
+//! are garbage.
+//!
+//! # Frame selection
+//!
+//! The whole clip is decoded from the start, counting frames in display order (the decoder's
+//! output order, including the frames that come out of its final flush); only a ring of the
+//! last T decoded frames is kept, still in YUV, and only those are converted to RGB. The frame
+//! count the container reports is never used (MKV has none, others can be wrong).
+//! A later optimisation may seek to a keyframe before the target instead of decoding from the
+//! start (video-rs' `seek` only allows ±1 s and `seek_to_frame` is broken; seek the
+//! `format::context::Input` directly and count indices from the keyframe's timestamp).
+//!
+//! Decoding is strict: any demuxer or decoder error (a truncated file's incomplete packet or
+//! "partial file", an invalid NAL unit) is [`VideoError::Corrupt`], never a silently shorter
+//! clip. With `Target::Frame(K)` decoding stops once frame K is out, so damage after that point
+//! goes unnoticed (the frames returned are still the real ones).
 
+use std::cmp::Ordering;
+use std::collections::VecDeque;
+use std::ffi::c_int;
 use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use video_rs::ffmpeg;
+
+use ffmpeg::codec::threading;
+use ffmpeg::software::scaling::{Context as Scaler, Flags as ScalerFlags};
+use ffmpeg::util::format::Pixel;
+use ffmpeg::util::frame::Video as YuvFrame;
+
+/// Frame rate assumed for frame directories: `timestamp_s = index / FRAME_DIR_FPS`.
+pub const FRAME_DIR_FPS: f64 = 30.0;
+
+/// Frame rate assumed for a video whose stream reports none (only used for missing timestamps).
+const FALLBACK_FPS: f64 = 30.0;
+
+/// File extensions (lower case) read from a frame directory.
+const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
 /// One decoded frame, RGB8, row-major `height × width × 3`.
 #[derive(Debug, Clone)]
 pub struct Frame {
     /// 0-based index of the frame in display order within the clip.
     pub index: u64,
-    /// Presentation time in seconds (for frame directories: index / 30.0? see docs).
+    /// Presentation time in seconds, relative to the start of the stream. Where a frame has no
+    /// usable timestamp it is derived from the frame rate. Frame directories are assumed to be
+    /// [`FRAME_DIR_FPS`] (30) frames per second: `index / 30.0`.
     pub timestamp_s: f64,
     pub width: u32,
     pub height: u32,
@@ -47,21 +103,858 @@ pub enum VideoError {
     #[error("{}: corrupt or truncated video ({reason})", path.display())]
     Corrupt { path: PathBuf, reason: String },
     #[error("{}: only {found} frames, need {needed} (use --pad-short to repeat the first frame)", path.display())]
-    TooShort { path: PathBuf, found: u64, needed: usize },
+    TooShort {
+        path: PathBuf,
+        found: u64,
+        needed: usize,
+    },
     #[error("{}: --frame {requested} is past the last frame (the clip has {total} frames)", path.display())]
-    FrameOutOfRange { path: PathBuf, requested: u64, total: u64 },
+    FrameOutOfRange {
+        path: PathBuf,
+        requested: u64,
+        total: u64,
+    },
+    /// A caller bug rather than bad input: a window of 0 frames has no target frame.
+    #[error("{}: a window of 0 frames was requested", path.display())]
+    EmptyWindow { path: PathBuf },
 }
 
 /// Decode the `frames` frames ending at `target`. Never holds more than `frames` decoded frames.
+///
+/// `path` is a video file in any container FFmpeg reads, or a directory of PNG/JPEG frames taken
+/// in natural file-name order (`frame2.png` before `frame10.png`; other files and dot-files are
+/// ignored).
 pub fn read_window(
     path: &Path,
     frames: usize,
     target: Target,
     pad_short: bool,
 ) -> Result<Window, VideoError> {
-    let _ = (frames, target, pad_short);
-    Err(VideoError::NotAVideo {
+    if frames == 0 {
+        return Err(VideoError::EmptyWindow {
+            path: path.to_path_buf(),
+        });
+    }
+    let meta = std::fs::metadata(path).map_err(|e| io_error(path, &e))?;
+    if meta.is_dir() {
+        read_frame_dir(path, frames, target, pad_short)
+    } else {
+        read_video_file(path, meta.len(), frames, target, pad_short)
+    }
+}
+
+/// Reads back the frame index drawn into the `index.*` fixture clips and frame directory by
+/// `scripts/make_clips.sh`: 8 bits, LSB first, in 40×40 blocks along the top (white = 1), with
+/// the inverted bits in the row of blocks below. `None` when the pattern is not legible.
+#[doc(hidden)]
+pub fn decode_index_pattern(frame: &Frame) -> Option<u64> {
+    const BLOCK: u32 = 40;
+    const BITS: u32 = 8;
+    if frame.width < BLOCK * BITS
+        || frame.height < 2 * BLOCK
+        || frame.rgb.len() < frame.width as usize * frame.height as usize * 3
+    {
+        return None;
+    }
+    // Mean over the central 20×20 pixels of a block, all channels: robust to compression noise.
+    let mean = |bx: u32, by: u32| -> f64 {
+        let mut sum = 0u64;
+        for y in by * BLOCK + 10..by * BLOCK + 30 {
+            let row = (y * frame.width * 3) as usize;
+            let from = row + ((bx * BLOCK + 10) * 3) as usize;
+            let to = row + ((bx * BLOCK + 30) * 3) as usize;
+            sum += frame.rgb[from..to]
+                .iter()
+                .map(|&v| u64::from(v))
+                .sum::<u64>();
+        }
+        sum as f64 / (20.0 * 20.0 * 3.0)
+    };
+    let mut index = 0u64;
+    for bit in 0..BITS {
+        let (value, inverse) = (mean(bit, 0), mean(bit, 1));
+        if (value - inverse).abs() < 100.0 {
+            return None;
+        }
+        if value > inverse {
+            index |= 1 << bit;
+        }
+    }
+    Some(index)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Window arithmetic and small pure helpers.
+
+/// Which frames make up a window, given how many frames exist up to and including the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct WindowPlan {
+    /// Copies of frame 0 put in front (0 unless padded).
+    pad: usize,
+    /// First real frame index; the window then covers `first..available`.
+    first: u64,
+}
+
+impl WindowPlan {
+    /// Display indices of the window's frames, in order (padding shows as repeated 0s).
+    #[cfg(test)]
+    fn indices(&self, available: u64) -> Vec<u64> {
+        std::iter::repeat_n(0, self.pad)
+            .chain(self.first..available)
+            .collect()
+    }
+}
+
+/// `available` frames end at the target (the target is index `available - 1`). `Err(())` means
+/// too short without padding.
+fn plan_window(available: u64, frames: usize, pad_short: bool) -> Result<WindowPlan, ()> {
+    let t = frames as u64;
+    if available >= t {
+        Ok(WindowPlan {
+            pad: 0,
+            first: available - t,
+        })
+    } else if pad_short && available > 0 {
+        Ok(WindowPlan {
+            pad: (t - available) as usize,
+            first: 0,
+        })
+    } else {
+        Err(())
+    }
+}
+
+/// A fixed-capacity FIFO: pushing onto a full ring drops the oldest item.
+#[derive(Debug)]
+struct Ring<T> {
+    capacity: usize,
+    items: VecDeque<T>,
+}
+
+impl<T> Ring<T> {
+    fn new(capacity: usize) -> Self {
+        Ring {
+            capacity,
+            items: VecDeque::with_capacity(capacity),
+        }
+    }
+
+    fn push(&mut self, item: T) {
+        if self.items.len() == self.capacity {
+            self.items.pop_front();
+        }
+        if self.capacity > 0 {
+            self.items.push_back(item);
+        }
+    }
+
+    fn into_vec(self) -> Vec<T> {
+        self.items.into()
+    }
+}
+
+/// Natural order of file names: runs of digits compare by numeric value (`frame2` < `frame10`),
+/// everything else byte-wise; ties (`01` vs `1`) fall back to plain byte order.
+fn natural_cmp(a: &str, b: &str) -> Ordering {
+    let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (x.first(), y.first()) {
+            (None, None) => return a.cmp(b),
+            (None, Some(_)) => return Ordering::Less,
+            (Some(_), None) => return Ordering::Greater,
+            (Some(cx), Some(cy)) if cx.is_ascii_digit() && cy.is_ascii_digit() => {
+                let (nx, rx) = split_digits(x);
+                let (ny, ry) = split_digits(y);
+                // Compare numbers of any length without parsing: strip leading zeros, then the
+                // longer number is larger, then digit by digit.
+                let (nx, ny) = (trim_zeros(nx), trim_zeros(ny));
+                let ord = nx.len().cmp(&ny.len()).then_with(|| nx.cmp(ny));
+                if ord != Ordering::Equal {
+                    return ord;
+                }
+                (x, y) = (rx, ry);
+            }
+            (Some(cx), Some(cy)) => {
+                if cx != cy {
+                    return cx.cmp(cy);
+                }
+                (x, y) = (&x[1..], &y[1..]);
+            }
+        }
+    }
+}
+
+fn split_digits(s: &[u8]) -> (&[u8], &[u8]) {
+    let n = s.iter().take_while(|c| c.is_ascii_digit()).count();
+    s.split_at(n)
+}
+
+fn trim_zeros(s: &[u8]) -> &[u8] {
+    let n = s.iter().take_while(|&&c| c == b'0').count();
+    &s[n..]
+}
+
+/// Presentation time of a frame: its own timestamp where it is usable (present and after the
+/// previous frame's), otherwise one frame period after the previous frame.
+fn frame_time(own: Option<f64>, previous: Option<f64>, index: u64, fps: f64) -> f64 {
+    match (own, previous) {
+        (Some(t), Some(p)) if t.is_finite() && t > p => t,
+        (Some(t), None) if t.is_finite() => t,
+        (_, Some(p)) => p + 1.0 / fps,
+        (_, None) => index as f64 / fps,
+    }
+}
+
+fn too_short(path: &Path, found: u64, needed: usize) -> VideoError {
+    VideoError::TooShort {
         path: path.to_path_buf(),
-        reason: "decoder not implemented yet".into(),
+        found,
+        needed,
+    }
+}
+
+fn io_error(path: &Path, e: &std::io::Error) -> VideoError {
+    if e.kind() == std::io::ErrorKind::NotFound {
+        VideoError::NotFound(path.to_path_buf())
+    } else {
+        VideoError::Unreadable {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        }
+    }
+}
+
+fn not_a_video(path: &Path, reason: impl Into<String>) -> VideoError {
+    VideoError::NotAVideo {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn corrupt(path: &Path, reason: impl Into<String>) -> VideoError {
+    VideoError::Corrupt {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Frame directories.
+
+fn read_frame_dir(
+    dir: &Path,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+) -> Result<Window, VideoError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| io_error(dir, &e))?;
+    let mut images: Vec<(String, PathBuf)> = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| io_error(dir, &e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let path = entry.path();
+        let is_image = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()));
+        // Dot-files (e.g. macOS `._frame1.png`) are metadata, not frames.
+        if is_image && !name.starts_with('.') && path.is_file() {
+            images.push((name, path));
+        }
+    }
+    if images.is_empty() {
+        return Err(not_a_video(dir, "no png/jpg images in the directory"));
+    }
+    images.sort_by(|a, b| natural_cmp(&a.0, &b.0));
+    let total = images.len() as u64;
+
+    // Headers only: every frame of a clip must have one size, not just those in the window.
+    let mut size = None;
+    for (_, path) in &images {
+        let dims = image::ImageReader::open(path)
+            .map_err(|e| io_error(path, &e))?
+            .with_guessed_format()
+            .map_err(|e| io_error(path, &e))?
+            .into_dimensions()
+            .map_err(|e| corrupt(path, format!("cannot read image header: {e}")))?;
+        match size {
+            None => size = Some(dims),
+            Some(first) if first != dims => {
+                return Err(not_a_video(
+                    path,
+                    format!(
+                        "frame is {}x{}, earlier frames are {}x{}",
+                        dims.0, dims.1, first.0, first.1
+                    ),
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+
+    let available = match target {
+        Target::Last => total,
+        Target::Frame(k) if k < total => k + 1,
+        Target::Frame(k) => {
+            return Err(VideoError::FrameOutOfRange {
+                path: dir.to_path_buf(),
+                requested: k,
+                total,
+            })
+        }
+    };
+    let plan = plan_window(available, frames, pad_short)
+        .map_err(|()| too_short(dir, available, frames))?;
+
+    let mut out = Vec::with_capacity(frames);
+    for index in plan.first..available {
+        out.push(load_image(&images[index as usize].1, index)?);
+    }
+    pad_front(&mut out, plan.pad);
+    Ok(Window {
+        frames: out,
+        first_index: plan.first,
+        padded: plan.pad > 0,
     })
+}
+
+fn load_image(path: &Path, index: u64) -> Result<Frame, VideoError> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| io_error(path, &e))?
+        .with_guessed_format()
+        .map_err(|e| io_error(path, &e))?
+        .decode()
+        .map_err(|e| corrupt(path, format!("cannot decode image: {e}")))?
+        .to_rgb8();
+    Ok(Frame {
+        index,
+        timestamp_s: index as f64 / FRAME_DIR_FPS,
+        width: img.width(),
+        height: img.height(),
+        rgb: img.into_raw(),
+    })
+}
+
+/// Repeat the first frame `pad` times at the front (the copies keep its index and timestamp).
+fn pad_front(frames: &mut Vec<Frame>, pad: usize) {
+    if let Some(first) = frames.first().cloned() {
+        frames.splice(0..0, std::iter::repeat_n(first, pad));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Video files.
+
+fn init_ffmpeg() {
+    static INIT: Once = Once::new();
+    INIT.call_once(|| {
+        // Nothing in ffmpeg-next's init can fail on FFmpeg 5+; an error would surface again when
+        // the file is opened.
+        let _ = ffmpeg::init();
+        // The CLI prints one-line errors of its own; FFmpeg's log lines would only be noise.
+        ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Quiet);
+    });
+}
+
+/// A decoded frame waiting in the ring, still in the decoder's pixel format.
+struct Pending {
+    index: u64,
+    timestamp_s: f64,
+    yuv: YuvFrame,
+}
+
+fn read_video_file(
+    path: &Path,
+    size: u64,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+) -> Result<Window, VideoError> {
+    if size == 0 {
+        return Err(not_a_video(path, "empty file"));
+    }
+    // ffmpeg-next panics on paths that are not UTF-8.
+    let Some(path_str) = path.to_str() else {
+        return Err(VideoError::Unreadable {
+            path: path.to_path_buf(),
+            reason: "path is not valid UTF-8".into(),
+        });
+    };
+    // Open it ourselves first so that permission problems read as such, not as "not a video".
+    std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
+    init_ffmpeg();
+
+    let mut input =
+        ffmpeg::format::input(&path_str).map_err(|e| not_a_video(path, e.to_string()))?;
+    let stream = input
+        .streams()
+        .best(ffmpeg::media::Type::Video)
+        .ok_or_else(|| not_a_video(path, "no video stream"))?;
+    let stream_index = stream.index();
+    let time_base = f64::from(stream.time_base());
+    let start = match stream.start_time() {
+        ffmpeg::ffi::AV_NOPTS_VALUE => None,
+        t => Some(t),
+    };
+    let fps = [stream.avg_frame_rate(), stream.rate()]
+        .into_iter()
+        .map(f64::from)
+        .find(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(FALLBACK_FPS);
+    let mut context = ffmpeg::codec::Context::from_parameters(stream.parameters())
+        .map_err(|e| not_a_video(path, format!("cannot set up the decoder: {e}")))?;
+    context.set_threading(threading::Config {
+        kind: threading::Type::Frame,
+        count: 0,
+        ..Default::default()
+    });
+    let mut decoder = context.decoder().video().map_err(|e| {
+        not_a_video(
+            path,
+            format!("cannot open a decoder for the video stream: {e}"),
+        )
+    })?;
+
+    let stop_at = match target {
+        Target::Last => None,
+        Target::Frame(k) => Some(k),
+    };
+    let mut state = DecodeState {
+        ring: Ring::new(frames),
+        count: 0,
+        first_pts: start,
+        previous_s: None,
+        time_base,
+        fps,
+        stop_at,
+    };
+
+    let mut reached = false;
+    while !reached {
+        let mut packet = ffmpeg::Packet::empty();
+        match packet.read(&mut input) {
+            Ok(()) => {}
+            Err(ffmpeg::Error::Eof) => break,
+            Err(e) => {
+                return Err(corrupt(
+                    path,
+                    format!("demuxing failed after {} frames: {e}", state.count),
+                ))
+            }
+        }
+        if packet.stream() != stream_index {
+            continue;
+        }
+        if packet.is_corrupt() {
+            // What the mov demuxer gives for a sample cut off by the end of the file.
+            return Err(corrupt(
+                path,
+                format!("incomplete packet after {} frames", state.count),
+            ));
+        }
+        decoder.send_packet(&packet).map_err(|e| {
+            corrupt(
+                path,
+                format!("decoding failed after {} frames: {e}", state.count),
+            )
+        })?;
+        reached = state.receive(&mut decoder, path)?;
+    }
+    if !reached {
+        // Flush: with B-frames the last frames in display order only come out now.
+        decoder
+            .send_eof()
+            .map_err(|e| corrupt(path, format!("flushing the decoder failed: {e}")))?;
+        state.receive(&mut decoder, path)?;
+    }
+
+    let count = state.count;
+    if count == 0 {
+        return Err(corrupt(path, "no frame could be decoded"));
+    }
+    if let Some(k) = stop_at {
+        if count <= k {
+            return Err(VideoError::FrameOutOfRange {
+                path: path.to_path_buf(),
+                requested: k,
+                total: count,
+            });
+        }
+    }
+    // `count` frames end at the target (decoding stopped right after frame K).
+    let plan =
+        plan_window(count, frames, pad_short).map_err(|()| too_short(path, count, frames))?;
+
+    let mut converter = Converter::default();
+    let mut out: Vec<Frame> = Vec::with_capacity(frames);
+    for pending in state.ring.into_vec() {
+        let frame = converter.convert(&pending, path)?;
+        if let Some(first) = out.first() {
+            if (first.width, first.height) != (frame.width, frame.height) {
+                return Err(corrupt(
+                    path,
+                    format!(
+                        "frame size changes from {}x{} to {}x{} at frame {}",
+                        first.width, first.height, frame.width, frame.height, frame.index
+                    ),
+                ));
+            }
+        }
+        out.push(frame);
+    }
+    debug_assert_eq!(out.first().map(|f| f.index), Some(plan.first));
+    pad_front(&mut out, plan.pad);
+    Ok(Window {
+        frames: out,
+        first_index: plan.first,
+        padded: plan.pad > 0,
+    })
+}
+
+struct DecodeState {
+    ring: Ring<Pending>,
+    /// Frames decoded so far; the next frame's display index.
+    count: u64,
+    /// Timestamps are relative to this (the stream's start time, else the first frame's).
+    first_pts: Option<i64>,
+    previous_s: Option<f64>,
+    time_base: f64,
+    fps: f64,
+    stop_at: Option<u64>,
+}
+
+impl DecodeState {
+    /// Take every frame the decoder has ready. Returns true once the target frame is in.
+    fn receive(
+        &mut self,
+        decoder: &mut ffmpeg::decoder::Video,
+        path: &Path,
+    ) -> Result<bool, VideoError> {
+        loop {
+            let mut yuv = YuvFrame::empty();
+            match decoder.receive_frame(&mut yuv) {
+                Ok(()) => {}
+                Err(ffmpeg::Error::Eof) => return Ok(false),
+                Err(ffmpeg::Error::Other { errno }) if errno == ffmpeg::util::error::EAGAIN => {
+                    return Ok(false)
+                }
+                Err(e) => {
+                    return Err(corrupt(
+                        path,
+                        format!("decoding failed after {} frames: {e}", self.count),
+                    ))
+                }
+            }
+            let index = self.count;
+            self.count += 1;
+            // best_effort_timestamp: the pts, or FFmpeg's guess where the pts is missing.
+            // A garbage timestamp far from the base must not overflow.
+            let own = yuv.timestamp().and_then(|ts| {
+                let base = *self.first_pts.get_or_insert(ts);
+                ts.checked_sub(base).map(|d| d as f64 * self.time_base)
+            });
+            let timestamp_s = frame_time(own, self.previous_s, index, self.fps);
+            self.previous_s = Some(timestamp_s);
+            self.ring.push(Pending {
+                index,
+                timestamp_s,
+                yuv,
+            });
+            if self.stop_at == Some(index) {
+                return Ok(true);
+            }
+        }
+    }
+}
+
+/// YUV (or whatever the decoder gives) to RGB24, with a scaler reused while the input stays
+/// the same.
+#[derive(Default)]
+struct Converter {
+    scaler: Option<(ScalerKey, Scaler)>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ScalerKey {
+    format: Pixel,
+    width: u32,
+    height: u32,
+    space: ffmpeg::util::color::Space,
+    range: ffmpeg::util::color::Range,
+}
+
+impl Converter {
+    fn convert(&mut self, pending: &Pending, path: &Path) -> Result<Frame, VideoError> {
+        let yuv = &pending.yuv;
+        let key = ScalerKey {
+            format: yuv.format(),
+            width: yuv.width(),
+            height: yuv.height(),
+            space: yuv.color_space(),
+            range: yuv.color_range(),
+        };
+        if key.format == Pixel::None || key.width == 0 || key.height == 0 {
+            return Err(corrupt(
+                path,
+                format!("frame {} has no picture", pending.index),
+            ));
+        }
+        let scaler = match &mut self.scaler {
+            Some((k, scaler)) if *k == key => scaler,
+            slot => &mut slot.insert((key, new_scaler(key, path)?)).1,
+        };
+        let mut rgb = YuvFrame::empty();
+        scaler.run(yuv, &mut rgb).map_err(|e| {
+            corrupt(
+                path,
+                format!("cannot convert frame {} to RGB: {e}", pending.index),
+            )
+        })?;
+        let (width, height) = (key.width as usize, key.height as usize);
+        let stride = rgb.stride(0);
+        let data = rgb.data(0);
+        let row = width * 3;
+        if stride < row || data.len() < stride * (height - 1) + row {
+            return Err(corrupt(
+                path,
+                format!("frame {}: RGB conversion gave a short image", pending.index),
+            ));
+        }
+        let mut out = Vec::with_capacity(row * height);
+        for y in 0..height {
+            out.extend_from_slice(&data[y * stride..y * stride + row]);
+        }
+        Ok(Frame {
+            index: pending.index,
+            timestamp_s: pending.timestamp_s,
+            width: key.width,
+            height: key.height,
+            rgb: out,
+        })
+    }
+}
+
+/// A same-size scaler to RGB24 set up as the ffmpeg CLI's scale filter sets up its own, so that
+/// `-sws_flags area` reproduces our pixels: `SWS_AREA`, the frame's colour matrix (BT.601 when
+/// unspecified) and the frame's range where it says one.
+fn new_scaler(key: ScalerKey, path: &Path) -> Result<Scaler, VideoError> {
+    let mut scaler = Scaler::get(
+        key.format,
+        key.width,
+        key.height,
+        Pixel::RGB24,
+        key.width,
+        key.height,
+        ScalerFlags::AREA,
+    )
+    .map_err(|e| {
+        not_a_video(
+            path,
+            format!("cannot convert pixel format {:?} to RGB: {e}", key.format),
+        )
+    })?;
+
+    let space: ffmpeg::ffi::AVColorSpace = key.space.into();
+    let mut space = space as c_int;
+    // As vf_scale's parse_yuv_type: unspecified or unknown matrices fall back to BT.601.
+    if !(1..=10).contains(&space) || space == 8 {
+        space = ffmpeg::ffi::AVColorSpace::AVCOL_SPC_BT470BG as c_int;
+    }
+    // SAFETY: the scaler pointer is valid for the scaler's lifetime; the out-pointers point to
+    // locals; sws_getCoefficients returns a pointer to a static table.
+    unsafe {
+        let ctx = scaler.as_mut_ptr();
+        let mut inv_table: *mut c_int = std::ptr::null_mut();
+        let mut table: *mut c_int = std::ptr::null_mut();
+        let (mut src_range, mut dst_range) = (0, 0);
+        let (mut brightness, mut contrast, mut saturation) = (0, 0, 0);
+        let got = ffmpeg::ffi::sws_getColorspaceDetails(
+            ctx,
+            &mut inv_table,
+            &mut src_range,
+            &mut table,
+            &mut dst_range,
+            &mut brightness,
+            &mut contrast,
+            &mut saturation,
+        );
+        if got >= 0 {
+            let coefficients = ffmpeg::ffi::sws_getCoefficients(space);
+            match key.range {
+                ffmpeg::util::color::Range::JPEG => src_range = 1,
+                ffmpeg::util::color::Range::MPEG => src_range = 0,
+                _ => {}
+            }
+            ffmpeg::ffi::sws_setColorspaceDetails(
+                ctx,
+                coefficients,
+                src_range,
+                coefficients,
+                dst_range,
+                brightness,
+                contrast,
+                saturation,
+            );
+        }
+    }
+    Ok(scaler)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn natural_sort_orders_numbers_by_value() {
+        let mut names = vec![
+            "frame_10.png",
+            "frame_2.png",
+            "frame_1.png",
+            "frame_100.png",
+            "frame_20.png",
+            "frame_02.png",
+            "a.png",
+        ];
+        names.sort_by(|a, b| natural_cmp(a, b));
+        assert_eq!(
+            names,
+            vec![
+                "a.png",
+                "frame_1.png",
+                "frame_02.png",
+                "frame_2.png",
+                "frame_10.png",
+                "frame_20.png",
+                "frame_100.png",
+            ]
+        );
+    }
+
+    #[test]
+    fn natural_sort_handles_huge_numbers_and_prefixes() {
+        assert_eq!(
+            natural_cmp("x99999999999999999999999", "x100000000000000000000000"),
+            Ordering::Less
+        );
+        assert_eq!(natural_cmp("img", "img1"), Ordering::Less);
+        assert_eq!(natural_cmp("2b", "10a"), Ordering::Less);
+        assert_eq!(natural_cmp("a2", "a2"), Ordering::Equal);
+        assert_eq!(natural_cmp("", ""), Ordering::Equal);
+    }
+
+    #[test]
+    fn window_covers_the_last_t_frames() {
+        // Target::Last on 30 frames with T = 16: frames 14..=29.
+        let plan = plan_window(30, 16, false).unwrap();
+        assert_eq!(plan, WindowPlan { pad: 0, first: 14 });
+        assert_eq!(plan.indices(30), (14..30).collect::<Vec<_>>());
+        // Exactly T frames.
+        assert_eq!(
+            plan_window(16, 16, false).unwrap().indices(16),
+            (0..16).collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn window_ending_at_frame_k() {
+        // Target::Frame(20): 21 frames are available up to the target.
+        let plan = plan_window(21, 16, false).unwrap();
+        assert_eq!(plan.indices(21), (5..=20).collect::<Vec<_>>());
+        // Target::Frame(15) with T = 16 is the first full window.
+        assert_eq!(plan_window(16, 16, false).unwrap().first, 0);
+    }
+
+    #[test]
+    fn short_clips_are_refused_or_padded_with_the_first_frame() {
+        assert_eq!(plan_window(10, 16, false), Err(()));
+        let plan = plan_window(10, 16, true).unwrap();
+        assert_eq!(plan, WindowPlan { pad: 6, first: 0 });
+        let mut expected = vec![0; 6];
+        expected.extend(0..10);
+        assert_eq!(plan.indices(10), expected);
+        // Nothing to pad with.
+        assert_eq!(plan_window(0, 16, true), Err(()));
+        // A one-frame clip padded to T.
+        assert_eq!(
+            plan_window(1, 4, true).unwrap().indices(1),
+            vec![0, 0, 0, 0]
+        );
+    }
+
+    #[test]
+    fn ring_keeps_the_last_items_in_order() {
+        let mut ring = Ring::new(3);
+        for i in 0..10 {
+            ring.push(i);
+        }
+        assert_eq!(ring.into_vec(), vec![7, 8, 9]);
+        let mut ring = Ring::new(5);
+        ring.push(1);
+        ring.push(2);
+        assert_eq!(ring.into_vec(), vec![1, 2]);
+        let mut ring = Ring::new(0);
+        ring.push(1);
+        assert!(ring.into_vec().is_empty());
+    }
+
+    #[test]
+    fn timestamps_fall_back_to_the_frame_rate() {
+        assert_eq!(frame_time(Some(0.5), Some(0.4), 15, 30.0), 0.5);
+        assert_eq!(frame_time(Some(0.0), None, 0, 30.0), 0.0);
+        // Missing, or not after the previous frame (garbage from a flush): one period later.
+        assert!((frame_time(None, Some(1.0), 31, 30.0) - (1.0 + 1.0 / 30.0)).abs() < 1e-12);
+        assert!((frame_time(Some(0.2), Some(1.0), 31, 30.0) - (1.0 + 1.0 / 30.0)).abs() < 1e-12);
+        assert!((frame_time(None, None, 3, 30.0) - 0.1).abs() < 1e-12);
+        assert!((frame_time(Some(f64::NAN), None, 3, 30.0) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn index_pattern_round_trips() {
+        let (w, h) = (320u32, 180u32);
+        for index in [0u64, 1, 37, 200, 255] {
+            let mut rgb = vec![90u8; (w * h * 3) as usize];
+            for bit in 0..8u32 {
+                let on = (index >> bit) & 1 == 1;
+                for y in 0..80u32 {
+                    let white = (y < 40) == on;
+                    for x in bit * 40..bit * 40 + 40 {
+                        let i = ((y * w + x) * 3) as usize;
+                        rgb[i..i + 3].fill(if white { 235 } else { 16 });
+                    }
+                }
+            }
+            let frame = Frame {
+                index,
+                timestamp_s: 0.0,
+                width: w,
+                height: h,
+                rgb,
+            };
+            assert_eq!(decode_index_pattern(&frame), Some(index));
+        }
+        let flat = Frame {
+            index: 0,
+            timestamp_s: 0.0,
+            width: w,
+            height: h,
+            rgb: vec![128; (w * h * 3) as usize],
+        };
+        assert_eq!(decode_index_pattern(&flat), None);
+    }
+
+    #[test]
+    fn zero_frames_is_refused() {
+        assert!(matches!(
+            read_window(Path::new("/nonexistent"), 0, Target::Last, false),
+            Err(VideoError::EmptyWindow { .. })
+        ));
+    }
+
+    #[test]
+    fn missing_path_is_not_found() {
+        assert!(matches!(
+            read_window(Path::new("/nonexistent/clip.mp4"), 4, Target::Last, false),
+            Err(VideoError::NotFound(_))
+        ));
+    }
 }

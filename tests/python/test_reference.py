@@ -68,7 +68,7 @@ def test_reference_window_is_the_last_frames() -> None:
 def test_rust_cli_matches_the_reference(clip: str) -> None:
     expected = run_reference(CLIPS / clip)
     got = run_cli(CLIPS / clip)
-    assert got["frame"]["index"] == expected["frame"]["index"]
+    assert got["frame"] == expected["frame"]
     assert got["window"] == expected["window"]
     assert len(got["objects"]) == len(expected["objects"])
     # Match objects by box: near-equal importances may legitimately swap places in the sorted list.

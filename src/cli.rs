@@ -1,0 +1,166 @@
+//! The command line (clap derive), and its translation into the library's [`Settings`].
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use importance_cli::video::Target;
+use importance_cli::{BoxSource, Settings};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "importance-cli",
+    version,
+    about = "Score which objects in the last frame of a driving clip matter to the driver",
+    after_help = "Exit codes: 0 success, 1 other failure, 2 usage, 3 bad input (clip or proposals), \
+                  4 model problem (incl. ONNX Runtime not found)."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Score one clip and print the result as JSON on stdout.
+    Score(ScoreArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ScoreArgs {
+    /// Video file (any container FFmpeg reads) or a directory of frame images.
+    pub clip: PathBuf,
+
+    /// Importance model (ONNX, contract v1).
+    #[arg(long, value_name = "FILE", default_value = "models/importance.onnx")]
+    pub importance_model: PathBuf,
+
+    /// Detector model (ONNX, contract v1); not needed with --proposals.
+    #[arg(long, value_name = "FILE", default_value = "models/detector.onnx")]
+    pub detector_model: PathBuf,
+
+    /// Use the boxes in this JSON file instead of running the detector: an array of
+    /// {"box": [x1,y1,x2,y2] in pixels, "label": name or id, "score": number};
+    /// an output's `objects` can be fed back (their `detector_score` is read as `score`).
+    #[arg(long, value_name = "FILE")]
+    pub proposals: Option<PathBuf>,
+
+    /// Importance at or above which an object is `important`.
+    #[arg(long, value_name = "P", default_value_t = 0.5, value_parser = probability)]
+    pub threshold: f64,
+
+    /// Detector score threshold [default: the detector's metadata, else 0.5].
+    #[arg(long, value_name = "P", value_parser = probability)]
+    pub detector_threshold: Option<f64>,
+
+    /// Score the window ending at frame K (0-based) instead of the last frame.
+    #[arg(long, value_name = "K")]
+    pub frame: Option<u64>,
+
+    /// Repeat the first frame of a clip shorter than the model's window (output says so).
+    #[arg(long)]
+    pub pad_short: bool,
+
+    /// Threads per ONNX Runtime session [default: ONNX Runtime's choice].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
+
+    /// Indent the JSON.
+    #[arg(long)]
+    pub pretty: bool,
+
+    /// ONNX Runtime shared library [default: $ORT_DYLIB_PATH, then .ort/lib of the checkout
+    /// this binary was built in, then beside the executable].
+    #[arg(long, value_name = "PATH")]
+    pub ort_lib: Option<PathBuf>,
+}
+
+/// A number in [0,1].
+fn probability(s: &str) -> Result<f64, String> {
+    let p: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("{p} is not in [0,1]"))
+    }
+}
+
+impl ScoreArgs {
+    pub fn settings(&self) -> Settings {
+        Settings {
+            importance_model: self.importance_model.clone(),
+            boxes: match &self.proposals {
+                Some(path) => BoxSource::Proposals(path.clone()),
+                None => BoxSource::Detector(self.detector_model.clone()),
+            },
+            threshold: self.threshold,
+            detector_threshold: self.detector_threshold.map(|p| p as f32),
+            pad_short: self.pad_short,
+            threads: self.threads.map(usize::from),
+            ort_lib: self.ort_lib.clone(),
+        }
+    }
+
+    pub fn target(&self) -> Target {
+        self.frame.map_or(Target::Last, Target::Frame)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(args: &[&str]) -> Result<ScoreArgs, clap::Error> {
+        let argv = ["importance-cli", "score"].iter().chain(args);
+        Cli::try_parse_from(argv).map(|cli| match cli.command {
+            Command::Score(a) => a,
+        })
+    }
+
+    #[test]
+    fn defaults() {
+        let a = parse(&["clip.mp4"]).unwrap();
+        let s = a.settings();
+        assert_eq!(s.importance_model, PathBuf::from("models/importance.onnx"));
+        assert_eq!(s.boxes, BoxSource::Detector("models/detector.onnx".into()));
+        assert_eq!((s.threshold, s.detector_threshold), (0.5, None));
+        assert_eq!(a.target(), Target::Last);
+        assert!(!a.pretty && !s.pad_short);
+    }
+
+    #[test]
+    fn proposals_replace_the_detector() {
+        let a = parse(&[
+            "c.mp4",
+            "--proposals",
+            "p.json",
+            "--frame",
+            "7",
+            "--threads",
+            "2",
+        ])
+        .unwrap();
+        assert_eq!(a.settings().boxes, BoxSource::Proposals("p.json".into()));
+        assert_eq!(a.target(), Target::Frame(7));
+        assert_eq!(a.settings().threads, Some(2));
+    }
+
+    #[test]
+    fn ranges_are_usage_errors() {
+        for bad in [
+            &["c.mp4", "--threshold", "1.5"][..],
+            &["c.mp4", "--threshold", "-0.1"],
+            &["c.mp4", "--threshold", "nan"],
+            &["c.mp4", "--detector-threshold", "2"],
+            &["c.mp4", "--threads", "0"],
+            &["c.mp4", "--frame", "-1"],
+            &[],
+        ] {
+            let err = parse(bad).unwrap_err();
+            assert_eq!(err.exit_code(), 2, "{bad:?}");
+        }
+        assert_eq!(
+            parse(&["c.mp4", "--threshold", "1"]).unwrap().threshold,
+            1.0
+        );
+    }
+}

@@ -1,0 +1,199 @@
+//! The JSON result, schema v1 (README "Output"). Field order here is the order on the wire.
+
+use std::io::{self, Write};
+
+use serde::Serialize;
+
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// One scored clip.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub schema_version: u32,
+    /// The clip's path as given.
+    pub clip: String,
+    pub frame: FrameInfo,
+    pub window: WindowInfo,
+    pub models: ModelsInfo,
+    /// Importance threshold for `important`.
+    pub threshold: f64,
+    /// Real detections only, by importance, highest first.
+    pub objects: Vec<Object>,
+}
+
+/// The target frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameInfo {
+    pub index: u64,
+    pub timestamp_s: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowInfo {
+    pub first_index: u64,
+    pub frames: usize,
+    pub padded: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelsInfo {
+    pub importance: ImportanceInfo,
+    pub detector: DetectorInfo,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ImportanceInfo {
+    pub path: String,
+    pub sha256: String,
+    /// From the model's metadata; `null` when it does not say.
+    pub trained: Option<bool>,
+}
+
+/// Where the boxes came from.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum DetectorInfo {
+    /// `{"path": ..., "sha256": ...}`
+    Model { path: String, sha256: String },
+    /// `{"proposals": "<path of the --proposals file>"}`
+    Proposals { proposals: String },
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Object {
+    /// (x1, y1, x2, y2) in pixels of the target frame, clamped to it.
+    #[serde(rename = "box")]
+    pub box_px: [f32; 4],
+    pub box_norm: [f32; 4],
+    pub label: String,
+    pub label_id: i64,
+    pub detector_score: f32,
+    pub importance: f32,
+    pub important: bool,
+}
+
+/// Sort objects by importance, highest first; ties keep slot order (the sort is stable).
+pub fn sort_objects(objects: &mut [Object]) {
+    objects.sort_by(|a, b| b.importance.total_cmp(&a.importance));
+}
+
+/// The report as one JSON document with a trailing newline; compact unless `pretty`.
+pub fn to_json(report: &Report, pretty: bool) -> serde_json::Result<String> {
+    let mut text = if pretty {
+        serde_json::to_string_pretty(report)?
+    } else {
+        serde_json::to_string(report)?
+    };
+    text.push('\n');
+    Ok(text)
+}
+
+/// Write the whole document at once, so that a failure never leaves partial JSON behind us.
+pub fn write_json(report: &Report, pretty: bool, mut out: impl Write) -> io::Result<()> {
+    let text = to_json(report, pretty).map_err(io::Error::other)?;
+    out.write_all(text.as_bytes())?;
+    out.flush()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn object(importance: f32, label: &str) -> Object {
+        Object {
+            box_px: [1.0, 2.0, 3.0, 4.0],
+            box_norm: [0.1, 0.2, 0.3, 0.4],
+            label: label.into(),
+            label_id: 3,
+            detector_score: 0.97,
+            importance,
+            important: importance >= 0.5,
+        }
+    }
+
+    fn report(detector: DetectorInfo) -> Report {
+        Report {
+            schema_version: SCHEMA_VERSION,
+            clip: "c.mp4".into(),
+            frame: FrameInfo {
+                index: 29,
+                timestamp_s: 0.9666666666666667,
+                width: 640,
+                height: 360,
+            },
+            window: WindowInfo {
+                first_index: 14,
+                frames: 16,
+                padded: false,
+            },
+            models: ModelsInfo {
+                importance: ImportanceInfo {
+                    path: "i.onnx".into(),
+                    sha256: "ab".into(),
+                    trained: None,
+                },
+                detector,
+            },
+            threshold: 0.5,
+            objects: vec![object(0.81, "car")],
+        }
+    }
+
+    #[test]
+    fn keys_in_schema_order() {
+        let json = to_json(
+            &report(DetectorInfo::Model {
+                path: "d.onnx".into(),
+                sha256: "cd".into(),
+            }),
+            false,
+        )
+        .unwrap();
+        assert_eq!(
+            json,
+            concat!(
+                r#"{"schema_version":1,"clip":"c.mp4","#,
+                r#""frame":{"index":29,"timestamp_s":0.9666666666666667,"width":640,"height":360},"#,
+                r#""window":{"first_index":14,"frames":16,"padded":false},"#,
+                r#""models":{"importance":{"path":"i.onnx","sha256":"ab","trained":null},"#,
+                r#""detector":{"path":"d.onnx","sha256":"cd"}},"threshold":0.5,"#,
+                r#""objects":[{"box":[1.0,2.0,3.0,4.0],"box_norm":[0.1,0.2,0.3,0.4],"#,
+                r#""label":"car","label_id":3,"detector_score":0.97,"importance":0.81,"important":true}]}"#,
+                "\n"
+            )
+        );
+    }
+
+    #[test]
+    fn proposals_source_and_pretty() {
+        let json = to_json(
+            &report(DetectorInfo::Proposals {
+                proposals: "p.json".into(),
+            }),
+            true,
+        )
+        .unwrap();
+        assert!(
+            json.contains("\"detector\": {\n      \"proposals\": \"p.json\"\n    }"),
+            "{json}"
+        );
+        assert!(json.ends_with("}\n"));
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(v["models"]["detector"]["proposals"], "p.json");
+    }
+
+    #[test]
+    fn sorts_by_importance_stably() {
+        let mut objects = vec![
+            object(0.2, "a"),
+            object(0.9, "b"),
+            object(0.2, "c"),
+            object(0.5, "d"),
+        ];
+        sort_objects(&mut objects);
+        let order: Vec<_> = objects.iter().map(|o| o.label.as_str()).collect();
+        assert_eq!(order, ["b", "d", "a", "c"]);
+    }
+}

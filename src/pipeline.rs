@@ -1,0 +1,247 @@
+//! Score one clip end to end (DESIGN §1), without any knowledge of the command line.
+//!
+//! [`Scorer::new`] does everything that does not depend on the clip once — finds and loads ONNX
+//! Runtime, loads and checks the models, reads a proposals file — so a caller that scores many
+//! clips reuses the sessions.
+
+use std::path::{Path, PathBuf};
+
+use crate::detect::{self, Labels};
+use crate::error::{Error, Result};
+use crate::importance;
+use crate::model::{
+    find_runtime, DetectorModel, ImportanceModel, Runtime, DEFAULT_DETECTOR_THRESHOLD,
+};
+use crate::output::{
+    sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report, WindowInfo,
+    SCHEMA_VERSION,
+};
+use crate::preprocess;
+use crate::proposals::{self, Proposal};
+use crate::video::{self, Target};
+
+/// Where the boxes come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoxSource {
+    /// Run this detector model on the target frame.
+    Detector(PathBuf),
+    /// Take the boxes from this JSON file (see [`proposals::parse_proposals`]).
+    Proposals(PathBuf),
+}
+
+/// Validated settings (ranges already checked by whoever built them, but checked again in
+/// [`Scorer::new`] for library callers).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    pub importance_model: PathBuf,
+    pub boxes: BoxSource,
+    /// Importance threshold for `important`, in [0,1].
+    pub threshold: f64,
+    /// Overrides the detector's metadata `score_threshold`, in [0,1].
+    pub detector_threshold: Option<f32>,
+    /// Repeat the first frame of a clip shorter than T instead of refusing it.
+    pub pad_short: bool,
+    /// Intra-op threads per session; `None` lets ONNX Runtime choose.
+    pub threads: Option<usize>,
+    /// `--ort-lib`; `None` searches the usual places (see [`find_runtime`]).
+    pub ort_lib: Option<PathBuf>,
+}
+
+enum Boxes {
+    Detector {
+        model: Box<DetectorModel>,
+        labels: Labels,
+        threshold: f32,
+    },
+    Proposals {
+        path: PathBuf,
+        proposals: Vec<Proposal>,
+    },
+}
+
+/// Models loaded and checked, ready to score clips.
+pub struct Scorer {
+    _runtime: Runtime,
+    importance: ImportanceModel,
+    boxes: Boxes,
+    threshold: f64,
+    pad_short: bool,
+    notes: Vec<String>,
+}
+
+fn probability(name: &str, p: f64) -> Result<()> {
+    if (0.0..=1.0).contains(&p) {
+        Ok(())
+    } else {
+        Err(Error::Settings(format!("{name} must be in [0,1], got {p}")))
+    }
+}
+
+impl Scorer {
+    pub fn new(settings: &Settings) -> Result<Scorer> {
+        probability("threshold", settings.threshold)?;
+        if let Some(p) = settings.detector_threshold {
+            probability("detector threshold", f64::from(p))?;
+        }
+        if settings.threads == Some(0) {
+            return Err(Error::Settings("threads must be at least 1".into()));
+        }
+        let lib = find_runtime(settings.ort_lib.as_deref())?;
+        let runtime = Runtime::load(&lib, settings.threads)?;
+        let importance = runtime.load_importance(&settings.importance_model)?;
+        let mut notes = Vec::new();
+        if !importance.meta.from_metadata {
+            notes.push(format!(
+                "{}: no `importance-cli` metadata; using its input shapes ({} frames, {}×{}, {} boxes) \
+                 and the paper's hood box {:?}",
+                settings.importance_model.display(),
+                importance.meta.frames,
+                importance.meta.height,
+                importance.meta.width,
+                importance.meta.proposals,
+                importance.meta.hood_box
+            ));
+        }
+        let boxes = match &settings.boxes {
+            BoxSource::Detector(path) => {
+                let model = runtime.load_detector(path)?;
+                if !model.meta.from_metadata {
+                    notes.push(format!(
+                        "{}: no `importance-cli` metadata; keeping the paper's road classes with \
+                         COCO names, score threshold {DEFAULT_DETECTOR_THRESHOLD}",
+                        path.display()
+                    ));
+                }
+                let threshold = settings
+                    .detector_threshold
+                    .or(model.meta.score_threshold)
+                    .unwrap_or(DEFAULT_DETECTOR_THRESHOLD);
+                Boxes::Detector {
+                    labels: Labels::for_detector(&model.meta),
+                    model: Box::new(model),
+                    threshold,
+                }
+            }
+            BoxSource::Proposals(path) => {
+                if settings.detector_threshold.is_some() {
+                    notes.push("--detector-threshold has no effect with --proposals".into());
+                }
+                let proposals = proposals::read_proposals(path, &Labels::coco())?;
+                let n = importance.meta.proposals;
+                if proposals.len() > n {
+                    notes.push(format!(
+                        "{}: {} proposals, the model takes {n}: keeping the {n} best",
+                        path.display(),
+                        proposals.len()
+                    ));
+                }
+                Boxes::Proposals {
+                    path: path.clone(),
+                    proposals,
+                }
+            }
+        };
+        Ok(Scorer {
+            _runtime: runtime,
+            importance,
+            boxes,
+            threshold: settings.threshold,
+            pad_short: settings.pad_short,
+            notes,
+        })
+    }
+
+    /// Things the user should know (defaults used, options without effect), one line each.
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// Score the window of `clip` ending at `target`.
+    pub fn score(&mut self, clip: &Path, target: Target) -> Result<Report> {
+        let meta = self.importance.meta.clone();
+        let window = video::read_window(clip, meta.frames, target, self.pad_short)?;
+        let last = window
+            .frames
+            .last()
+            .ok_or_else(|| Error::Internal("the decoder returned an empty window".into()))?;
+        if window.frames.len() != meta.frames {
+            return Err(Error::Internal(format!(
+                "the decoder returned {} frames, expected {}",
+                window.frames.len(),
+                meta.frames
+            )));
+        }
+        let (width, height) = (last.width, last.height);
+
+        let (candidates, detector) = match &mut self.boxes {
+            Boxes::Detector {
+                model,
+                labels,
+                threshold,
+            } => {
+                let all = detect::detect(model, last, labels)?;
+                let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
+                let info = DetectorInfo::Model {
+                    path: path_string(&model.file.path),
+                    sha256: model.file.sha256.clone(),
+                };
+                (kept, info)
+            }
+            Boxes::Proposals { path, proposals } => (
+                proposals::rank(proposals.clone(), meta.proposals),
+                DetectorInfo::Proposals {
+                    proposals: path_string(path),
+                },
+            ),
+        };
+        let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
+        let clip_tensor = preprocess::pack_clip(&window, meta.height, meta.width)?;
+        let scores = importance::score(&mut self.importance, &clip_tensor, &slots.boxes)?;
+
+        let mut objects: Vec<Object> = slots
+            .objects
+            .into_iter()
+            .zip(scores)
+            .map(|(placed, importance)| Object {
+                box_px: placed.box_px,
+                box_norm: placed.box_norm,
+                label: placed.proposal.label,
+                label_id: placed.proposal.label_id,
+                detector_score: placed.proposal.score,
+                importance,
+                important: f64::from(importance) >= self.threshold,
+            })
+            .collect();
+        sort_objects(&mut objects);
+
+        Ok(Report {
+            schema_version: SCHEMA_VERSION,
+            clip: path_string(clip),
+            frame: FrameInfo {
+                index: last.index,
+                timestamp_s: last.timestamp_s,
+                width,
+                height,
+            },
+            window: WindowInfo {
+                first_index: window.first_index,
+                frames: window.frames.len(),
+                padded: window.padded,
+            },
+            models: ModelsInfo {
+                importance: ImportanceInfo {
+                    path: path_string(&self.importance.file.path),
+                    sha256: self.importance.file.sha256.clone(),
+                    trained: meta.trained,
+                },
+                detector,
+            },
+            threshold: self.threshold,
+            objects,
+        })
+    }
+}
+
+fn path_string(p: &Path) -> String {
+    p.to_string_lossy().into_owned()
+}

@@ -1,0 +1,434 @@
+//! `importance-cli score` as a user meets it: exit codes, one-line errors, clean stdout,
+//! `--pad-short`, `--proposals`. Runs the real binary with the tiny fixture models.
+
+mod util;
+
+use std::io::Read;
+use std::process::Stdio;
+
+use util::{fixture, score, temp_dir, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
+
+const TEXTURED: &str = "fixtures/clips/textured.mp4";
+
+// --- bad input: exit 3 ------------------------------------------------------------------------
+
+#[test]
+fn broken_clips_exit_3_naming_the_file() {
+    for (clip, cause) in [
+        ("fixtures/clips/empty.mp4", "not a video"),
+        ("fixtures/clips/text.mp4", "not a video"),
+        ("fixtures/clips/truncated.mp4", "truncated"),
+    ] {
+        score(fixture(clip))
+            .run()
+            .failure(3, &["decode: ", clip, cause]);
+    }
+}
+
+#[test]
+fn missing_clip_exits_3() {
+    let clip = "fixtures/clips/no-such-clip.mp4";
+    score(clip)
+        .run()
+        .failure(3, &["decode: ", clip, "no such file"]);
+}
+
+#[test]
+fn short_clip_needs_pad_short() {
+    let clip = fixture("fixtures/clips/short10.mp4");
+    score(clip)
+        .run()
+        .failure(3, &[clip, "only 10 frames, need 16", "--pad-short"]);
+
+    let out = score(clip).arg("--pad-short").run().success();
+    assert_eq!(out["window"]["padded"], true);
+    assert_eq!(out["window"]["frames"], 16);
+    assert_eq!(out["window"]["first_index"], 0);
+    assert_eq!(out["frame"]["index"], 9);
+}
+
+#[test]
+fn frame_past_the_end_exits_3() {
+    score(fixture(TEXTURED))
+        .args(["--frame", "1000"])
+        .run()
+        .failure(3, &[TEXTURED, "--frame 1000"]);
+}
+
+#[test]
+fn bad_proposals_files_exit_3() {
+    let dir = temp_dir();
+    let cases = [
+        ("not-json.json", "{ nope", "not JSON"),
+        ("object.json", "{\"box\": [0, 0, 1, 1]}", "not an array"),
+        (
+            "label.json",
+            r#"[{"box": [0,0,9,9], "label": "spaceship", "score": 0.9}]"#,
+            "unknown label",
+        ),
+        (
+            "box.json",
+            r#"[{"box": [0,0,9], "label": "car", "score": 0.9}]"#,
+            "entry 0",
+        ),
+    ];
+    for (name, text, cause) in cases {
+        let path = write(dir.path(), name, text);
+        let shown = path.to_string_lossy().into_owned();
+        score(fixture(TEXTURED))
+            .arg("--proposals")
+            .arg(&path)
+            .run()
+            .failure(3, &["proposals: ", &shown, cause]);
+    }
+    let missing = dir.path().join("missing.json");
+    score(fixture(TEXTURED))
+        .arg("--proposals")
+        .arg(&missing)
+        .run()
+        .failure(
+            3,
+            &["proposals: ", &missing.to_string_lossy(), "no such file"],
+        );
+}
+
+// --- model problems: exit 4 -------------------------------------------------------------------
+
+#[test]
+fn missing_model_files_exit_4() {
+    let out = Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", "fixtures/models/none.onnx"])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .run();
+    out.failure(
+        4,
+        &[
+            "model: fixtures/models/none.onnx",
+            "no such file",
+            "--importance-model",
+        ],
+    );
+
+    let out = Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", fixture(IMPORTANCE_TINY)])
+        .args(["--detector-model", "fixtures/models/none.onnx"])
+        .run();
+    out.failure(
+        4,
+        &[
+            "model: fixtures/models/none.onnx",
+            "no such file",
+            "--detector-model",
+        ],
+    );
+}
+
+#[test]
+fn detector_passed_as_importance_model_exits_4() {
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", fixture(DETECTOR_TINY)])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .run()
+        .failure(
+            4,
+            &[
+                DETECTOR_TINY,
+                "detector",
+                "expected an importance model (contract v1",
+            ],
+        );
+}
+
+#[test]
+fn importance_model_passed_as_detector_exits_4() {
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", fixture(IMPORTANCE_TINY)])
+        .args(["--detector-model", fixture(IMPORTANCE_TINY)])
+        .run()
+        .failure(
+            4,
+            &[IMPORTANCE_TINY, "expected a detector model (contract v1"],
+        );
+}
+
+#[test]
+fn non_onnx_file_as_model_exits_4() {
+    let dir = temp_dir();
+    let fake = write(dir.path(), "fake.onnx", "this is not a protobuf\n");
+    let shown = fake.to_string_lossy().into_owned();
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .arg("--importance-model")
+        .arg(&fake)
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .run()
+        .failure(
+            4,
+            &[&shown, "not an ONNX model", "expected an importance model"],
+        );
+    // A directory is not a model either.
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", "fixtures"])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .run()
+        .failure(4, &["model: fixtures: "]);
+}
+
+#[test]
+fn missing_onnx_runtime_exits_4_saying_how_to_get_it() {
+    score(fixture(TEXTURED))
+        .args(["--ort-lib", "/nonexistent/libonnxruntime.so"])
+        .run()
+        .failure(
+            4,
+            &[
+                "/nonexistent/libonnxruntime.so",
+                "--ort-lib",
+                "scripts/fetch_ort.sh",
+            ],
+        );
+    score(fixture(TEXTURED))
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .run()
+        .failure(
+            4,
+            &[
+                "/nonexistent/libonnxruntime.so",
+                "ORT_DYLIB_PATH",
+                "scripts/fetch_ort.sh",
+            ],
+        );
+    // A file that is not a shared library.
+    score(fixture(TEXTURED))
+        .args(["--ort-lib", "Cargo.toml"])
+        .run()
+        .failure(4, &["onnxruntime: Cargo.toml", "cannot load"]);
+}
+
+// --- usage: exit 2 ----------------------------------------------------------------------------
+
+#[test]
+fn bad_arguments_exit_2() {
+    for args in [
+        &[][..],
+        &["score"],
+        &["frobnicate"],
+        &["score", TEXTURED, "--no-such-flag"],
+        &["score", TEXTURED, "--threshold", "1.5"],
+        &["score", TEXTURED, "--threshold", "-0.1"],
+        &["score", TEXTURED, "--threshold", "high"],
+        &["score", TEXTURED, "--detector-threshold", "2"],
+        &["score", TEXTURED, "--threads", "0"],
+        &["score", TEXTURED, "--frame", "-3"],
+    ] {
+        Cli::new().args(args).run().usage_error();
+    }
+}
+
+// --- success ----------------------------------------------------------------------------------
+
+#[test]
+fn stdout_is_one_compact_json_document() {
+    let out = score(fixture(TEXTURED)).run();
+    let v = out.success();
+    assert_eq!(out.stdout.lines().count(), 1, "compact by default");
+    assert_eq!(v["schema_version"], 1);
+    assert_eq!(v["clip"], TEXTURED);
+    assert_eq!(v["threshold"], 0.5);
+    let keys: Vec<_> = v.as_object().unwrap().keys().cloned().collect();
+    // serde_json's map is sorted here, so check order on the raw text instead.
+    let order = [
+        "\"schema_version\"",
+        "\"clip\"",
+        "\"frame\"",
+        "\"window\"",
+        "\"models\"",
+        "\"threshold\"",
+        "\"objects\"",
+    ];
+    let at: Vec<_> = order.iter().map(|k| out.stdout.find(k).unwrap()).collect();
+    assert!(
+        at.windows(2).all(|w| w[0] < w[1]),
+        "top-level key order {keys:?}"
+    );
+
+    let pretty = score(fixture(TEXTURED)).arg("--pretty").run();
+    assert_eq!(pretty.success(), v, "--pretty changes only the layout");
+    assert!(pretty.stdout.lines().count() > 10);
+}
+
+#[test]
+fn objects_follow_the_schema() {
+    let v = score(fixture(TEXTURED))
+        .args(["--threshold", "0.85"])
+        .run()
+        .success();
+    let (w, h) = (
+        v["frame"]["width"].as_f64().unwrap(),
+        v["frame"]["height"].as_f64().unwrap(),
+    );
+    let objects = v["objects"].as_array().unwrap();
+    assert!(
+        !objects.is_empty(),
+        "the tiny detector finds objects in textured.mp4"
+    );
+    assert!(objects.len() <= 40);
+    let mut last = f64::INFINITY;
+    for o in objects {
+        let keys: Vec<_> = o.as_object().unwrap().keys().map(String::as_str).collect();
+        for k in [
+            "box",
+            "box_norm",
+            "label",
+            "label_id",
+            "detector_score",
+            "importance",
+            "important",
+        ] {
+            assert!(keys.contains(&k), "object lacks {k}: {o}");
+        }
+        let imp = o["importance"].as_f64().unwrap();
+        assert!(imp <= last, "objects sorted by importance, highest first");
+        last = imp;
+        assert_eq!(o["important"], imp >= 0.85);
+        let b = o["box"].as_array().unwrap();
+        let n = o["box_norm"].as_array().unwrap();
+        for (i, size) in [w, h, w, h].into_iter().enumerate() {
+            let (px, norm) = (b[i].as_f64().unwrap(), n[i].as_f64().unwrap());
+            assert!((0.0..=1.0).contains(&norm));
+            assert!(
+                (px / size - norm).abs() < 1e-5,
+                "box_norm = box / frame size"
+            );
+        }
+    }
+    assert_eq!(v["models"]["importance"]["trained"], false);
+    assert_eq!(v["models"]["detector"]["path"], DETECTOR_TINY);
+    assert_eq!(
+        v["models"]["importance"]["sha256"].as_str().unwrap().len(),
+        64
+    );
+}
+
+#[test]
+fn frame_option_moves_the_window() {
+    let v = score(fixture("fixtures/clips/index.mp4"))
+        .args(["--frame", "20"])
+        .run()
+        .success();
+    assert_eq!(v["frame"]["index"], 20);
+    assert_eq!(v["window"]["first_index"], 5);
+    assert_eq!(v["window"]["padded"], false);
+}
+
+#[test]
+fn proposals_round_trip_gives_the_same_importances() {
+    let first = score(fixture(TEXTURED)).run().success();
+    let objects = first["objects"].as_array().unwrap();
+    assert!(!objects.is_empty());
+    let dir = temp_dir();
+    let path = write(dir.path(), "objects.json", &first["objects"].to_string());
+
+    // The detector is not needed (nor loaded) with --proposals.
+    let second = Cli::new()
+        .args(["score", TEXTURED, "--importance-model", IMPORTANCE_TINY])
+        .args([
+            "--detector-model",
+            "fixtures/models/none.onnx",
+            "--proposals",
+        ])
+        .arg(&path)
+        .run()
+        .success();
+    assert_eq!(
+        second["models"]["detector"],
+        serde_json::json!({"proposals": path.to_string_lossy()})
+    );
+    let again = second["objects"].as_array().unwrap();
+    assert_eq!(again.len(), objects.len());
+    // The model is permutation-equivariant, so only summation order can differ.
+    for (a, b) in objects.iter().zip(again) {
+        let close =
+            |k: &str, tol: f64| (a[k].as_f64().unwrap() - b[k].as_f64().unwrap()).abs() <= tol;
+        assert!(close("importance", 1e-5), "{a}\n{b}");
+        assert!(close("detector_score", 0.0), "{a}\n{b}");
+        assert_eq!(a["box"], b["box"]);
+        assert_eq!(a["box_norm"], b["box_norm"]);
+        assert_eq!((&a["label"], &a["label_id"]), (&b["label"], &b["label_id"]));
+    }
+}
+
+#[test]
+fn closed_stdout_exits_quietly() {
+    let mut child = score(fixture(TEXTURED))
+        .command()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cannot run importance-cli");
+    // Close our end before the JSON is written (scoring takes far longer than this).
+    drop(child.stdout.take());
+    let mut stderr = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(0), "stderr: {stderr}");
+    assert!(stderr.is_empty(), "stderr: {stderr}");
+}
+
+#[test]
+fn help_lists_the_exit_codes() {
+    let out = Cli::new().args(["score", "--help"]).run();
+    assert_eq!(out.code, Some(0));
+    for flag in [
+        "--importance-model",
+        "--detector-model",
+        "--proposals",
+        "--threshold",
+        "--detector-threshold",
+        "--frame",
+        "--pad-short",
+        "--threads",
+        "--pretty",
+        "--ort-lib",
+    ] {
+        assert!(out.stdout.contains(flag), "help lacks {flag}");
+    }
+    let out = Cli::new().arg("--help").run();
+    assert!(out.stdout.contains("Exit codes"), "{}", out.stdout);
+}
+
+#[test]
+fn detector_threshold_overrides_the_metadata() {
+    let count = |v: &serde_json::Value| v["objects"].as_array().map_or(0, Vec::len);
+    let default = score(fixture(TEXTURED)).run().success();
+    let strict = score(fixture(TEXTURED))
+        .args(["--detector-threshold", "0.999", "--threads", "1"])
+        .run()
+        .success();
+    assert!(
+        count(&strict) < count(&default),
+        "a stricter threshold keeps fewer objects"
+    );
+    for o in strict["objects"].as_array().unwrap() {
+        assert!(o["detector_score"].as_f64().unwrap() >= 0.999, "{o}");
+    }
+    let none = score(fixture(TEXTURED))
+        .args(["--detector-threshold", "1"])
+        .run()
+        .success();
+    assert!(none["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|o| o["detector_score"] == 1.0));
+}

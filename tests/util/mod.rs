@@ -1,0 +1,196 @@
+//! Shared by the integration tests: run the real binary from the repository root and check what
+//! comes out. On failure, messages show the command line, the exit code, stdout and stderr.
+//!
+//! Fixture files are required: a missing clip or model makes the test fail, never skip.
+
+#![allow(dead_code)] // each test binary uses a different part
+
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+pub const IMPORTANCE_TINY: &str = "fixtures/models/importance-tiny.onnx";
+pub const DETECTOR_TINY: &str = "fixtures/models/detector-tiny.onnx";
+
+pub fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A repository-relative fixture path, checked to exist so that a missing fixture fails loudly.
+pub fn fixture(rel: &str) -> &str {
+    assert!(
+        root().join(rel).exists(),
+        "fixture {rel} is missing (clips: scripts/make_clips.sh; models: scripts/export.py; \
+         ONNX Runtime: scripts/fetch_ort.sh)"
+    );
+    rel
+}
+
+/// `score CLIP` with the tiny fixture models.
+pub fn score(clip: &str) -> Cli {
+    Cli::new()
+        .args(["score", clip])
+        .args(["--importance-model", fixture(IMPORTANCE_TINY)])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+}
+
+/// A command line to run; built up, then [`Cli::run`].
+#[derive(Debug, Clone, Default)]
+pub struct Cli {
+    args: Vec<OsString>,
+    env: Vec<(OsString, Option<OsString>)>,
+}
+
+impl Cli {
+    pub fn new() -> Cli {
+        Cli::default()
+    }
+
+    pub fn arg(mut self, a: impl Into<OsString>) -> Cli {
+        self.args.push(a.into());
+        self
+    }
+
+    pub fn args<I, S>(mut self, args: I) -> Cli
+    where
+        I: IntoIterator<Item = S>,
+        S: Into<OsString>,
+    {
+        self.args.extend(args.into_iter().map(Into::into));
+        self
+    }
+
+    pub fn env(mut self, k: &str, v: impl Into<OsString>) -> Cli {
+        self.env.push((k.into(), Some(v.into())));
+        self
+    }
+
+    pub fn env_remove(mut self, k: &str) -> Cli {
+        self.env.push((k.into(), None));
+        self
+    }
+
+    pub fn command(&self) -> std::process::Command {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_importance-cli"));
+        cmd.current_dir(root()).args(&self.args);
+        for (k, v) in &self.env {
+            match v {
+                Some(v) => cmd.env(k, v),
+                None => cmd.env_remove(k),
+            };
+        }
+        cmd
+    }
+
+    pub fn run(&self) -> Outcome {
+        let out = assert_cmd::Command::from_std(self.command())
+            .output()
+            .expect("cannot run importance-cli");
+        Outcome {
+            line: format!(
+                "importance-cli {}",
+                self.args
+                    .iter()
+                    .map(|a| a.to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            ),
+            code: out.status.code(),
+            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
+}
+
+/// What a run produced.
+#[derive(Debug)]
+pub struct Outcome {
+    pub line: String,
+    pub code: Option<i32>,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl Outcome {
+    fn context(&self) -> String {
+        format!(
+            "\n  command: {}\n  exit: {:?}\n  stdout: {}\n  stderr: {}",
+            self.line,
+            self.code,
+            self.stdout.chars().take(2000).collect::<String>(),
+            self.stderr
+        )
+    }
+
+    fn no_panic(&self) {
+        assert!(
+            !self.stderr.contains("panicked") && !self.stdout.contains("panicked"),
+            "a panic{}",
+            self.context()
+        );
+    }
+
+    /// Success: exit 0, stdout one JSON document (parsed and returned).
+    pub fn success(&self) -> Value {
+        self.no_panic();
+        assert_eq!(self.code, Some(0), "expected success{}", self.context());
+        assert!(
+            self.stdout.ends_with('\n'),
+            "no trailing newline{}",
+            self.context()
+        );
+        match serde_json::from_str(&self.stdout) {
+            Ok(v) => v,
+            Err(e) => panic!("stdout is not one JSON document ({e}){}", self.context()),
+        }
+    }
+
+    /// Failure with `code`: nothing on stdout, one line on stderr that contains each of `needles`.
+    pub fn failure(&self, code: i32, needles: &[&str]) -> &Outcome {
+        self.no_panic();
+        assert_eq!(self.code, Some(code), "wrong exit code{}", self.context());
+        assert!(self.stdout.is_empty(), "stdout not empty{}", self.context());
+        assert_eq!(
+            self.stderr.lines().count(),
+            1,
+            "stderr is not one line{}",
+            self.context()
+        );
+        assert!(
+            self.stderr.starts_with("importance-cli: "),
+            "stderr not prefixed{}",
+            self.context()
+        );
+        for n in needles {
+            assert!(
+                self.stderr.contains(n),
+                "stderr lacks {n:?}{}",
+                self.context()
+            );
+        }
+        self
+    }
+
+    /// A clap usage error: exit 2, nothing on stdout.
+    pub fn usage_error(&self) {
+        self.no_panic();
+        assert_eq!(
+            self.code,
+            Some(2),
+            "expected a usage error{}",
+            self.context()
+        );
+        assert!(self.stdout.is_empty(), "stdout not empty{}", self.context());
+    }
+}
+
+pub fn temp_dir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("cannot create a temporary directory")
+}
+
+pub fn write(dir: &Path, name: &str, contents: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, contents).expect("cannot write a temporary file");
+    path
+}
