@@ -59,6 +59,7 @@ def build_torchvision(arch: str, weights: str, min_size: int) -> detection.MaskR
                 "on a machine without network access pass --weights PATH (a state_dict) or --weights random"
             ) from error
     else:
+        torch.manual_seed(0)  # random weights are the same on every export
         model = builder(weights=None, weights_backbone=None, **kwargs)
         if weights != "random":
             state = torch.load(weights, map_location="cpu", weights_only=True)

@@ -36,6 +36,7 @@ OPSET = 17
 MIN_OPSET = 16  # RoIAlign's half_pixel mode (aligned=True) arrived in opset 16; 15 computes it wrong
 IMPORTANCE_TOLERANCE = 1e-4
 DETECTOR_BOX_TOLERANCE_PX = 0.5
+DETECTOR_SCORE_MARGIN = 1e-3
 METADATA_KEY = "importance-cli"
 
 # Fixed seeds of the committed fixture models (fixtures/models/*-tiny.onnx).
@@ -140,21 +141,46 @@ def export_importance(
     return worst
 
 
-def _match_detections(
-    ours: tuple[np.ndarray, np.ndarray, np.ndarray], theirs: tuple[np.ndarray, np.ndarray, np.ndarray]
+def _unmatched(
+    source: tuple[np.ndarray, np.ndarray, np.ndarray], target: tuple[np.ndarray, np.ndarray], above: float
 ) -> str | None:
-    """Both detection sets must pair up one to one: same label, boxes within 0.5 px. None if so."""
-    boxes_a, labels_a, scores_a = ours
-    boxes_b, labels_b, _ = theirs
-    if len(boxes_a) != len(boxes_b):
-        return f"{len(boxes_a)} detections in PyTorch, {len(boxes_b)} in ONNX Runtime"
-    unmatched = list(range(len(boxes_b)))
+    """First detection of `source` scoring above `above` with no same-label `target` box within
+    tolerance, paired greedily one to one (best score first)."""
+    boxes_a, labels_a, scores_a = source
+    boxes_b, labels_b = target
+    free = list(range(len(boxes_b)))
     for i in np.argsort(-scores_a, kind="stable"):
-        candidates = [j for j in unmatched if labels_b[j] == labels_a[i]]
+        candidates = [j for j in free if labels_b[j] == labels_a[i]]
         distances = [float(np.abs(boxes_b[j] - boxes_a[i]).max()) for j in candidates]
-        if not distances or min(distances) > DETECTOR_BOX_TOLERANCE_PX:
-            return f"PyTorch detection {i} (label {labels_a[i]}, box {boxes_a[i].round(2).tolist()}) has no match"
-        unmatched.remove(candidates[int(np.argmin(distances))])
+        if distances and min(distances) <= DETECTOR_BOX_TOLERANCE_PX:
+            free.remove(candidates[int(np.argmin(distances))])
+        elif scores_a[i] > above:
+            return f"detection {i} (label {labels_a[i]}, box {boxes_a[i].round(2).tolist()}, score {scores_a[i]:.4f})"
+    return None
+
+
+def _match_detections(
+    ours: tuple[np.ndarray, np.ndarray, np.ndarray], theirs: tuple[np.ndarray, np.ndarray, np.ndarray], cap: int
+) -> str | None:
+    """Both detection sets must pair up one to one: same label, boxes within 0.5 px. None if so.
+
+    When a set is cut at the detector's cap (`cap` detections), detections scoring within
+    DETECTOR_SCORE_MARGIN of the cut may fall on either side of it in either runtime, so only those
+    above the cut plus the margin must find a partner.
+    """
+
+    def cut(kept: tuple[np.ndarray, ...]) -> float:
+        # A set cut at the cap kept everything scoring above its lowest; otherwise everything.
+        return float(kept[2].min()) + DETECTOR_SCORE_MARGIN if len(kept[0]) >= cap else -np.inf
+
+    if len(ours[0]) < cap and len(theirs[0]) < cap and len(ours[0]) != len(theirs[0]):
+        return f"{len(ours[0])} detections in PyTorch, {len(theirs[0])} in ONNX Runtime"
+    problem = _unmatched(ours, theirs[:2], cut(theirs))
+    if problem:
+        return f"PyTorch {problem} has no match in ONNX Runtime"
+    problem = _unmatched(theirs, ours[:2], cut(ours))
+    if problem:
+        return f"ONNX Runtime {problem} has no match in PyTorch"
     return None
 
 
@@ -191,7 +217,7 @@ def export_detector(
         with torch.no_grad():
             expected = tuple(t.numpy() for t in wrapper(image))
         got = tuple(session.run(["boxes", "labels", "scores"], {"image": image.numpy()}))
-        problem = _match_detections(expected, got)  # type: ignore[arg-type]
+        problem = _match_detections(expected, got, model.roi_heads.detections_per_img)  # type: ignore[arg-type]
         if problem:
             out.unlink(missing_ok=True)
             raise ExportError(f"detector verification failed: {problem}")

@@ -5,8 +5,10 @@
 //! `importance`, `model` (sessions, metadata, contract checks), `output` (JSON schema);
 //! `pipeline` ties them together for one clip and needs no command-line parsing.
 
+pub mod batch;
 pub mod detect;
 pub mod error;
+pub mod eval;
 pub mod importance;
 pub mod model;
 pub mod output;
@@ -16,4 +18,4 @@ pub mod proposals;
 pub mod video;
 
 pub use error::{Error, ExitCode, ModelError};
-pub use pipeline::{BoxSource, Scorer, Settings};
+pub use pipeline::{BoxSource, Prepared, Preparer, Scorer, Settings};

@@ -18,7 +18,9 @@ use crate::output::{
 };
 use crate::preprocess;
 use crate::proposals::{self, Proposal};
-use crate::video::{self, Target};
+use ndarray::Array5;
+
+use crate::video::{self, Frame, Target, Window};
 
 /// Where the boxes come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -156,21 +158,32 @@ impl Scorer {
         &self.notes
     }
 
+    /// What decoding and preprocessing need, detached from the sessions so that other threads
+    /// can prepare clips while this scorer runs the models.
+    pub fn preparer(&self) -> Preparer {
+        Preparer {
+            frames: self.importance.meta.frames,
+            height: self.importance.meta.height,
+            width: self.importance.meta.width,
+            pad_short: self.pad_short,
+        }
+    }
+
     /// Score the window of `clip` ending at `target`.
     pub fn score(&mut self, clip: &Path, target: Target) -> Result<Report> {
+        let prepared = self.preparer().prepare(clip, target)?;
+        self.score_prepared(prepared)
+    }
+
+    /// Run the models on a prepared clip.
+    pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
         let meta = self.importance.meta.clone();
-        let window = video::read_window(clip, meta.frames, target, self.pad_short)?;
-        let last = window
-            .frames
-            .last()
-            .ok_or_else(|| Error::Internal("the decoder returned an empty window".into()))?;
-        if window.frames.len() != meta.frames {
-            return Err(Error::Internal(format!(
-                "the decoder returned {} frames, expected {}",
-                window.frames.len(),
-                meta.frames
-            )));
-        }
+        let Prepared {
+            clip,
+            target: last,
+            window: window_info,
+            tensor: clip_tensor,
+        } = prepared;
         let (width, height) = (last.width, last.height);
 
         let (candidates, detector) = match &mut self.boxes {
@@ -179,7 +192,7 @@ impl Scorer {
                 labels,
                 threshold,
             } => {
-                let all = detect::detect(model, last, labels)?;
+                let all = detect::detect(model, &last, labels)?;
                 let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
                 let info = DetectorInfo::Model {
                     path: path_string(&model.file.path),
@@ -195,7 +208,6 @@ impl Scorer {
             ),
         };
         let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
-        let clip_tensor = preprocess::pack_clip(&window, meta.height, meta.width)?;
         let scores = importance::score(&mut self.importance, &clip_tensor, &slots.boxes)?;
 
         let mut objects: Vec<Object> = slots
@@ -216,18 +228,14 @@ impl Scorer {
 
         Ok(Report {
             schema_version: SCHEMA_VERSION,
-            clip: path_string(clip),
+            clip,
             frame: FrameInfo {
                 index: last.index,
                 timestamp_s: last.timestamp_s,
                 width,
                 height,
             },
-            window: WindowInfo {
-                first_index: window.first_index,
-                frames: window.frames.len(),
-                padded: window.padded,
-            },
+            window: window_info,
             models: ModelsInfo {
                 importance: ImportanceInfo {
                     path: path_string(&self.importance.file.path),
@@ -238,6 +246,68 @@ impl Scorer {
             },
             threshold: self.threshold,
             objects,
+        })
+    }
+}
+
+/// Decodes and preprocesses clips for a [`Scorer`]; cheap to clone and `Send`, so decode workers
+/// can each hold one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Preparer {
+    frames: usize,
+    height: usize,
+    width: usize,
+    pad_short: bool,
+}
+
+/// A clip decoded and packed for the importance model: everything that needs no session.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// The clip's path as given.
+    pub clip: String,
+    /// The target frame (the window's last), full resolution, for the detector.
+    pub target: Frame,
+    pub window: WindowInfo,
+    /// `[1, 3, T, H, W]`, values in [-1, 1].
+    pub tensor: Array5<f32>,
+}
+
+impl Preparer {
+    /// Frames in a window (T).
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Decode the window of `clip` ending at `target` and pack it.
+    pub fn prepare(&self, clip: &Path, target: Target) -> Result<Prepared> {
+        let window = video::read_window(clip, self.frames, target, self.pad_short)?;
+        self.prepare_window(clip, window)
+    }
+
+    /// Pack an already decoded window (e.g. from a streaming decoder) of `clip`.
+    pub fn prepare_window(&self, clip: &Path, mut window: Window) -> Result<Prepared> {
+        if window.frames.len() != self.frames {
+            return Err(Error::Internal(format!(
+                "the decoder returned {} frames, expected {}",
+                window.frames.len(),
+                self.frames
+            )));
+        }
+        let tensor = preprocess::pack_clip(&window, self.height, self.width)?;
+        let info = WindowInfo {
+            first_index: window.first_index,
+            frames: window.frames.len(),
+            padded: window.padded,
+        };
+        let target = window
+            .frames
+            .pop()
+            .ok_or_else(|| Error::Internal("the decoder returned an empty window".into()))?;
+        Ok(Prepared {
+            clip: path_string(clip),
+            target,
+            window: info,
+            tensor,
         })
     }
 }

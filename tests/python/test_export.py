@@ -167,3 +167,32 @@ def test_fixture_models_regenerate_identically(tmp_path) -> None:
     for a, b in zip(committed_det[::2], fresh_det[::2], strict=True):
         assert np.abs(a - b).max() <= 1e-5
     assert metadata_of(FIXTURE_MODELS / "detector-tiny.onnx") == metadata_of(tmp_path / "detector-tiny.onnx")
+
+
+def detections(boxes: list[list[float]], labels: list[int], scores: list[float]) -> tuple[np.ndarray, ...]:
+    return np.array(boxes, np.float32).reshape(-1, 4), np.array(labels, np.int64), np.array(scores, np.float32)
+
+
+def test_detection_sets_match_regardless_of_order() -> None:
+    ours = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 1], [0.9, 0.8])
+    theirs = detections([[5.2, 5, 20, 20.3], [0, 0, 10, 10]], [1, 3], [0.8, 0.9])
+    assert export._match_detections(ours, theirs, cap=100) is None
+
+
+def test_detection_sets_differing_by_a_box_or_label_do_not_match() -> None:
+    ours = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 1], [0.9, 0.8])
+    moved = detections([[0, 0, 10, 10], [5, 5, 21, 20]], [3, 1], [0.9, 0.8])
+    relabelled = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 2], [0.9, 0.8])
+    assert "has no match" in export._match_detections(ours, moved, cap=100)
+    assert "has no match" in export._match_detections(ours, relabelled, cap=100)
+    only_one = detections([[0, 0, 10, 10]], [3], [0.9])
+    assert "2 detections in PyTorch, 1 in ONNX Runtime" in export._match_detections(ours, only_one, cap=100)
+
+
+def test_near_ties_at_the_detection_cap_may_swap() -> None:
+    # Both runtimes keep 2 (the cap); the last place is a near-tie that each broke differently.
+    ours = detections([[0, 0, 10, 10], [30, 30, 40, 40]], [3, 3], [0.9, 0.5001])
+    theirs = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.5000])
+    assert export._match_detections(ours, theirs, cap=2) is None
+    clear_loss = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.4])
+    assert "has no match" in export._match_detections(ours, clear_loss, cap=2)
