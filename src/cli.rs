@@ -23,6 +23,9 @@ pub struct Cli {
 pub enum Command {
     /// Score one clip and print the result as JSON on stdout.
     Score(ScoreArgs),
+    /// Measure predictions (score/batch JSON lines) against ground truth, as the paper does:
+    /// 11-point AP (PASCAL VOC 2007) per split and their mean.
+    Eval(EvalArgs),
 }
 
 #[derive(Debug, Args)]
@@ -30,6 +33,21 @@ pub struct ScoreArgs {
     /// Video file (any container FFmpeg reads) or a directory of frame images.
     pub clip: PathBuf,
 
+    #[command(flatten)]
+    pub model: ModelArgs,
+
+    #[command(flatten)]
+    pub window: WindowArgs,
+
+    /// Indent the JSON.
+    #[arg(long)]
+    pub pretty: bool,
+}
+
+/// The options that make a [`Settings`] (models, thresholds, runtime), shared by every
+/// subcommand that scores clips so that they are defined once.
+#[derive(Debug, Args)]
+pub struct ModelArgs {
     /// Importance model (ONNX, contract v1).
     #[arg(long, value_name = "FILE", default_value = "models/importance.onnx")]
     pub importance_model: PathBuf,
@@ -52,10 +70,6 @@ pub struct ScoreArgs {
     #[arg(long, value_name = "P", value_parser = probability)]
     pub detector_threshold: Option<f64>,
 
-    /// Score the window ending at frame K (0-based) instead of the last frame.
-    #[arg(long, value_name = "K")]
-    pub frame: Option<u64>,
-
     /// Repeat the first frame of a clip shorter than the model's window (output says so).
     #[arg(long)]
     pub pad_short: bool,
@@ -64,14 +78,24 @@ pub struct ScoreArgs {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
 
-    /// Indent the JSON.
-    #[arg(long)]
-    pub pretty: bool,
-
     /// ONNX Runtime shared library [default: $ORT_DYLIB_PATH, then .ort/lib of the checkout
     /// this binary was built in, then beside the executable].
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
+}
+
+/// Which window of a clip is scored.
+#[derive(Debug, Args)]
+pub struct WindowArgs {
+    /// Score the window ending at frame K (0-based) instead of the last frame.
+    #[arg(long, value_name = "K")]
+    pub frame: Option<u64>,
+}
+
+impl WindowArgs {
+    pub fn target(&self) -> Target {
+        self.frame.map_or(Target::Last, Target::Frame)
+    }
 }
 
 /// A number in [0,1].
@@ -86,6 +110,16 @@ fn probability(s: &str) -> Result<f64, String> {
 
 impl ScoreArgs {
     pub fn settings(&self) -> Settings {
+        self.model.settings()
+    }
+
+    pub fn target(&self) -> Target {
+        self.window.target()
+    }
+}
+
+impl ModelArgs {
+    pub fn settings(&self) -> Settings {
         Settings {
             importance_model: self.importance_model.clone(),
             boxes: match &self.proposals {
@@ -98,10 +132,6 @@ impl ScoreArgs {
             threads: self.threads.map(usize::from),
             ort_lib: self.ort_lib.clone(),
         }
-    }
-
-    pub fn target(&self) -> Target {
-        self.frame.map_or(Target::Last, Target::Frame)
     }
 }
 
@@ -159,8 +189,55 @@ mod tests {
             assert_eq!(err.exit_code(), 2, "{bad:?}");
         }
         assert_eq!(
-            parse(&["c.mp4", "--threshold", "1"]).unwrap().threshold,
+            parse(&["c.mp4", "--threshold", "1"])
+                .unwrap()
+                .model
+                .threshold,
             1.0
         );
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Predictions: `score`/`batch` JSON lines.
+    #[arg(long, value_name = "FILE")]
+    pub pred: PathBuf,
+
+    /// Ground truth: JSON lines {"clip": "...", "important": [[x1,y1,x2,y2], ...]} (pixels).
+    #[arg(long, value_name = "FILE")]
+    pub gt: PathBuf,
+
+    /// A file listing the clips of one split, one per line (repeatable; AP per split and mean).
+    #[arg(long, value_name = "FILE")]
+    pub split: Vec<PathBuf>,
+
+    /// A prediction matches a ground-truth box when their IoU is strictly above this.
+    #[arg(long, value_name = "IOU", default_value_t = 0.5)]
+    pub iou: f64,
+
+    /// How clips of predictions, ground truth and splits are matched: their path or file stem.
+    #[arg(long, value_name = "path|stem", default_value = "path")]
+    pub key: importance_cli::eval::ClipKey,
+
+    /// Importance at or above which a prediction counts for precision, recall and F1.
+    #[arg(long, value_name = "P", default_value_t = 0.5, value_parser = probability)]
+    pub threshold: f64,
+
+    /// Draw the precision-recall curves (one line per split) to this SVG file.
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+impl EvalArgs {
+    pub fn options(&self) -> importance_cli::eval::EvalOptions {
+        importance_cli::eval::EvalOptions {
+            pred: self.pred.clone(),
+            gt: self.gt.clone(),
+            splits: self.split.clone(),
+            iou: self.iou,
+            key: self.key,
+            threshold: self.threshold,
+        }
     }
 }

@@ -10,7 +10,7 @@ use clap::Parser;
 use importance_cli::output;
 use importance_cli::Scorer;
 
-use crate::cli::{Cli, Command, ScoreArgs};
+use crate::cli::{Cli, Command, EvalArgs, ScoreArgs};
 
 fn main() -> ExitCode {
     // Usage errors: clap prints them and exits 2 (0 for --help and --version).
@@ -25,6 +25,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Score(args) => score(&args),
+        Command::Eval(args) => eval(&args),
     }
 }
 
@@ -36,12 +37,26 @@ fn score(args: &ScoreArgs) -> anyhow::Result<()> {
     let report = scorer.score(&args.clip, args.target())?;
     // Rendered in full before the first byte is written: no partial JSON on any failure.
     let json = output::to_json(&report, args.pretty).context("output: json")?;
+    print_stdout(&json)
+}
+
+fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let report = importance_cli::eval::evaluate(&args.options())?;
+    let _ = io::stderr().write_all(report.table().as_bytes());
+    if let Some(plot) = &args.plot {
+        report.write_plot(plot)?;
+    }
+    let json = report.to_json().context("output: json")?;
+    print_stdout(&json)
+}
+
+/// Data goes to stdout in one write, so a failure never leaves half a document.
+fn print_stdout(text: &str) -> anyhow::Result<()> {
     let mut stdout = io::stdout().lock();
     stdout
-        .write_all(json.as_bytes())
+        .write_all(text.as_bytes())
         .and_then(|()| stdout.flush())
-        .context("output: <stdout>")?;
-    Ok(())
+        .context("output: <stdout>")
 }
 
 /// Print the error as one line and choose the exit code; a closed stdout (`| head`) is not an
@@ -56,8 +71,15 @@ fn report(err: &anyhow::Error) -> u8 {
     }
     let code = err
         .chain()
-        .find_map(|e| e.downcast_ref::<importance_cli::Error>())
-        .map_or(importance_cli::ExitCode::Failure, |e| e.exit_code());
+        .find_map(|e| {
+            e.downcast_ref::<importance_cli::Error>()
+                .map(importance_cli::Error::exit_code)
+                .or_else(|| {
+                    e.downcast_ref::<importance_cli::eval::EvalError>()
+                        .map(importance_cli::eval::EvalError::exit_code)
+                })
+        })
+        .unwrap_or(importance_cli::ExitCode::Failure);
     message(&format!("{err:#}"));
     code.code() as u8
 }

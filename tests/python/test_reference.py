@@ -81,3 +81,11 @@ def test_rust_cli_matches_the_reference(clip: str) -> None:
         assert have["label_id"] == want["label_id"], where
         assert abs(have["importance"] - want["importance"]) <= SCORE_TOLERANCE, f"{where}: importance"
         assert abs(have["detector_score"] - want["detector_score"]) <= SCORE_TOLERANCE, f"{where}: detector_score"
+
+
+@pytest.mark.parametrize("clip", ["textured.mp4", "textured.mkv", "index.mp4", "index.mkv", "short10.mp4", "frames"])
+def test_tiny_detector_finds_3_to_40_road_objects_on_every_fixture_clip(clip: str) -> None:
+    # The tiny detector's metadata threshold was chosen for this (README, "Fixture models").
+    objects = run_reference(CLIPS / clip, "--pad-short")["objects"]
+    assert 3 <= len(objects) <= 40
+    assert all(o["label_id"] in (1, 2, 3, 4, 6, 7, 8, 10, 13) for o in objects)

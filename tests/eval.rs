@@ -1,0 +1,219 @@
+//! The `eval` library through its files: what a user's predictions, ground truth and split
+//! files give. (The metric's hand-computed cases are unit tests in `src/eval.rs`.)
+
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use importance_cli::eval::{evaluate, ClipKey, EvalOptions};
+
+/// xorshift64*: deterministic cases without a dependency.
+struct Rng(u64);
+
+impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1)
+    }
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+    /// A number in [0, 1) with few enough digits to survive a JSON round trip exactly.
+    fn unit(&mut self) -> f64 {
+        self.below(1 << 20) as f64 / (1u64 << 20) as f64
+    }
+    fn bbox(&mut self) -> [f64; 4] {
+        let x = self.below(1200) as f64;
+        let y = self.below(300) as f64;
+        [
+            x,
+            y,
+            x + 1.0 + self.below(80) as f64,
+            y + 1.0 + self.below(60) as f64,
+        ]
+    }
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    fs::write(&path, text).unwrap();
+    path
+}
+
+fn json_box(b: &[f64; 4]) -> String {
+    format!("[{},{},{},{}]", b[0], b[1], b[2], b[3])
+}
+
+/// Property: every ground-truth box predicted once with the top importances, every other
+/// prediction lower, gives AP 1 overall and in every split that has a box, whatever the number
+/// of clips. Clips without boxes may have no record, or an `error` record; paths differ by `./`.
+#[test]
+fn every_box_predicted_once_on_top_gives_ap_one_in_every_split() {
+    for seed in 1..=40u64 {
+        let mut rng = Rng::new(seed);
+        let dir = tempfile::tempdir().unwrap();
+        let clips = 1 + rng.below(25) as usize;
+        let names: Vec<String> = (0..clips).map(|i| format!("drive_{seed}/{i:06}")).collect();
+        let gt: Vec<Vec<[f64; 4]>> = (0..clips)
+            .map(|_| (0..rng.below(5)).map(|_| rng.bbox()).collect())
+            .collect();
+        let mut gt_text = String::new();
+        for (name, boxes) in names.iter().zip(&gt) {
+            let boxes: Vec<String> = boxes.iter().map(json_box).collect();
+            let _ = writeln!(
+                gt_text,
+                r#"{{"clip":"{name}","important":[{}]}}"#,
+                boxes.join(",")
+            );
+        }
+        let mut pred_text = String::new();
+        for (name, boxes) in names.iter().zip(&gt) {
+            if boxes.is_empty() {
+                match rng.below(3) {
+                    0 => continue, // no record
+                    1 => {
+                        let _ = writeln!(
+                            pred_text,
+                            r#"{{"schema_version":1,"clip":"{name}","error":"decode: failed"}}"#
+                        );
+                        continue;
+                    }
+                    _ => {}
+                }
+            }
+            let mut objects: Vec<String> = boxes
+                .iter()
+                .map(|b| {
+                    format!(
+                        r#"{{"box":{},"importance":{}}}"#,
+                        json_box(b),
+                        0.5 + 0.5 * rng.unit()
+                    )
+                })
+                .collect();
+            for _ in 0..rng.below(6) {
+                let b = match boxes.first() {
+                    Some(b) if rng.below(2) == 0 => *b,
+                    _ => rng.bbox(),
+                };
+                let at = rng.below(objects.len() as u64 + 1) as usize;
+                let object = format!(
+                    r#"{{"box":{},"importance":{},"label":"car"}}"#,
+                    json_box(&b),
+                    0.4999 * rng.unit()
+                );
+                objects.insert(at, object);
+            }
+            let _ = writeln!(
+                pred_text,
+                r#"{{"schema_version":1,"clip":"./{name}","objects":[{}]}}"#,
+                objects.join(",")
+            );
+        }
+        if gt.iter().all(Vec::is_empty) {
+            continue; // nothing to find: AP is 0 by definition
+        }
+        let mut opts = EvalOptions::new(
+            write(dir.path(), "pred.jsonl", &pred_text),
+            write(dir.path(), "gt.jsonl", &gt_text),
+        );
+        // Two random splits that together cover at least the clips with boxes.
+        let (mut a, mut b) = (String::new(), String::new());
+        for (name, boxes) in names.iter().zip(&gt) {
+            let side = if boxes.is_empty() {
+                rng.below(3)
+            } else {
+                rng.below(2)
+            };
+            match side {
+                0 => a.push_str(&format!("{name}\n\n")),
+                1 => b.push_str(&format!("{name}\n")),
+                _ => {}
+            }
+        }
+        for (file, text) in [("a.txt", &a), ("b.txt", &b)] {
+            if !text.is_empty() {
+                opts.splits.push(write(dir.path(), file, text));
+            }
+        }
+        let report = evaluate(&opts).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let num_gt: usize = gt.iter().map(Vec::len).sum();
+        assert_eq!(report.all.num_gt, num_gt, "seed {seed}");
+        assert_eq!(report.all.ap11, 1.0, "seed {seed}");
+        assert!((report.all.ap_all - 1.0).abs() < 1e-12, "seed {seed}");
+        assert_eq!(report.all.recall, 1.0, "seed {seed}");
+        for split in &report.splits {
+            let expected = if split.figures.num_gt == 0 { 0.0 } else { 1.0 };
+            assert_eq!(
+                split.figures.ap11, expected,
+                "seed {seed} split {}",
+                split.name
+            );
+        }
+        assert_eq!(report.curves.len(), 1 + report.splits.len());
+    }
+}
+
+#[test]
+fn json_report_has_the_documented_shape() {
+    let dir = tempfile::tempdir().unwrap();
+    let gt = write(
+        dir.path(),
+        "gt.jsonl",
+        "{\"clip\":\"x/a.mp4\",\"important\":[[0,0,10,10]]}\n{\"clip\":\"y/b.mp4\",\"important\":[]}\n",
+    );
+    let pred = write(
+        dir.path(),
+        "pred.jsonl",
+        concat!(
+            r#"{"schema_version":1,"clip":"/elsewhere/a.mkv","objects":[{"box":[0,0,10,10],"importance":0.25}]}"#,
+            "\n",
+            r#"{"schema_version":1,"clip":"b","objects":[{"box":[0,0,10,10],"importance":0.75}]}"#,
+            "\n",
+        ),
+    );
+    let split = write(dir.path(), "AP1.txt", "a.mp4\n");
+    let mut opts = EvalOptions::new(pred, gt);
+    opts.key = ClipKey::Stem;
+    opts.splits = vec![split];
+    let report = evaluate(&opts).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&report.to_json().unwrap()).unwrap();
+    // Ranked: b 0.75 FP, a 0.25 TP: precision 1/2 at recall 1. At importance >= 0.5 only the FP.
+    assert_eq!(
+        json,
+        serde_json::json!({
+            "schema_version": 1,
+            "ap11": 0.5,
+            "ap_all": 0.5,
+            "precision": 0.0,
+            "recall": 0.0,
+            "f1": 0.0,
+            "num_gt": 1,
+            "num_pred": 2,
+            "splits": [{
+                "name": "AP1",
+                "ap11": 1.0,
+                "ap_all": 1.0,
+                "precision": 0.0,
+                "recall": 0.0,
+                "f1": 0.0,
+                "num_gt": 1,
+                "num_pred": 1
+            }],
+            "mean_ap11": 1.0
+        })
+    );
+    let table = report.table();
+    assert!(table.contains("AP1 "), "{table}");
+    assert!(table.lines().all(|l| !l.is_empty()), "{table}");
+
+    let plot = dir.path().join("pr.svg");
+    report.write_plot(&plot).unwrap();
+    let svg = fs::read_to_string(plot).unwrap();
+    assert!(svg.contains("AP1 (AP11 1.000"), "{svg}");
+}
