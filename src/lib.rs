@@ -5,7 +5,6 @@
 //! `importance`, `model` (sessions, metadata, contract checks), `output` (JSON schema);
 //! `pipeline` ties them together for one clip and needs no command-line parsing.
 
-pub mod batch;
 pub mod detect;
 pub mod error;
 pub mod eval;
