@@ -143,6 +143,7 @@ mod tests {
         let argv = ["importance-cli", "score"].iter().chain(args);
         Cli::try_parse_from(argv).map(|cli| match cli.command {
             Command::Score(a) => a,
+            _ => unreachable!("parsed as score"),
         })
     }
 
