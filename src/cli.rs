@@ -26,6 +26,12 @@ pub enum Command {
     /// Measure predictions (score/batch JSON lines) against ground truth, as the paper does:
     /// 11-point AP (PASCAL VOC 2007) per split and their mean.
     Eval(EvalArgs),
+    /// Score many clips (directories, globs, lists) into JSON Lines or one JSON file per clip;
+    /// resumable, with one set of sessions and parallel decoding.
+    Batch(BatchArgs),
+    /// Slide the window along a video and score it once every S frames: one JSON line per
+    /// target frame (optionally also PNGs and an annotated H.264 video).
+    Stream(StreamArgs),
 }
 
 #[derive(Debug, Args)]
@@ -42,6 +48,68 @@ pub struct ScoreArgs {
     /// Indent the JSON.
     #[arg(long)]
     pub pretty: bool,
+
+    /// Also draw the target frame with every object's box and score into this PNG.
+    #[arg(long, value_name = "OUT.png")]
+    pub draw: Option<PathBuf>,
+}
+
+/// `stream`: the window slid along one video.
+#[derive(Debug, Args)]
+pub struct StreamArgs {
+    /// Video file (any container FFmpeg reads) or a directory of frame images.
+    pub clip: PathBuf,
+
+    #[command(flatten)]
+    pub model: ModelArgs,
+
+    /// Score the windows ending at frames T-1 + j*S [default: the frame rate, rounded: once a
+    /// second].
+    #[arg(long, value_name = "S", value_parser = clap::value_parser!(u64).range(1..))]
+    pub stride: Option<u64>,
+
+    /// Only target frames at or after T0 seconds.
+    #[arg(long, value_name = "T0", value_parser = seconds)]
+    pub start: Option<f64>,
+
+    /// Only target frames at or before T1 seconds.
+    #[arg(long, value_name = "T1", value_parser = seconds)]
+    pub end: Option<f64>,
+
+    /// Write the JSON lines to FILE instead of stdout (each line whole, flushed as it is done).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+
+    /// Also write one annotated PNG per target frame into DIR, named by frame index
+    /// (000045.png); DIR is created if needed.
+    #[arg(long, value_name = "DIR")]
+    pub draw_dir: Option<PathBuf>,
+
+    /// Also write the annotated target frames as an H.264 video, at the input frame rate / S.
+    #[arg(long, value_name = "OUT.mp4")]
+    pub render: Option<PathBuf>,
+}
+
+impl StreamArgs {
+    pub fn options(&self) -> importance_cli::stream::StreamOptions {
+        importance_cli::stream::StreamOptions {
+            stride: self.stride,
+            start_s: self.start,
+            end_s: self.end,
+        }
+    }
+}
+
+/// A time in seconds: a finite number, not negative.
+fn seconds(s: &str) -> Result<f64, String> {
+    let t: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if t.is_finite() && t >= 0.0 {
+        Ok(t)
+    } else {
+        Err(format!(
+            "{s} is not a time in seconds (a number, 0 or more)"
+        ))
+    }
 }
 
 /// The options that make a [`Settings`] (models, thresholds, runtime), shared by every
@@ -147,6 +215,53 @@ mod tests {
         })
     }
 
+    fn parse_stream(args: &[&str]) -> Result<StreamArgs, clap::Error> {
+        let argv = ["importance-cli", "stream"].iter().chain(args);
+        Cli::try_parse_from(argv).map(|cli| match cli.command {
+            Command::Stream(a) => a,
+            _ => unreachable!("parsed as stream"),
+        })
+    }
+
+    #[test]
+    fn stream_shares_the_model_options() {
+        let a = parse_stream(&[
+            "v.mp4",
+            "--stride",
+            "15",
+            "--start",
+            "2.5",
+            "--end",
+            "10",
+            "--threshold",
+            "0.7",
+            "--proposals",
+            "p.json",
+        ])
+        .unwrap();
+        let o = a.options();
+        assert_eq!(
+            (o.stride, o.start_s, o.end_s),
+            (Some(15), Some(2.5), Some(10.0))
+        );
+        assert_eq!(a.model.settings().threshold, 0.7);
+        assert_eq!(
+            a.model.settings().boxes,
+            BoxSource::Proposals("p.json".into())
+        );
+        let d = parse_stream(&["v.mp4"]).unwrap().options();
+        assert_eq!((d.stride, d.start_s, d.end_s), (None, None, None));
+        for bad in [
+            &["v.mp4", "--stride", "0"][..],
+            &["v.mp4", "--start", "-1"],
+            &["v.mp4", "--end", "inf"],
+            &["v.mp4", "--frame", "3"],
+            &[],
+        ] {
+            assert_eq!(parse_stream(bad).unwrap_err().exit_code(), 2, "{bad:?}");
+        }
+    }
+
     #[test]
     fn defaults() {
         let a = parse(&["clip.mp4"]).unwrap();
@@ -240,5 +355,64 @@ impl EvalArgs {
             key: self.key,
             threshold: self.threshold,
         }
+    }
+}
+
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("output").required(true).args(["out", "out_dir"])))]
+pub struct BatchArgs {
+    /// Clips, directories (walked recursively for .mp4 .mkv .mov .avi .webm files and
+    /// directories of frame images), globs, or lists of clips (.txt/.lst/.list, one path per
+    /// line; `-` reads one from stdin).
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+
+    /// Write one JSON line per clip to FILE; an existing FILE is resumed.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+
+    /// Write one JSON file per clip, DIR/<path below its INPUT directory>.json; resumed too.
+    #[arg(long, value_name = "DIR")]
+    pub out_dir: Option<PathBuf>,
+
+    /// Decode workers preparing clips ahead of inference [default: CPUs, at most 4].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: Option<u16>,
+
+    /// Take only shard K of N (0-based), chosen by a stable hash of each clip's path.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<importance_cli::batch::Shard>,
+
+    /// Stop at the first clip that fails (exit 1).
+    #[arg(long)]
+    pub fail_fast: bool,
+
+    /// No progress bar, no per-clip failure lines, no summary.
+    #[arg(long, short)]
+    pub quiet: bool,
+
+    #[command(flatten)]
+    pub model: ModelArgs,
+
+    #[command(flatten)]
+    pub window: WindowArgs,
+}
+
+impl BatchArgs {
+    pub fn output(&self) -> importance_cli::batch::Output {
+        use importance_cli::batch::Output;
+        match (&self.out, &self.out_dir) {
+            (Some(file), _) => Output::Lines(file.clone()),
+            // clap's group guarantees one of the two.
+            (None, Some(dir)) => Output::Dir(dir.clone()),
+            (None, None) => Output::Lines(PathBuf::from("results.jsonl")),
+        }
+    }
+
+    pub fn jobs(&self) -> usize {
+        self.jobs.map_or_else(
+            || std::thread::available_parallelism().map_or(2, |n| n.get().min(4)),
+            usize::from,
+        )
     }
 }

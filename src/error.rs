@@ -19,6 +19,8 @@ pub enum ExitCode {
     BadInput = 3,
     /// Model problem, ONNX Runtime not found included.
     Model = 4,
+    /// Stopped by Ctrl-C (SIGINT), after flushing what was finished (`batch`).
+    Interrupted = 130,
 }
 
 impl ExitCode {
@@ -97,6 +99,32 @@ impl Error {
         }
     }
 
+    /// The stage that failed, as the message starts with it (`decode`, `proposals`, `model`,
+    /// `detect`, `importance`, `onnxruntime`, `settings`, `internal`); `batch` error records
+    /// carry it as a field.
+    pub fn stage(&self) -> &'static str {
+        match self {
+            Error::Video(_) => "decode",
+            Error::Proposals { .. } => "proposals",
+            Error::Model { stage, .. } => stage,
+            Error::Runtime { .. } => "onnxruntime",
+            Error::Settings(_) => "settings",
+            Error::Internal(_) => "internal",
+        }
+    }
+
+    /// The message without its leading `<stage>: `.
+    pub fn detail(&self) -> String {
+        let text = self.to_string();
+        match text
+            .strip_prefix(self.stage())
+            .and_then(|t| t.strip_prefix(": "))
+        {
+            Some(rest) => rest.to_string(),
+            None => text,
+        }
+    }
+
     pub(crate) fn model(stage: &'static str, path: &Path, problem: ModelError) -> Self {
         Error::Model {
             stage,
@@ -144,5 +172,7 @@ mod tests {
         let e = Error::from(VideoError::NotFound(PathBuf::from("c.mp4")));
         assert_eq!(e.to_string(), "decode: c.mp4: no such file or directory");
         assert_eq!(e.exit_code().code(), 3);
+        assert_eq!(e.stage(), "decode");
+        assert_eq!(e.detail(), "c.mp4: no such file or directory");
     }
 }

@@ -5,7 +5,9 @@
 //! `importance`, `model` (sessions, metadata, contract checks), `output` (JSON schema);
 //! `pipeline` ties them together for one clip and needs no command-line parsing.
 
+pub mod batch;
 pub mod detect;
+pub mod draw;
 pub mod error;
 pub mod eval;
 pub mod importance;
@@ -14,6 +16,8 @@ pub mod output;
 pub mod pipeline;
 pub mod preprocess;
 pub mod proposals;
+pub mod render;
+pub mod stream;
 pub mod video;
 
 pub use error::{Error, ExitCode, ModelError};

@@ -2,15 +2,17 @@
 
 mod cli;
 
-use std::io::{self, Write};
+use std::io::{self, IsTerminal, Write};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Parser;
-use importance_cli::output;
 use importance_cli::Scorer;
+use importance_cli::{batch, draw, output, stream};
 
-use crate::cli::{Cli, Command, EvalArgs, ScoreArgs};
+use crate::cli::{BatchArgs, Cli, Command, EvalArgs, ScoreArgs, StreamArgs};
 
 fn main() -> ExitCode {
     // Usage errors: clap prints them and exits 2 (0 for --help and --version).
@@ -26,6 +28,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Score(args) => score(&args),
         Command::Eval(args) => eval(&args),
+        Command::Batch(args) => batch(&args),
+        Command::Stream(args) => stream(&args),
     }
 }
 
@@ -34,10 +38,40 @@ fn score(args: &ScoreArgs) -> anyhow::Result<()> {
     for note in scorer.notes() {
         message(&format!("note: {note}"));
     }
-    let report = scorer.score(&args.clip, args.target())?;
+    let prepared = scorer.preparer().prepare(&args.clip, args.target())?;
+    let frame = args.draw.as_ref().map(|_| prepared.target.clone());
+    let report = scorer.score_prepared(prepared)?;
     // Rendered in full before the first byte is written: no partial JSON on any failure.
     let json = output::to_json(&report, args.pretty).context("output: json")?;
+    if let (Some(path), Some(frame)) = (&args.draw, frame) {
+        draw::write_png(&draw::annotate(&frame, &report.objects), path)?;
+    }
     print_stdout(&json)
+}
+
+/// `stream`: JSON lines as the windows are scored (plus pictures, video, progress bar).
+fn stream(args: &StreamArgs) -> anyhow::Result<()> {
+    let mut scorer = Scorer::new(&args.model.settings())?;
+    for note in scorer.notes() {
+        message(&format!("note: {note}"));
+    }
+    if args.model.pad_short {
+        message("note: --pad-short has no effect with stream");
+    }
+    let outputs = stream::Outputs {
+        jsonl: args.out.clone(),
+        draw_dir: args.draw_dir.clone(),
+        render: args.render.clone(),
+        progress: io::stderr().is_terminal(),
+    };
+    match stream::run(&mut scorer, &args.clip, &args.options(), &outputs) {
+        Ok(_) => Ok(()),
+        Err(stream::StreamError::Score(e)) => Err(e.into()),
+        Err(stream::StreamError::Write(e)) => Err(e.into()),
+        Err(stream::StreamError::Output { path, cause }) => {
+            Err(anyhow::Error::new(cause).context(format!("output: {path}")))
+        }
+    }
 }
 
 fn eval(args: &EvalArgs) -> anyhow::Result<()> {
@@ -59,9 +93,71 @@ fn print_stdout(text: &str) -> anyhow::Result<()> {
         .context("output: <stdout>")
 }
 
+/// `batch`: score many clips; it prints its own messages (failures, summary) and exit code.
+fn batch(args: &BatchArgs) -> anyhow::Result<()> {
+    let code = batch_run(args).unwrap_or_else(|err| {
+        message(&err.to_string());
+        err.exit_code()
+    });
+    match code {
+        importance_cli::ExitCode::Success => Ok(()),
+        code => Err(Exit(code.code() as u8).into()),
+    }
+}
+
+fn batch_run(args: &BatchArgs) -> Result<importance_cli::ExitCode, batch::BatchError> {
+    // Inputs, then models, then the existing output (read only): a usage or model problem
+    // stops here with the output untouched.
+    let mut clips = batch::expand(&args.inputs)?;
+    if let Some(shard) = args.shard {
+        clips.retain(|clip| shard.contains(&clip.path));
+    }
+    let mut scorer = Scorer::new(&args.model.settings())?;
+    for note in scorer.notes() {
+        message(&format!("note: {note}"));
+    }
+    let plan = batch::plan(clips, &args.output())?;
+
+    // First Ctrl-C: finish and write the clip being scored, then stop (exit 130); a second one
+    // stops at once (whole lines only still: the next run drops a cut-off last line).
+    let cancel = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&cancel);
+    if let Err(e) = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    }) {
+        message(&format!("note: Ctrl-C will not stop cleanly: {e}"));
+    }
+    let options = batch::Options {
+        jobs: args.jobs(),
+        target: args.window.target(),
+        fail_fast: args.fail_fast,
+        cancel,
+    };
+    let mut progress = batch::Progress::new(io::stderr().is_terminal(), args.quiet);
+    let summary = batch::run(&mut scorer, plan, &options, &mut progress)?;
+    Ok(summary.exit_code())
+}
+
+/// An exit code whose message has already been printed.
+#[derive(Debug)]
+struct Exit(u8);
+
+impl std::fmt::Display for Exit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "exit {}", self.0)
+    }
+}
+
+impl std::error::Error for Exit {}
+
 /// Print the error as one line and choose the exit code; a closed stdout (`| head`) is not an
 /// error worth a message.
 fn report(err: &anyhow::Error) -> u8 {
+    if let Some(Exit(code)) = err.downcast_ref::<Exit>() {
+        return *code;
+    }
     let broken_pipe = err.chain().any(|e| {
         e.downcast_ref::<io::Error>()
             .is_some_and(|e| e.kind() == io::ErrorKind::BrokenPipe)

@@ -97,6 +97,37 @@ pub fn write_json(report: &Report, pretty: bool, mut out: impl Write) -> io::Res
     out.flush()
 }
 
+/// A clip that could not be scored, as `batch` records it:
+/// `{"schema_version":1,"clip":"...","error":{"stage":"decode","message":"..."}}`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ErrorRecord {
+    pub schema_version: u32,
+    /// The clip's path as given.
+    pub clip: String,
+    pub error: ErrorInfo,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ErrorInfo {
+    /// `decode`, `detect`, `importance`, ... (see [`crate::Error::stage`]).
+    pub stage: String,
+    /// The one-line message without its stage prefix.
+    pub message: String,
+}
+
+impl ErrorRecord {
+    pub fn new(clip: impl Into<String>, err: &crate::Error) -> Self {
+        ErrorRecord {
+            schema_version: SCHEMA_VERSION,
+            clip: clip.into(),
+            error: ErrorInfo {
+                stage: err.stage().to_string(),
+                message: err.detail(),
+            },
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -182,6 +213,16 @@ mod tests {
         assert!(json.ends_with("}\n"));
         let v: serde_json::Value = serde_json::from_str(&json).unwrap();
         assert_eq!(v["models"]["detector"]["proposals"], "p.json");
+    }
+
+    #[test]
+    fn error_record_shape() {
+        let err = crate::Error::Video(crate::video::VideoError::NotFound("c.mp4".into()));
+        let json = serde_json::to_string(&ErrorRecord::new("c.mp4", &err)).unwrap();
+        assert_eq!(
+            json,
+            r#"{"schema_version":1,"clip":"c.mp4","error":{"stage":"decode","message":"c.mp4: no such file or directory"}}"#
+        );
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Decoding: the last T frames of a clip (video file or frame directory), in display order.
+//! Decoding: the last T frames of a clip (video file or frame directory), in display order
+//! ([`read_window`]), or every frame one by one ([`open_stream`], for `stream`).
 //!
 //! INTERFACE (owned by the video helper; keep these signatures stable).
 //!
@@ -30,6 +31,10 @@
 //! A later optimisation may seek to a keyframe before the target instead of decoding from the
 //! start (video-rs' `seek` only allows ±1 s and `seek_to_frame` is broken; seek the
 //! `format::context::Input` directly and count indices from the keyframe's timestamp).
+//!
+//! [`FrameStream`] runs the same decode loop over the whole clip and hands out each frame once,
+//! converted to RGB only when asked ([`FrameStream::next_frame`] vs
+//! [`FrameStream::skip_frame`]); its n-th frame is bit-identical to frame n of a window.
 //!
 //! Decoding is strict: any demuxer or decoder error (a truncated file's incomplete packet or
 //! "partial file", an invalid NAL unit) is [`VideoError::Corrupt`], never a silently shorter
@@ -113,6 +118,22 @@ pub enum VideoError {
         path: PathBuf,
         requested: u64,
         total: u64,
+    },
+    /// `stream`: the clip ends before the first full window.
+    #[error("{}: only {found} frames, need {needed} for one window", path.display())]
+    TooShortForStream {
+        path: PathBuf,
+        found: u64,
+        needed: usize,
+    },
+    /// `stream`: no target frame (k = T−1 + j·S) has its timestamp in the `--start/--end` range.
+    #[error("{}: no target frame {range} (the last frame read, {last_index}, is at {last_s:.3} s)", path.display())]
+    NoTargetInRange {
+        path: PathBuf,
+        /// E.g. `between 5 s and 6 s`.
+        range: String,
+        last_index: u64,
+        last_s: f64,
     },
     /// A caller bug rather than bad input: a window of 0 frames has no target frame.
     #[error("{}: a window of 0 frames was requested", path.display())]
@@ -255,7 +276,7 @@ impl<T> Ring<T> {
 
 /// Natural order of file names: runs of digits compare by numeric value (`frame2` < `frame10`),
 /// everything else byte-wise; ties (`01` vs `1`) fall back to plain byte order.
-fn natural_cmp(a: &str, b: &str) -> Ordering {
+pub fn natural_cmp(a: &str, b: &str) -> Ordering {
     let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
     loop {
         match (x.first(), y.first()) {
@@ -347,6 +368,38 @@ fn read_frame_dir(
     target: Target,
     pad_short: bool,
 ) -> Result<Window, VideoError> {
+    let images = list_frame_dir(dir)?;
+    let total = images.len() as u64;
+
+    let available = match target {
+        Target::Last => total,
+        Target::Frame(k) if k < total => k + 1,
+        Target::Frame(k) => {
+            return Err(VideoError::FrameOutOfRange {
+                path: dir.to_path_buf(),
+                requested: k,
+                total,
+            })
+        }
+    };
+    let plan = plan_window(available, frames, pad_short)
+        .map_err(|()| too_short(dir, available, frames))?;
+
+    let mut out = Vec::with_capacity(frames);
+    for index in plan.first..available {
+        out.push(load_image(&images[index as usize], index)?);
+    }
+    pad_front(&mut out, plan.pad);
+    Ok(Window {
+        frames: out,
+        first_index: plan.first,
+        padded: plan.pad > 0,
+    })
+}
+
+/// The images of a frame directory in natural file-name order, every one's header read and all
+/// of one size (every frame of a clip must have one size, not just those in a window).
+fn list_frame_dir(dir: &Path) -> Result<Vec<PathBuf>, VideoError> {
     let entries = std::fs::read_dir(dir).map_err(|e| io_error(dir, &e))?;
     let mut images: Vec<(String, PathBuf)> = Vec::new();
     for entry in entries {
@@ -366,9 +419,8 @@ fn read_frame_dir(
         return Err(not_a_video(dir, "no png/jpg images in the directory"));
     }
     images.sort_by(|a, b| natural_cmp(&a.0, &b.0));
-    let total = images.len() as u64;
 
-    // Headers only: every frame of a clip must have one size, not just those in the window.
+    // Headers only.
     let mut size = None;
     for (_, path) in &images {
         let dims = image::ImageReader::open(path)
@@ -391,31 +443,7 @@ fn read_frame_dir(
             Some(_) => {}
         }
     }
-
-    let available = match target {
-        Target::Last => total,
-        Target::Frame(k) if k < total => k + 1,
-        Target::Frame(k) => {
-            return Err(VideoError::FrameOutOfRange {
-                path: dir.to_path_buf(),
-                requested: k,
-                total,
-            })
-        }
-    };
-    let plan = plan_window(available, frames, pad_short)
-        .map_err(|()| too_short(dir, available, frames))?;
-
-    let mut out = Vec::with_capacity(frames);
-    for index in plan.first..available {
-        out.push(load_image(&images[index as usize].1, index)?);
-    }
-    pad_front(&mut out, plan.pad);
-    Ok(Window {
-        frames: out,
-        first_index: plan.first,
-        padded: plan.pad > 0,
-    })
+    Ok(images.into_iter().map(|(_, path)| path).collect())
 }
 
 fn load_image(path: &Path, index: u64) -> Result<Frame, VideoError> {
@@ -445,7 +473,8 @@ fn pad_front(frames: &mut Vec<Frame>, pad: usize) {
 // ---------------------------------------------------------------------------------------------
 // Video files.
 
-fn init_ffmpeg() {
+/// FFmpeg's one-time set-up, quiet logging included (also for `render`).
+pub(crate) fn init_ffmpeg() {
     static INIT: Once = Once::new();
     INIT.call_once(|| {
         // Nothing in ffmpeg-next's init can fail on FFmpeg 5+; an error would surface again when
@@ -456,7 +485,7 @@ fn init_ffmpeg() {
     });
 }
 
-/// A decoded frame waiting in the ring, still in the decoder's pixel format.
+/// A decoded frame, still in the decoder's pixel format (what `read_window`'s ring keeps).
 struct Pending {
     index: u64,
     timestamp_s: f64,
@@ -470,108 +499,21 @@ fn read_video_file(
     target: Target,
     pad_short: bool,
 ) -> Result<Window, VideoError> {
-    if size == 0 {
-        return Err(not_a_video(path, "empty file"));
-    }
-    // ffmpeg-next panics on paths that are not UTF-8.
-    let Some(path_str) = path.to_str() else {
-        return Err(VideoError::Unreadable {
-            path: path.to_path_buf(),
-            reason: "path is not valid UTF-8".into(),
-        });
-    };
-    // Open it ourselves first so that permission problems read as such, not as "not a video".
-    std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
-    init_ffmpeg();
-
-    let mut input =
-        ffmpeg::format::input(&path_str).map_err(|e| not_a_video(path, e.to_string()))?;
-    let stream = input
-        .streams()
-        .best(ffmpeg::media::Type::Video)
-        .ok_or_else(|| not_a_video(path, "no video stream"))?;
-    let stream_index = stream.index();
-    let time_base = f64::from(stream.time_base());
-    let start = match stream.start_time() {
-        ffmpeg::ffi::AV_NOPTS_VALUE => None,
-        t => Some(t),
-    };
-    let fps = [stream.avg_frame_rate(), stream.rate()]
-        .into_iter()
-        .map(f64::from)
-        .find(|r| r.is_finite() && *r > 0.0)
-        .unwrap_or(FALLBACK_FPS);
-    let mut context = ffmpeg::codec::Context::from_parameters(stream.parameters())
-        .map_err(|e| not_a_video(path, format!("cannot set up the decoder: {e}")))?;
-    context.set_threading(threading::Config {
-        kind: threading::Type::Frame,
-        count: 0,
-        ..Default::default()
-    });
-    let mut decoder = context.decoder().video().map_err(|e| {
-        not_a_video(
-            path,
-            format!("cannot open a decoder for the video stream: {e}"),
-        )
-    })?;
-
+    let mut decoder = VideoDecoder::open(path, size)?;
     let stop_at = match target {
         Target::Last => None,
         Target::Frame(k) => Some(k),
     };
-    let mut state = DecodeState {
-        ring: Ring::new(frames),
-        count: 0,
-        first_pts: start,
-        previous_s: None,
-        time_base,
-        fps,
-        stop_at,
-    };
-
-    let mut reached = false;
-    while !reached {
-        let mut packet = ffmpeg::Packet::empty();
-        match packet.read(&mut input) {
-            Ok(()) => {}
-            Err(ffmpeg::Error::Eof) => break,
-            Err(e) => {
-                return Err(corrupt(
-                    path,
-                    format!("demuxing failed after {} frames: {e}", state.count),
-                ))
-            }
+    let mut ring = Ring::new(frames);
+    while let Some(pending) = decoder.next()? {
+        let index = pending.index;
+        ring.push(pending);
+        if stop_at == Some(index) {
+            break;
         }
-        if packet.stream() != stream_index {
-            continue;
-        }
-        if packet.is_corrupt() {
-            // What the mov demuxer gives for a sample cut off by the end of the file.
-            return Err(corrupt(
-                path,
-                format!("incomplete packet after {} frames", state.count),
-            ));
-        }
-        decoder.send_packet(&packet).map_err(|e| {
-            corrupt(
-                path,
-                format!("decoding failed after {} frames: {e}", state.count),
-            )
-        })?;
-        reached = state.receive(&mut decoder, path)?;
-    }
-    if !reached {
-        // Flush: with B-frames the last frames in display order only come out now.
-        decoder
-            .send_eof()
-            .map_err(|e| corrupt(path, format!("flushing the decoder failed: {e}")))?;
-        state.receive(&mut decoder, path)?;
     }
 
-    let count = state.count;
-    if count == 0 {
-        return Err(corrupt(path, "no frame could be decoded"));
-    }
+    let count = decoder.count;
     if let Some(k) = stop_at {
         if count <= k {
             return Err(VideoError::FrameOutOfRange {
@@ -587,20 +529,8 @@ fn read_video_file(
 
     let mut converter = Converter::default();
     let mut out: Vec<Frame> = Vec::with_capacity(frames);
-    for pending in state.ring.into_vec() {
-        let frame = converter.convert(&pending, path)?;
-        if let Some(first) = out.first() {
-            if (first.width, first.height) != (frame.width, frame.height) {
-                return Err(corrupt(
-                    path,
-                    format!(
-                        "frame size changes from {}x{} to {}x{} at frame {}",
-                        first.width, first.height, frame.width, frame.height, frame.index
-                    ),
-                ));
-            }
-        }
-        out.push(frame);
+    for pending in ring.into_vec() {
+        out.push(converter.convert(&pending, path)?);
     }
     debug_assert_eq!(out.first().map(|f| f.index), Some(plan.first));
     pad_front(&mut out, plan.pad);
@@ -611,57 +541,317 @@ fn read_video_file(
     })
 }
 
-struct DecodeState {
-    ring: Ring<Pending>,
-    /// Frames decoded so far; the next frame's display index.
+/// The one decode loop, shared by [`read_window`] and [`FrameStream`]: demuxes the best video
+/// stream, decodes strictly and hands out the frames one by one in display order (the decoder's
+/// output order, the frames of its final flush included), each with its index and time.
+struct VideoDecoder {
+    path: PathBuf,
+    input: ffmpeg::format::context::Input,
+    stream_index: usize,
+    decoder: ffmpeg::decoder::Video,
+    /// Frames handed out so far; the next frame's display index.
     count: u64,
     /// Timestamps are relative to this (the stream's start time, else the first frame's).
     first_pts: Option<i64>,
     previous_s: Option<f64>,
     time_base: f64,
     fps: f64,
-    stop_at: Option<u64>,
+    /// The container's idea of the frame count (progress display only; never trusted).
+    frames_hint: Option<u64>,
+    /// The demuxer is at its end and the decoder has been told.
+    eof_sent: bool,
+    /// The decoder is drained: no frame will come any more.
+    finished: bool,
 }
 
-impl DecodeState {
-    /// Take every frame the decoder has ready. Returns true once the target frame is in.
-    fn receive(
-        &mut self,
-        decoder: &mut ffmpeg::decoder::Video,
-        path: &Path,
-    ) -> Result<bool, VideoError> {
+impl VideoDecoder {
+    fn open(path: &Path, size: u64) -> Result<VideoDecoder, VideoError> {
+        if size == 0 {
+            return Err(not_a_video(path, "empty file"));
+        }
+        // ffmpeg-next panics on paths that are not UTF-8.
+        let Some(path_str) = path.to_str() else {
+            return Err(VideoError::Unreadable {
+                path: path.to_path_buf(),
+                reason: "path is not valid UTF-8".into(),
+            });
+        };
+        // Open it ourselves first so that permission problems read as such, not as "not a video".
+        std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
+        init_ffmpeg();
+
+        let input =
+            ffmpeg::format::input(&path_str).map_err(|e| not_a_video(path, e.to_string()))?;
+        let stream = input
+            .streams()
+            .best(ffmpeg::media::Type::Video)
+            .ok_or_else(|| not_a_video(path, "no video stream"))?;
+        let stream_index = stream.index();
+        let time_base = f64::from(stream.time_base());
+        let start = match stream.start_time() {
+            ffmpeg::ffi::AV_NOPTS_VALUE => None,
+            t => Some(t),
+        };
+        let fps = [stream.avg_frame_rate(), stream.rate()]
+            .into_iter()
+            .map(f64::from)
+            .find(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(FALLBACK_FPS);
+        let frames_hint = frames_hint(
+            stream.frames(),
+            stream.duration() as f64 * time_base,
+            input.duration() as f64 / f64::from(ffmpeg::ffi::AV_TIME_BASE),
+            fps,
+        );
+        let mut context = ffmpeg::codec::Context::from_parameters(stream.parameters())
+            .map_err(|e| not_a_video(path, format!("cannot set up the decoder: {e}")))?;
+        context.set_threading(threading::Config {
+            kind: threading::Type::Frame,
+            count: 0,
+            ..Default::default()
+        });
+        let decoder = context.decoder().video().map_err(|e| {
+            not_a_video(
+                path,
+                format!("cannot open a decoder for the video stream: {e}"),
+            )
+        })?;
+        Ok(VideoDecoder {
+            path: path.to_path_buf(),
+            input,
+            stream_index,
+            decoder,
+            count: 0,
+            first_pts: start,
+            previous_s: None,
+            time_base,
+            fps,
+            frames_hint,
+            eof_sent: false,
+            finished: false,
+        })
+    }
+
+    /// The next frame in display order; `None` after the last. A clip of which no frame can be
+    /// decoded is [`VideoError::Corrupt`].
+    fn next(&mut self) -> Result<Option<Pending>, VideoError> {
         loop {
+            if self.finished {
+                return Ok(None);
+            }
             let mut yuv = YuvFrame::empty();
-            match decoder.receive_frame(&mut yuv) {
-                Ok(()) => {}
-                Err(ffmpeg::Error::Eof) => return Ok(false),
-                Err(ffmpeg::Error::Other { errno }) if errno == ffmpeg::util::error::EAGAIN => {
-                    return Ok(false)
-                }
+            match self.decoder.receive_frame(&mut yuv) {
+                Ok(()) => return Ok(Some(self.stamp(yuv))),
+                Err(ffmpeg::Error::Eof) => return self.finish(),
+                Err(ffmpeg::Error::Other { errno }) if errno == ffmpeg::util::error::EAGAIN => {}
                 Err(e) => {
                     return Err(corrupt(
-                        path,
+                        &self.path,
                         format!("decoding failed after {} frames: {e}", self.count),
                     ))
                 }
             }
-            let index = self.count;
-            self.count += 1;
-            // best_effort_timestamp: the pts, or FFmpeg's guess where the pts is missing.
-            // A garbage timestamp far from the base must not overflow.
-            let own = yuv.timestamp().and_then(|ts| {
-                let base = *self.first_pts.get_or_insert(ts);
-                ts.checked_sub(base).map(|d| d as f64 * self.time_base)
+            if self.eof_sent {
+                // A drained decoder answers Eof; never wait on one that says "again" after EOF.
+                return self.finish();
+            }
+            self.feed()?;
+        }
+    }
+
+    fn finish(&mut self) -> Result<Option<Pending>, VideoError> {
+        self.finished = true;
+        if self.count == 0 {
+            return Err(corrupt(&self.path, "no frame could be decoded"));
+        }
+        Ok(None)
+    }
+
+    /// Send the decoder the next packet of the video stream, or EOF (flush) at the end.
+    fn feed(&mut self) -> Result<(), VideoError> {
+        loop {
+            let mut packet = ffmpeg::Packet::empty();
+            match packet.read(&mut self.input) {
+                Ok(()) => {}
+                Err(ffmpeg::Error::Eof) => {
+                    // Flush: with B-frames the last frames in display order only come out now.
+                    self.decoder.send_eof().map_err(|e| {
+                        corrupt(&self.path, format!("flushing the decoder failed: {e}"))
+                    })?;
+                    self.eof_sent = true;
+                    return Ok(());
+                }
+                Err(e) => {
+                    return Err(corrupt(
+                        &self.path,
+                        format!("demuxing failed after {} frames: {e}", self.count),
+                    ))
+                }
+            }
+            if packet.stream() != self.stream_index {
+                continue;
+            }
+            if packet.is_corrupt() {
+                // What the mov demuxer gives for a sample cut off by the end of the file.
+                return Err(corrupt(
+                    &self.path,
+                    format!("incomplete packet after {} frames", self.count),
+                ));
+            }
+            return self.decoder.send_packet(&packet).map_err(|e| {
+                corrupt(
+                    &self.path,
+                    format!("decoding failed after {} frames: {e}", self.count),
+                )
             });
-            let timestamp_s = frame_time(own, self.previous_s, index, self.fps);
-            self.previous_s = Some(timestamp_s);
-            self.ring.push(Pending {
-                index,
-                timestamp_s,
-                yuv,
-            });
-            if self.stop_at == Some(index) {
-                return Ok(true);
+        }
+    }
+
+    /// Give a decoded frame its display index and presentation time.
+    fn stamp(&mut self, yuv: YuvFrame) -> Pending {
+        let index = self.count;
+        self.count += 1;
+        // best_effort_timestamp: the pts, or FFmpeg's guess where the pts is missing.
+        // A garbage timestamp far from the base must not overflow.
+        let own = yuv.timestamp().and_then(|ts| {
+            let base = *self.first_pts.get_or_insert(ts);
+            ts.checked_sub(base).map(|d| d as f64 * self.time_base)
+        });
+        let timestamp_s = frame_time(own, self.previous_s, index, self.fps);
+        self.previous_s = Some(timestamp_s);
+        Pending {
+            index,
+            timestamp_s,
+            yuv,
+        }
+    }
+}
+
+/// A frame count for a progress display: the container's count, else its duration times the
+/// frame rate. `None` when neither says anything plausible.
+fn frames_hint(frames: i64, stream_s: f64, container_s: f64, fps: f64) -> Option<u64> {
+    if frames > 0 {
+        return Some(frames as u64);
+    }
+    [stream_s, container_s]
+        .into_iter()
+        .find(|s| s.is_finite() && *s > 0.0)
+        .map(|s| (s * fps).round() as u64)
+        .filter(|&n| n > 0)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Streaming: every frame once, in order.
+
+/// The frames of a clip one by one, in display order, each decoded once; nothing is kept
+/// behind the caller's back, so memory does not grow with the length of the clip.
+///
+/// Decoding is the same as [`read_window`]'s (one decode path): the n-th frame here is
+/// bit-identical to frame n of a window, index and timestamp included. A frame directory is
+/// read one image at a time (all headers are checked when it is opened).
+pub struct FrameStream {
+    path: PathBuf,
+    source: Source,
+    converter: Converter,
+}
+
+enum Source {
+    Video(Box<VideoDecoder>),
+    Dir { images: Vec<PathBuf>, next: u64 },
+}
+
+/// Where a frame that was skipped (decoded but not converted to RGB) stood.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Position {
+    pub index: u64,
+    pub timestamp_s: f64,
+}
+
+/// Open `path` (a video file or a frame directory, as for [`read_window`]) for streaming.
+pub fn open_stream(path: &Path) -> Result<FrameStream, VideoError> {
+    let meta = std::fs::metadata(path).map_err(|e| io_error(path, &e))?;
+    let source = if meta.is_dir() {
+        Source::Dir {
+            images: list_frame_dir(path)?,
+            next: 0,
+        }
+    } else {
+        Source::Video(Box::new(VideoDecoder::open(path, meta.len())?))
+    };
+    Ok(FrameStream {
+        path: path.to_path_buf(),
+        source,
+        converter: Converter::default(),
+    })
+}
+
+impl FrameStream {
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Frames per second: the stream's average (else nominal) rate, 30 where it reports none;
+    /// [`FRAME_DIR_FPS`] for a frame directory.
+    pub fn fps(&self) -> f64 {
+        match &self.source {
+            Source::Video(video) => video.fps,
+            Source::Dir { .. } => FRAME_DIR_FPS,
+        }
+    }
+
+    /// How many frames the clip probably has (the container's word; exact for a frame
+    /// directory). For progress displays only.
+    pub fn frames_hint(&self) -> Option<u64> {
+        match &self.source {
+            Source::Video(video) => video.frames_hint,
+            Source::Dir { images, .. } => Some(images.len() as u64),
+        }
+    }
+
+    /// Frames handed out (or skipped) so far: the index of the next frame.
+    pub fn position(&self) -> u64 {
+        match &self.source {
+            Source::Video(video) => video.count,
+            Source::Dir { next, .. } => *next,
+        }
+    }
+
+    /// The next frame, RGB; `None` after the last.
+    pub fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        match &mut self.source {
+            Source::Video(video) => match video.next()? {
+                Some(pending) => self.converter.convert(&pending, &self.path).map(Some),
+                None => Ok(None),
+            },
+            Source::Dir { images, next } => {
+                let Some(image) = images.get(*next as usize) else {
+                    return Ok(None);
+                };
+                let frame = load_image(image, *next)?;
+                *next += 1;
+                Ok(Some(frame))
+            }
+        }
+    }
+
+    /// Step over the next frame without converting it to RGB (a video frame is still decoded:
+    /// later frames depend on it); `None` after the last.
+    pub fn skip_frame(&mut self) -> Result<Option<Position>, VideoError> {
+        match &mut self.source {
+            Source::Video(video) => Ok(video.next()?.map(|pending| Position {
+                index: pending.index,
+                timestamp_s: pending.timestamp_s,
+            })),
+            Source::Dir { images, next } => {
+                if *next as usize >= images.len() {
+                    return Ok(None);
+                }
+                let index = *next;
+                *next += 1;
+                Ok(Some(Position {
+                    index,
+                    timestamp_s: index as f64 / FRAME_DIR_FPS,
+                }))
             }
         }
     }
@@ -672,6 +862,8 @@ impl DecodeState {
 #[derive(Default)]
 struct Converter {
     scaler: Option<(ScalerKey, Scaler)>,
+    /// The size of the first frame converted: every later one must have it too.
+    size: Option<(u32, u32)>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -698,6 +890,19 @@ impl Converter {
                 path,
                 format!("frame {} has no picture", pending.index),
             ));
+        }
+        match self.size {
+            None => self.size = Some((key.width, key.height)),
+            Some((w, h)) if (w, h) != (key.width, key.height) => {
+                return Err(corrupt(
+                    path,
+                    format!(
+                        "frame size changes from {w}x{h} to {}x{} at frame {}",
+                        key.width, key.height, pending.index
+                    ),
+                ));
+            }
+            Some(_) => {}
         }
         let scaler = match &mut self.scaler {
             Some((k, scaler)) if *k == key => scaler,
@@ -940,6 +1145,15 @@ mod tests {
             rgb: vec![128; (w * h * 3) as usize],
         };
         assert_eq!(decode_index_pattern(&flat), None);
+    }
+
+    #[test]
+    fn frame_count_hint_prefers_the_container_count() {
+        assert_eq!(frames_hint(300, 5.0, 5.0, 30.0), Some(300));
+        assert_eq!(frames_hint(0, 10.0, 99.0, 30.0), Some(300));
+        // The stream's duration is AV_NOPTS_VALUE times the time base: negative, unusable.
+        assert_eq!(frames_hint(0, -1e12, 2.0, 25.0), Some(50));
+        assert_eq!(frames_hint(0, f64::NAN, 0.0, 30.0), None);
     }
 
     #[test]

@@ -1,0 +1,587 @@
+//! `stream`: the T-frame window slid along a whole video, scored at the frames
+//! k = T−1 + j·S (j = 0, 1, 2, …: the first full window, then every S-th frame) whose
+//! timestamps lie in `[start, end]`.
+//!
+//! Every frame is decoded once, in order ([`video::open_stream`]); only the frames of a window
+//! are converted to RGB, and only the last T of them are kept, so memory does not depend on the
+//! length of the video. A window is packed with [`Preparer::prepare_window`] and scored with
+//! [`Scorer::score_prepared`], so each record is what `score --frame K` gives for the same K.
+
+use std::collections::VecDeque;
+use std::fs::File;
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
+
+use crate::draw::{self, WriteError};
+use crate::error::{Error, ExitCode, Result};
+use crate::output::{self, Report};
+use crate::pipeline::{Preparer, Scorer};
+use crate::render::Renderer;
+use crate::video::{self, Frame, FrameStream, VideoError, Window};
+
+/// Timestamps within this many seconds of `--start`/`--end` count as inside the range (a
+/// frame's time is `pts × time_base`, which is rarely exact in binary floating point).
+pub const TIME_TOLERANCE_S: f64 = 1e-6;
+
+/// What the user asked for.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StreamOptions {
+    /// S; `None`: the video's frame rate, rounded (once a second).
+    pub stride: Option<u64>,
+    /// Earliest target timestamp, seconds.
+    pub start_s: Option<f64>,
+    /// Latest target timestamp, seconds.
+    pub end_s: Option<f64>,
+}
+
+/// Which frames are targets, and which frames a window needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// T, frames per window.
+    pub frames: u64,
+    /// S, frames between targets.
+    pub stride: u64,
+    pub start_s: f64,
+    pub end_s: f64,
+}
+
+impl Schedule {
+    /// `fps` chooses the default stride. Errors: a zero stride or window, a range that is not
+    /// a range (usage errors).
+    pub fn new(frames: usize, fps: f64, options: &StreamOptions) -> Result<Schedule> {
+        if frames == 0 {
+            return Err(Error::Internal("a window of 0 frames".into()));
+        }
+        let stride = match options.stride {
+            Some(0) => return Err(Error::Settings("--stride must be at least 1".into())),
+            Some(s) => s,
+            None => default_stride(fps),
+        };
+        let start_s = options.start_s.unwrap_or(f64::NEG_INFINITY);
+        let end_s = options.end_s.unwrap_or(f64::INFINITY);
+        if start_s.is_nan() || end_s.is_nan() {
+            return Err(Error::Settings("--start and --end must be numbers".into()));
+        }
+        if start_s > end_s {
+            return Err(Error::Settings(format!(
+                "--start {start_s} is after --end {end_s}"
+            )));
+        }
+        Ok(Schedule {
+            frames: frames as u64,
+            stride,
+            start_s,
+            end_s,
+        })
+    }
+
+    /// k = T−1 + j·S for some j ≥ 0.
+    pub fn on_grid(&self, index: u64) -> bool {
+        index >= self.frames - 1 && (index - (self.frames - 1)).is_multiple_of(self.stride)
+    }
+
+    /// Frame `index` at `timestamp_s` is scored.
+    pub fn is_target(&self, index: u64, timestamp_s: f64) -> bool {
+        self.on_grid(index)
+            && timestamp_s >= self.start_s - TIME_TOLERANCE_S
+            && timestamp_s <= self.end_s + TIME_TOLERANCE_S
+    }
+
+    /// Frame `index` belongs to the window of some grid frame (k − T + 1 ≤ index ≤ k), so it
+    /// must be converted and kept.
+    pub fn needs(&self, index: u64) -> bool {
+        let first = self.frames - 1;
+        let from = index.max(first);
+        // The first grid frame at or after `from`.
+        let k = first + (from - first).div_ceil(self.stride) * self.stride;
+        k - index < self.frames
+    }
+
+    /// Every frame at or after `timestamp_s` is past `--end` (timestamps only increase).
+    pub fn past_end(&self, timestamp_s: f64) -> bool {
+        timestamp_s > self.end_s + TIME_TOLERANCE_S
+    }
+
+    /// The range in words, for messages: `between 5 s and 6 s`, `at or after 5 s`, ….
+    pub fn range_text(&self) -> String {
+        match (self.start_s.is_finite(), self.end_s.is_finite()) {
+            (true, true) => format!("between {} s and {} s", self.start_s, self.end_s),
+            (true, false) => format!("at or after {} s", self.start_s),
+            (false, true) => format!("at or before {} s", self.end_s),
+            (false, false) => "at all".into(),
+        }
+    }
+}
+
+/// Once a second: the frame rate rounded, at least 1.
+pub fn default_stride(fps: f64) -> u64 {
+    if fps.is_finite() && fps >= 1.0 {
+        fps.round() as u64
+    } else {
+        1
+    }
+}
+
+/// One scored window: the report and its target frame (full resolution, for drawing).
+#[derive(Debug, Clone)]
+pub struct Scored {
+    pub report: Report,
+    pub frame: Frame,
+}
+
+/// Scores the windows of one video in order; see the module documentation.
+pub struct StreamScorer<'s> {
+    scorer: &'s mut Scorer,
+    preparer: Preparer,
+    clip: PathBuf,
+    stream: FrameStream,
+    schedule: Schedule,
+    /// The last frames converted, contiguous, at most T.
+    ring: VecDeque<Frame>,
+    emitted: u64,
+    /// The last frame read: index and timestamp.
+    last: Option<(u64, f64)>,
+    done: bool,
+}
+
+impl<'s> StreamScorer<'s> {
+    /// Open `clip` for scoring. Nothing is decoded yet beyond the container's header.
+    pub fn new(
+        scorer: &'s mut Scorer,
+        clip: &Path,
+        options: &StreamOptions,
+    ) -> Result<StreamScorer<'s>> {
+        let preparer = scorer.preparer();
+        let stream = video::open_stream(clip)?;
+        let schedule = Schedule::new(preparer.frames(), stream.fps(), options)?;
+        Ok(StreamScorer {
+            scorer,
+            preparer,
+            clip: clip.to_path_buf(),
+            stream,
+            schedule,
+            ring: VecDeque::with_capacity(preparer.frames()),
+            emitted: 0,
+            last: None,
+            done: false,
+        })
+    }
+
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// The input's frame rate.
+    pub fn fps(&self) -> f64 {
+        self.stream.fps()
+    }
+
+    /// The rate of the scored frames: input rate / stride (what `--render` plays them at).
+    pub fn target_fps(&self) -> f64 {
+        self.stream.fps() / self.schedule.stride as f64
+    }
+
+    /// Frames read so far.
+    pub fn position(&self) -> u64 {
+        self.stream.position()
+    }
+
+    /// About how many frames will be read (the container's count, cut at `--end`), for a
+    /// progress display; `None` if the container does not say.
+    pub fn frames_expected(&self) -> Option<u64> {
+        let hint = self.stream.frames_hint()?;
+        if self.schedule.end_s.is_finite() {
+            let until = (self.schedule.end_s.max(0.0) * self.stream.fps()).floor() as u64 + 2;
+            Some(hint.min(until))
+        } else {
+            Some(hint)
+        }
+    }
+
+    /// Records emitted so far.
+    pub fn emitted(&self) -> u64 {
+        self.emitted
+    }
+
+    /// The next scored window; `None` at the end. A video shorter than one window, or one
+    /// with no target frame in the range, is an error (exit 3) once the end is reached.
+    pub fn next_scored(&mut self) -> Result<Option<Scored>> {
+        if self.done {
+            return Ok(None);
+        }
+        loop {
+            let index = self.stream.position();
+            if !self.schedule.needs(index) {
+                self.ring.clear();
+                match self.stream.skip_frame()? {
+                    Some(p) => {
+                        self.last = Some((p.index, p.timestamp_s));
+                        if self.schedule.past_end(p.timestamp_s) {
+                            return self.end();
+                        }
+                        continue;
+                    }
+                    None => return self.end(),
+                }
+            }
+            let Some(frame) = self.stream.next_frame()? else {
+                return self.end();
+            };
+            self.last = Some((frame.index, frame.timestamp_s));
+            if self.schedule.past_end(frame.timestamp_s) {
+                return self.end();
+            }
+            let target = self.schedule.is_target(frame.index, frame.timestamp_s);
+            if self.ring.len() as u64 == self.schedule.frames {
+                self.ring.pop_front();
+            }
+            self.ring.push_back(frame);
+            if target {
+                return self.score_ring().map(Some);
+            }
+        }
+    }
+
+    fn score_ring(&mut self) -> Result<Scored> {
+        let first_index = self.ring.front().map_or(0, |f| f.index);
+        let last_index = self.ring.back().map_or(0, |f| f.index);
+        if self.ring.len() as u64 != self.schedule.frames
+            || last_index - first_index + 1 != self.schedule.frames
+        {
+            return Err(Error::Internal(format!(
+                "stream window of frames {first_index}..={last_index} ({} kept), expected {}",
+                self.ring.len(),
+                self.schedule.frames
+            )));
+        }
+        let window = Window {
+            frames: self.ring.iter().cloned().collect(),
+            first_index,
+            padded: false,
+        };
+        let prepared = self.preparer.prepare_window(&self.clip, window)?;
+        let frame = prepared.target.clone();
+        let report = self.scorer.score_prepared(prepared)?;
+        self.emitted += 1;
+        Ok(Scored { report, frame })
+    }
+
+    fn end(&mut self) -> Result<Option<Scored>> {
+        self.done = true;
+        self.ring.clear();
+        if self.emitted > 0 {
+            return Ok(None);
+        }
+        let (last_index, last_s) = self.last.unwrap_or((0, 0.0));
+        let read = self.stream.position();
+        let past_end = self.schedule.past_end(last_s);
+        if read < self.schedule.frames && !past_end {
+            return Err(VideoError::TooShortForStream {
+                path: self.clip.clone(),
+                found: read,
+                needed: self.schedule.frames as usize,
+            }
+            .into());
+        }
+        Err(VideoError::NoTargetInRange {
+            path: self.clip.clone(),
+            range: self.schedule.range_text(),
+            last_index,
+            last_s,
+        }
+        .into())
+    }
+}
+
+/// Where `stream` puts its results.
+#[derive(Debug, Clone, Default)]
+pub struct Outputs {
+    /// JSON lines into this file (created, or truncated); `None`: stdout.
+    pub jsonl: Option<PathBuf>,
+    /// One annotated PNG per target frame, `DIR/000045.png` (the frame index, six digits).
+    pub draw_dir: Option<PathBuf>,
+    /// The annotated target frames as an H.264 video at the input rate / stride.
+    pub render: Option<PathBuf>,
+    /// A progress bar on stderr (the caller decides; only when stderr is a terminal).
+    pub progress: bool,
+}
+
+/// What a finished `stream` did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Summary {
+    /// JSON lines written (= PNGs = video frames, where asked for).
+    pub records: u64,
+    /// Frames read from the video.
+    pub frames_read: u64,
+}
+
+/// Why `stream` stopped: scoring (exit code of the [`Error`]), a picture or video that could not
+/// be written (1) or the JSON lines' destination (1; a closed stdout is for the caller to
+/// treat as a normal end).
+#[derive(Debug, thiserror::Error)]
+pub enum StreamError {
+    #[error("{0}")]
+    Score(Error),
+    #[error("{0}")]
+    Write(WriteError),
+    #[error("output: {path}: {cause}")]
+    Output { path: String, cause: io::Error },
+}
+
+impl StreamError {
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            StreamError::Score(e) => e.exit_code(),
+            StreamError::Write(_) | StreamError::Output { .. } => ExitCode::Failure,
+        }
+    }
+}
+
+impl From<Error> for StreamError {
+    fn from(e: Error) -> Self {
+        StreamError::Score(e)
+    }
+}
+
+impl From<WriteError> for StreamError {
+    fn from(e: WriteError) -> Self {
+        StreamError::Write(e)
+    }
+}
+
+/// `stream` from end to end: score `clip` window by window and write each record (and its
+/// picture, and its video frame) as soon as it is scored.
+///
+/// Each JSON line is written whole and flushed, so a reader sees whole records while it runs
+/// and after a failure. A video that is shorter than one window or has no target frame in the
+/// range writes nothing (a `jsonl` file created for it is removed) and fails with exit code 3.
+pub fn run(
+    scorer: &mut Scorer,
+    clip: &Path,
+    options: &StreamOptions,
+    outputs: &Outputs,
+) -> std::result::Result<Summary, StreamError> {
+    let mut streamer = StreamScorer::new(scorer, clip, options)?;
+    if let Some(dir) = &outputs.draw_dir {
+        std::fs::create_dir_all(dir).map_err(|e| WriteError::new("draw", dir, e))?;
+    }
+    let mut lines = Lines::open(outputs.jsonl.as_deref())?;
+    let bar = progress_bar(outputs.progress, streamer.frames_expected());
+    let mut renderer: Option<Renderer> = None;
+
+    let mut body = || -> std::result::Result<(), StreamError> {
+        while let Some(scored) = streamer.next_scored()? {
+            bar.set_position(streamer.position());
+            bar.set_message(format!("{} scored", streamer.emitted()));
+            let json = output::to_json(&scored.report, false)
+                .map_err(|e| Error::Internal(format!("output: json: {e}")))?;
+            bar.suspend(|| lines.write(&json))?;
+            if outputs.draw_dir.is_none() && outputs.render.is_none() {
+                continue;
+            }
+            let picture = draw::annotate(&scored.frame, &scored.report.objects);
+            if let Some(dir) = &outputs.draw_dir {
+                draw::write_png(&picture, &dir.join(format!("{:06}.png", picture.index)))?;
+            }
+            if let Some(path) = &outputs.render {
+                let video = match &mut renderer {
+                    Some(video) => video,
+                    slot => slot.insert(Renderer::create(
+                        path,
+                        picture.width,
+                        picture.height,
+                        streamer.target_fps(),
+                    )?),
+                };
+                video.push(&picture)?;
+            }
+        }
+        Ok(())
+    };
+    let result = body();
+    bar.finish_and_clear();
+    let records = streamer.emitted();
+    if let Err(e) = result {
+        if records == 0 {
+            lines.discard();
+        }
+        return Err(e);
+    }
+    if let Some(video) = renderer {
+        video.finish()?;
+    }
+    Ok(Summary {
+        records,
+        frames_read: streamer.position(),
+    })
+}
+
+/// The JSON lines' destination.
+struct Lines {
+    /// `None`: stdout.
+    file: Option<(PathBuf, File)>,
+}
+
+impl Lines {
+    fn open(path: Option<&Path>) -> std::result::Result<Lines, StreamError> {
+        let file = match path {
+            Some(path) => Some((
+                path.to_path_buf(),
+                File::create(path).map_err(|cause| StreamError::Output {
+                    path: path.display().to_string(),
+                    cause,
+                })?,
+            )),
+            None => None,
+        };
+        Ok(Lines { file })
+    }
+
+    fn write(&mut self, line: &str) -> std::result::Result<(), StreamError> {
+        let (name, written) = match &mut self.file {
+            Some((path, file)) => (
+                path.display().to_string(),
+                file.write_all(line.as_bytes()).and_then(|()| file.flush()),
+            ),
+            None => {
+                let mut out = io::stdout().lock();
+                (
+                    "<stdout>".to_string(),
+                    out.write_all(line.as_bytes()).and_then(|()| out.flush()),
+                )
+            }
+        };
+        written.map_err(|cause| StreamError::Output { path: name, cause })
+    }
+
+    /// Remove a file that got no line.
+    fn discard(self) {
+        if let Some((path, file)) = self.file {
+            drop(file);
+            let _ = std::fs::remove_file(path);
+        }
+    }
+}
+
+/// Frames read, of about how many, frames/s and ETA; hidden unless `show`.
+fn progress_bar(show: bool, frames: Option<u64>) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let (bar, template) = match frames {
+        Some(n) => (
+            ProgressBar::new(n),
+            "{elapsed_precise} [{wide_bar}] {pos}/{len} frames, {fps} frames/s, ETA {eta} ({msg})",
+        ),
+        None => (
+            ProgressBar::no_length(),
+            "{elapsed_precise} {spinner} {pos} frames, {fps} frames/s ({msg})",
+        ),
+    };
+    bar.set_draw_target(ProgressDrawTarget::stderr());
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        let fps = |state: &ProgressState, w: &mut dyn std::fmt::Write| {
+            let _ = write!(w, "{:.0}", state.per_sec());
+        };
+        bar.set_style(style.progress_chars("=> ").with_key("fps", fps));
+    }
+    bar
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn schedule(stride: u64, start: Option<f64>, end: Option<f64>) -> Schedule {
+        Schedule::new(
+            16,
+            30.0,
+            &StreamOptions {
+                stride: Some(stride),
+                start_s: start,
+                end_s: end,
+            },
+        )
+        .unwrap()
+    }
+
+    /// Targets among `n` frames at 30 fps.
+    fn targets(s: &Schedule, n: u64) -> Vec<u64> {
+        (0..n)
+            .filter(|&k| s.is_target(k, k as f64 / 30.0))
+            .collect()
+    }
+
+    #[test]
+    fn targets_are_the_first_full_window_then_every_stride() {
+        let s = schedule(30, None, None);
+        assert_eq!(targets(&s, 100), vec![15, 45, 75]);
+        assert_eq!(targets(&s, 15), Vec::<u64>::new());
+        assert_eq!(targets(&s, 16), vec![15]);
+        let every = schedule(1, None, None);
+        assert_eq!(targets(&every, 20), vec![15, 16, 17, 18, 19]);
+        // 60 s at 30 fps, once a second: 15, 45, …, 1785.
+        let all = targets(&s, 1800);
+        assert_eq!(all.len(), 60);
+        assert_eq!(all.last(), Some(&1785));
+    }
+
+    #[test]
+    fn start_and_end_restrict_the_target_timestamps() {
+        // 10 s = frame 300; targets 315 (10.5 s) … 465 (15.5 s); 15.5 ≤ 16.
+        let s = schedule(30, Some(10.0), Some(16.0));
+        assert_eq!(targets(&s, 1800), vec![315, 345, 375, 405, 435, 465]);
+        // Bounds are inclusive: 45 is at 1.5 s.
+        assert_eq!(targets(&schedule(30, Some(1.5), Some(1.5)), 1800), vec![45]);
+        // Just inside, despite rounding in the timestamp.
+        assert!(s.is_target(465, 15.5 - 1e-9));
+        assert!(schedule(30, Some(1.5), None).is_target(45, 1.5 - 1e-9));
+        assert!(s.past_end(16.1) && !s.past_end(16.0));
+        // No target in a gap between grid frames.
+        assert!(targets(&schedule(30, Some(1.6), Some(2.4)), 1800).is_empty());
+    }
+
+    #[test]
+    fn windows_need_exactly_their_frames() {
+        let s = schedule(30, None, None);
+        let needed: Vec<u64> = (0..80).filter(|&i| s.needs(i)).collect();
+        let expected: Vec<u64> = (0..=15).chain(30..=45).chain(60..=75).collect();
+        assert_eq!(needed, expected);
+        // Overlapping windows (S < T): every frame is needed.
+        let dense = schedule(4, None, None);
+        assert!((0..100).all(|i| dense.needs(i)));
+    }
+
+    #[test]
+    fn stride_defaults_to_the_frame_rate() {
+        assert_eq!(default_stride(30.0), 30);
+        assert_eq!(default_stride(29.97), 30);
+        assert_eq!(default_stride(24.0), 24);
+        assert_eq!(default_stride(0.5), 1);
+        assert_eq!(default_stride(f64::NAN), 1);
+        let s = Schedule::new(16, 25.0, &StreamOptions::default()).unwrap();
+        assert_eq!(s.stride, 25);
+    }
+
+    #[test]
+    fn bad_ranges_are_usage_errors() {
+        let bad = StreamOptions {
+            start_s: Some(5.0),
+            end_s: Some(4.0),
+            ..Default::default()
+        };
+        let e = Schedule::new(16, 30.0, &bad).unwrap_err();
+        assert_eq!(e.exit_code().code(), 2, "{e}");
+        let zero = StreamOptions {
+            stride: Some(0),
+            ..Default::default()
+        };
+        assert!(Schedule::new(16, 30.0, &zero).is_err());
+        assert_eq!(
+            schedule(30, Some(5.0), Some(6.0)).range_text(),
+            "between 5 s and 6 s"
+        );
+    }
+}
