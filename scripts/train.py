@@ -44,7 +44,11 @@ Initialisation: PyTorch's default (seeded by --seed), the backbone optionally fr
 checkpoint (--i3d-weights). `--init-seed S` starts from importance_model.random_init(S) instead,
 but that initialisation (He init through the deep backbone and the graph layers, the last layer
 rescaled) gives gradient norms in the hundreds or thousands and SGD diverges at the paper's rate;
-the default init trains stably.
+the default init trains stably. The paper's rate was for a pretrained backbone: the tiny preset
+from scratch on synth.py clips learned about twice as fast at --lr 3e-3 (and unstably at 1e-2).
+
+Cross-validation: fold K validates on the K-th contiguous block of the data set (in file order)
+and trains on the rest; `--fold K` trains that fold only, else all folds in turn.
 
 Clips are decoded with the ffmpeg CLI and preprocessed exactly as the CLI does (the last T frames,
 half-pixel bilinear resize to H x W, pixel/127.5 - 1), through scripts/reference.py; the packed

@@ -227,3 +227,24 @@ def test_train_command_runs_folds_and_writes_checkpoints(tmp_path: Path, tiny_se
     assert all(0.0 <= r["val_ap11"] <= 1.0 and r["loss"] > 0 for r in log)
     model = im.build("tiny")
     im.load_checkpoint(model, str(out / "fold1.pt"))
+
+
+def test_detector_training_step_and_export(tmp_path: Path) -> None:
+    import train_detector
+
+    items = train_detector.synthetic_frames(seed=5, first=0, count=2, width=320, height=180)
+    assert all(item["image"].shape == (180, 320, 3) for item in items)  # type: ignore[union-attr]
+    model = train_detector.build("tiny", 3)
+    train_detector.prepare_for_training(model)
+    model.train()
+    images, targets = zip(*(train_detector.to_target(item) for item in items), strict=True)
+    losses = model(list(images), list(targets))
+    assert set(losses) == {"loss_classifier", "loss_box_reg", "loss_objectness", "loss_rpn_box_reg"}
+    sum(losses.values()).backward()  # type: ignore[union-attr]
+    checkpoint = tmp_path / "detector.pt"
+    torch.save(model.state_dict(), checkpoint)
+    out = tmp_path / "detector.onnx"
+    train_detector.export_trained(checkpoint, out, 0.5, "tiny", 3)
+    (entry,) = [p for p in onnx.load(str(out)).metadata_props if p.key == "importance-cli"]
+    meta = json.loads(entry.value)
+    assert meta["trained"] is True and meta["kind"] == "detector" and meta["score_threshold"] == 0.5
