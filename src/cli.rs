@@ -32,6 +32,26 @@ pub enum Command {
     /// Slide the window along a video and score it once every S frames: one JSON line per
     /// target frame (optionally also PNGs and an annotated H.264 video).
     Stream(StreamArgs),
+    /// Benchmark helper (scripts/bench.py): time the two ONNX Runtime sessions alone on one
+    /// clip's prepared inputs and print the milliseconds as JSON.
+    #[command(hide = true)]
+    BenchSessions(BenchSessionsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchSessionsArgs {
+    /// Video file or frame directory whose window is prepared once.
+    pub clip: PathBuf,
+
+    #[command(flatten)]
+    pub model: ModelArgs,
+
+    #[command(flatten)]
+    pub window: WindowArgs,
+
+    /// Timed runs of each session (after one untimed warm-up run).
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub repeat: usize,
 }
 
 #[derive(Debug, Args)]
@@ -150,6 +170,11 @@ pub struct ModelArgs {
     /// this binary was built in, then beside the executable].
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
+
+    /// Add `timings_ms` to each record: wall-clock milliseconds for decode, detect,
+    /// preprocess, importance and the clip's total.
+    #[arg(long)]
+    pub timings: bool,
 }
 
 /// Which window of a clip is scored.
@@ -199,6 +224,7 @@ impl ModelArgs {
             pad_short: self.pad_short,
             threads: self.threads.map(usize::from),
             ort_lib: self.ort_lib.clone(),
+            timings: self.timings,
         }
     }
 }

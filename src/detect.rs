@@ -84,16 +84,31 @@ pub fn image_tensor(frame: &Frame) -> Result<Array3<f32>> {
         )));
     }
     let mut image = Array3::<f32>::zeros((3, h, w));
-    for (c, mut plane) in image.outer_iter_mut().enumerate() {
-        for (dst, px) in plane.iter_mut().zip(frame.rgb.chunks_exact(3)) {
-            *dst = f32::from(px[c]) / 255.0;
-        }
+    let data = image
+        .as_slice_mut()
+        .ok_or_else(|| Error::Internal("a fresh tensor is not contiguous".into()))?;
+    // One pass over the pixels, writing the three planes.
+    let (r, gb) = data.split_at_mut(w * h);
+    let (g, b) = gb.split_at_mut(w * h);
+    for (px, (r, (g, b))) in frame
+        .rgb
+        .chunks_exact(3)
+        .zip(r.iter_mut().zip(g.iter_mut().zip(b)))
+    {
+        *r = f32::from(px[0]) / 255.0;
+        *g = f32::from(px[1]) / 255.0;
+        *b = f32::from(px[2]) / 255.0;
     }
     Ok(image)
 }
 
-/// Run the detector on the target frame: every detection, in the detector's order, unfiltered.
-pub fn detect(model: &mut DetectorModel, frame: &Frame, labels: &Labels) -> Result<Vec<Proposal>> {
+/// Run the detector on the target frame's [`image_tensor`]: every detection, in the detector's
+/// order, unfiltered.
+pub fn detect(
+    model: &mut DetectorModel,
+    image: &Array3<f32>,
+    labels: &Labels,
+) -> Result<Vec<Proposal>> {
     let path = model.file.path.clone();
     let fail = |source| Error::model("detect", &path, source);
     let infer = |e: ort::Error| fail(ModelError::Inference(one_line(&e.to_string())));
@@ -104,8 +119,7 @@ pub fn detect(model: &mut DetectorModel, frame: &Frame, labels: &Labels) -> Resu
         })
     };
 
-    let image = image_tensor(frame)?;
-    let input = TensorRef::from_array_view(&image).map_err(infer)?;
+    let input = TensorRef::from_array_view(image).map_err(infer)?;
     let outputs = model
         .session
         .run(ort::inputs!["image" => input])

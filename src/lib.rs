@@ -21,4 +21,4 @@ pub mod stream;
 pub mod video;
 
 pub use error::{Error, ExitCode, ModelError};
-pub use pipeline::{BoxSource, Prepared, Preparer, Scorer, Settings};
+pub use pipeline::{BoxSource, Prepared, Preparer, Scorer, SessionTimes, Settings};

@@ -12,9 +12,10 @@ use clap::Parser;
 use importance_cli::Scorer;
 use importance_cli::{batch, draw, output, stream};
 
-use crate::cli::{BatchArgs, Cli, Command, EvalArgs, ScoreArgs, StreamArgs};
+use crate::cli::{BatchArgs, BenchSessionsArgs, Cli, Command, EvalArgs, ScoreArgs, StreamArgs};
 
 fn main() -> ExitCode {
+    limit_malloc_arenas();
     // Usage errors: clap prints them and exits 2 (0 for --help and --version).
     let cli = Cli::parse();
     let code = match run(cli) {
@@ -24,13 +25,41 @@ fn main() -> ExitCode {
     ExitCode::from(code)
 }
 
+/// glibc gives each thread that allocates its own malloc arena and hands little of it back:
+/// with `batch`'s decode workers beside ONNX Runtime's threads that was about 170 MB of peak RSS
+/// on paper-size models. Two arenas showed no cost in speed.
+fn limit_malloc_arenas() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets a tunable, here before any other thread exists. Its result
+    // (0 if refused) changes nothing we rely on.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 2);
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Score(args) => score(&args),
         Command::Eval(args) => eval(&args),
         Command::Batch(args) => batch(&args),
         Command::Stream(args) => stream(&args),
+        Command::BenchSessions(args) => bench_sessions(&args),
     }
+}
+
+/// `bench-sessions` (hidden): the benchmark's "sessions alone" baseline, as JSON.
+fn bench_sessions(args: &BenchSessionsArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mut scorer = Scorer::new(&args.model.settings())?;
+    let load_ms = started.elapsed().as_secs_f64() * 1e3;
+    let prepared = scorer
+        .preparer()
+        .prepare(&args.clip, args.window.target())?;
+    let mut times = scorer.time_sessions(&prepared, args.repeat)?;
+    times.load_ms = Some(load_ms);
+    let mut json = serde_json::to_string(&times).context("output: json")?;
+    json.push('\n');
+    print_stdout(&json)
 }
 
 fn score(args: &ScoreArgs) -> anyhow::Result<()> {

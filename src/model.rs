@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use ort::environment::Environment;
+use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 use serde_json::Value;
@@ -148,12 +149,13 @@ impl Runtime {
     }
 
     /// Read, hash and load the model at `path` as a session; `flag` names the option that
-    /// chooses it, for the "not found" message.
+    /// chooses it, for the "not found" message; `memory_pattern` suits models of fixed shapes.
     fn session(
         &self,
         path: &Path,
         flag: &'static str,
         contract: &'static str,
+        memory_pattern: bool,
     ) -> Result<(Session, ModelFile)> {
         let err = |source| Error::model("model", path, source);
         let bytes = match std::fs::read(path) {
@@ -163,31 +165,51 @@ impl Runtime {
             }
             Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
         };
-        let file = ModelFile {
-            path: path.to_path_buf(),
-            sha256: format!("{:x}", Sha256::digest(&bytes)),
-        };
         // ort's builder errors carry the builder and are not Send/Sync: turn them into text here.
         let mut builder = Session::builder(&self.env)
             .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
+        let builder_err = |e: ort::Error<_>| err(ModelError::Inference(one_line(&e.to_string())));
         if let Some(n) = self.threads {
-            let builder_err =
-                |e: ort::Error<_>| err(ModelError::Inference(one_line(&e.to_string())));
             builder = builder.with_intra_threads(n).map_err(builder_err)?;
             builder = builder.with_inter_threads(1).map_err(builder_err)?;
         }
-        let session = builder.commit_from_memory(&bytes).map_err(|e| {
+        // Every graph optimisation (ONNX Runtime's default too; said here so that it stays).
+        builder = builder
+            .with_optimization_level(GraphOptimizationLevel::All)
+            .map_err(builder_err)?;
+        // Idle pool threads sleep instead of spinning: the two sessions' pools (and batch's
+        // decode workers, and anything else on the machine) then stop taking cores from the one
+        // that is running. Measured here: importance 5% and detector 2% faster alone, 10% and
+        // 6% faster beside a busy process (docs/benchmarks.md).
+        builder = builder.with_intra_op_spinning(false).map_err(builder_err)?;
+        if !memory_pattern {
+            builder = builder.with_memory_pattern(false).map_err(builder_err)?;
+        }
+        // Hashing a paper-size model takes about as long as a fifth of building its session,
+        // which runs mostly on one core: do it on the other.
+        let (session, sha256) = std::thread::scope(|scope| {
+            let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
+            let session = builder.commit_from_memory(&bytes);
+            (session, hash.join())
+        });
+        let session = session.map_err(|e| {
             err(ModelError::NotOnnx {
                 reason: one_line(&e.to_string()),
                 contract,
             })
         })?;
+        let sha256 =
+            sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
+        let file = ModelFile {
+            path: path.to_path_buf(),
+            sha256,
+        };
         Ok((session, file))
     }
 
     /// Load an importance model and check it against the contract and its own metadata.
     pub fn load_importance(&self, path: &Path) -> Result<ImportanceModel> {
-        let (session, file) = self.session(path, "importance-model", IMPORTANCE_CONTRACT)?;
+        let (session, file) = self.session(path, "importance-model", IMPORTANCE_CONTRACT, true)?;
         let err = |source| Error::model("model", path, source);
         let io = Signature::of(&session);
         let meta = match read_metadata(&session) {
@@ -212,7 +234,10 @@ impl Runtime {
 
     /// Load a detector and check it against the contract.
     pub fn load_detector(&self, path: &Path) -> Result<DetectorModel> {
-        let (session, file) = self.session(path, "detector-model", DETECTOR_CONTRACT)?;
+        // The detector's tensors change shape with every image and every set of detections, so
+        // ONNX Runtime's memory pattern (planned per shape) only piles up plans: off, about 300 MB
+        // less peak RSS in `batch` at the same speed.
+        let (session, file) = self.session(path, "detector-model", DETECTOR_CONTRACT, false)?;
         let err = |source| Error::model("model", path, source);
         let io = Signature::of(&session);
         let meta = match read_metadata(&session) {

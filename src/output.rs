@@ -19,6 +19,32 @@ pub struct Report {
     pub threshold: f64,
     /// Real detections only, by importance, highest first.
     pub objects: Vec<Object>,
+    /// Where the time went (`--timings`); absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timings_ms: Option<Timings>,
+}
+
+/// Wall-clock milliseconds per stage of one clip (`--timings`). `total` is the clip's own work
+/// from opening it to the finished report (the stages plus proposal handling and bookkeeping),
+/// without loading the models and, in `batch`, without the time the prepared clip waited for
+/// the inference thread.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timings {
+    /// Demuxing, decoding and converting the window's frames to RGB (in `stream`: every frame
+    /// read since the previous record, skipped ones included).
+    pub decode: f64,
+    /// The detector's ONNX Runtime session.
+    pub detect: f64,
+    /// Resizing and packing the clip tensor, and the detector's input image.
+    pub preprocess: f64,
+    /// The importance model's ONNX Runtime session.
+    pub importance: f64,
+    pub total: f64,
+}
+
+/// Milliseconds since `start`.
+pub fn elapsed_ms(start: std::time::Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
 }
 
 /// The target frame.
@@ -169,6 +195,7 @@ mod tests {
             },
             threshold: 0.5,
             objects: vec![object(0.81, "car")],
+            timings_ms: None,
         }
     }
 

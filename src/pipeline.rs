@@ -5,6 +5,7 @@
 //! clips reuses the sessions.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use crate::detect::{self, Labels};
 use crate::error::{Error, Result};
@@ -13,8 +14,8 @@ use crate::model::{
     find_runtime, DetectorModel, ImportanceModel, Runtime, DEFAULT_DETECTOR_THRESHOLD,
 };
 use crate::output::{
-    sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report, WindowInfo,
-    SCHEMA_VERSION,
+    elapsed_ms, sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report,
+    Timings, WindowInfo, SCHEMA_VERSION,
 };
 use crate::preprocess;
 use crate::proposals::{self, Proposal};
@@ -47,6 +48,8 @@ pub struct Settings {
     pub threads: Option<usize>,
     /// `--ort-lib`; `None` searches the usual places (see [`find_runtime`]).
     pub ort_lib: Option<PathBuf>,
+    /// Put each clip's [`Timings`] into its report.
+    pub timings: bool,
 }
 
 enum Boxes {
@@ -68,6 +71,7 @@ pub struct Scorer {
     boxes: Boxes,
     threshold: f64,
     pad_short: bool,
+    timings: bool,
     notes: Vec<String>,
 }
 
@@ -90,7 +94,22 @@ impl Scorer {
         }
         let lib = find_runtime(settings.ort_lib.as_deref())?;
         let runtime = Runtime::load(&lib, settings.threads)?;
-        let importance = runtime.load_importance(&settings.importance_model)?;
+        // Building a session is mostly single-threaded: the two models load side by side. The
+        // importance model's problems are still reported first.
+        let (importance, detector) = std::thread::scope(|scope| {
+            let detector = match &settings.boxes {
+                BoxSource::Detector(path) => Some(scope.spawn(|| runtime.load_detector(path))),
+                BoxSource::Proposals(_) => None,
+            };
+            let importance = runtime.load_importance(&settings.importance_model);
+            let detector = detector.map(|handle| {
+                handle.join().unwrap_or_else(|_| {
+                    Err(Error::Internal("loading the detector panicked".into()))
+                })
+            });
+            (importance, detector)
+        });
+        let importance = importance?;
         let mut notes = Vec::new();
         if !importance.meta.from_metadata {
             notes.push(format!(
@@ -104,9 +123,9 @@ impl Scorer {
                 importance.meta.hood_box
             ));
         }
-        let boxes = match &settings.boxes {
-            BoxSource::Detector(path) => {
-                let model = runtime.load_detector(path)?;
+        let boxes = match (&settings.boxes, detector) {
+            (BoxSource::Detector(path), Some(model)) => {
+                let model = model?;
                 if !model.meta.from_metadata {
                     notes.push(format!(
                         "{}: no `importance-cli` metadata; keeping the paper's road classes with \
@@ -124,7 +143,10 @@ impl Scorer {
                     threshold,
                 }
             }
-            BoxSource::Proposals(path) => {
+            (BoxSource::Detector(_), None) => {
+                return Err(Error::Internal("the detector was not loaded".into()))
+            }
+            (BoxSource::Proposals(path), _) => {
                 if settings.detector_threshold.is_some() {
                     notes.push("--detector-threshold has no effect with --proposals".into());
                 }
@@ -149,6 +171,7 @@ impl Scorer {
             boxes,
             threshold: settings.threshold,
             pad_short: settings.pad_short,
+            timings: settings.timings,
             notes,
         })
     }
@@ -177,12 +200,14 @@ impl Scorer {
 
     /// Run the models on a prepared clip.
     pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
+        let started = Instant::now();
         let meta = self.importance.meta.clone();
         let Prepared {
             clip,
             target: last,
             window: window_info,
             tensor: clip_tensor,
+            mut timings,
         } = prepared;
         let (width, height) = (last.width, last.height);
 
@@ -192,7 +217,12 @@ impl Scorer {
                 labels,
                 threshold,
             } => {
-                let all = detect::detect(model, &last, labels)?;
+                let t = Instant::now();
+                let image = detect::image_tensor(&last)?;
+                timings.preprocess += elapsed_ms(t);
+                let t = Instant::now();
+                let all = detect::detect(model, &image, labels)?;
+                timings.detect = elapsed_ms(t);
                 let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
                 let info = DetectorInfo::Model {
                     path: path_string(&model.file.path),
@@ -208,7 +238,10 @@ impl Scorer {
             ),
         };
         let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
+        let t = Instant::now();
         let scores = importance::score(&mut self.importance, &clip_tensor, &slots.boxes)?;
+        timings.importance = elapsed_ms(t);
+        drop(clip_tensor);
 
         let mut objects: Vec<Object> = slots
             .objects
@@ -225,6 +258,7 @@ impl Scorer {
             })
             .collect();
         sort_objects(&mut objects);
+        timings.total += elapsed_ms(started);
 
         Ok(Report {
             schema_version: SCHEMA_VERSION,
@@ -246,7 +280,73 @@ impl Scorer {
             },
             threshold: self.threshold,
             objects,
+            timings_ms: self.timings.then_some(timings),
         })
+    }
+}
+
+/// How long the bare ONNX Runtime sessions took on one prepared clip ([`Scorer::time_sessions`]).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct SessionTimes {
+    /// Model loading (both sessions), when the caller measured it.
+    pub load_ms: Option<f64>,
+    /// The untimed-in-`detect_ms` first run of each session (arena growth, first-touch costs).
+    pub first_detect_ms: Option<f64>,
+    pub first_importance_ms: f64,
+    /// One entry per repeat; empty with `--proposals` (no detector).
+    pub detect_ms: Vec<f64>,
+    pub importance_ms: Vec<f64>,
+}
+
+impl Scorer {
+    /// The benchmark's floor: run the detector and the importance session `repeats` times each
+    /// (alternating, as scoring does) on inputs prepared once, timing only the session runs.
+    /// Decoding, resizing, the detector's input image and the boxes are made before the clock
+    /// starts; a first run of each session is timed apart.
+    #[doc(hidden)]
+    pub fn time_sessions(&mut self, prepared: &Prepared, repeats: usize) -> Result<SessionTimes> {
+        let meta = self.importance.meta.clone();
+        let last = &prepared.target;
+        let mut times = SessionTimes::default();
+        let (image, candidates) = match &mut self.boxes {
+            Boxes::Detector {
+                model,
+                labels,
+                threshold,
+            } => {
+                let image = detect::image_tensor(last)?;
+                let t = Instant::now();
+                let all = detect::detect(model, &image, labels)?;
+                times.first_detect_ms = Some(elapsed_ms(t));
+                let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
+                (Some(image), kept)
+            }
+            Boxes::Proposals { proposals, .. } => {
+                (None, proposals::rank(proposals.clone(), meta.proposals))
+            }
+        };
+        let slots = proposals::fill_slots(
+            candidates,
+            meta.proposals,
+            meta.hood_box,
+            last.width,
+            last.height,
+        );
+        let t = Instant::now();
+        importance::score(&mut self.importance, &prepared.tensor, &slots.boxes)?;
+        times.first_importance_ms = elapsed_ms(t);
+        for _ in 0..repeats {
+            if let (Some(image), Boxes::Detector { model, labels, .. }) = (&image, &mut self.boxes)
+            {
+                let t = Instant::now();
+                detect::detect(model, image, labels)?;
+                times.detect_ms.push(elapsed_ms(t));
+            }
+            let t = Instant::now();
+            importance::score(&mut self.importance, &prepared.tensor, &slots.boxes)?;
+            times.importance_ms.push(elapsed_ms(t));
+        }
+        Ok(times)
     }
 }
 
@@ -270,6 +370,8 @@ pub struct Prepared {
     pub window: WindowInfo,
     /// `[1, 3, T, H, W]`, values in [-1, 1].
     pub tensor: Array5<f32>,
+    /// Decoding and packing so far (`total`: their wall time); the scorer adds the rest.
+    pub timings: Timings,
 }
 
 impl Preparer {
@@ -280,12 +382,18 @@ impl Preparer {
 
     /// Decode the window of `clip` ending at `target` and pack it.
     pub fn prepare(&self, clip: &Path, target: Target) -> Result<Prepared> {
+        let started = Instant::now();
         let window = video::read_window(clip, self.frames, target, self.pad_short)?;
-        self.prepare_window(clip, window)
+        let decode = elapsed_ms(started);
+        let mut prepared = self.prepare_window(clip, window)?;
+        prepared.timings.decode = decode;
+        prepared.timings.total = elapsed_ms(started);
+        Ok(prepared)
     }
 
     /// Pack an already decoded window (e.g. from a streaming decoder) of `clip`.
     pub fn prepare_window(&self, clip: &Path, mut window: Window) -> Result<Prepared> {
+        let started = Instant::now();
         if window.frames.len() != self.frames {
             return Err(Error::Internal(format!(
                 "the decoder returned {} frames, expected {}",
@@ -303,11 +411,17 @@ impl Preparer {
             .frames
             .pop()
             .ok_or_else(|| Error::Internal("the decoder returned an empty window".into()))?;
+        let preprocess = elapsed_ms(started);
         Ok(Prepared {
             clip: path_string(clip),
             target,
             window: info,
             tensor,
+            timings: Timings {
+                preprocess,
+                total: preprocess,
+                ..Timings::default()
+            },
         })
     }
 }

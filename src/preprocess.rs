@@ -98,9 +98,19 @@ pub fn scale_unit(v: f32) -> f32 {
 }
 
 /// The window's frames, resized to `h × w`, scaled to [-1,1], as `[1, 3, T, h, w]` RGB.
+///
+/// The same arithmetic as [`resize_bilinear`] followed by [`scale_unit`], in the same order (so
+/// the values are bit-identical), but written straight into the tensor's planes: the horizontal
+/// pass splits the channels into planar rows, so that the vertical pass and the scaling run over
+/// contiguous rows the compiler vectorises, with no interleaved intermediate image.
 pub fn pack_clip(window: &Window, h: usize, w: usize) -> Result<Array5<f32>> {
     let t_len = window.frames.len();
     let mut clip = Array5::<f32>::zeros((1, 3, t_len, h, w));
+    let data = clip
+        .as_slice_mut()
+        .ok_or_else(|| Error::Internal("a fresh tensor is not contiguous".into()))?;
+    let plane = h * w;
+    let mut resizer: Option<Resizer> = None;
     for (t, frame) in window.frames.iter().enumerate() {
         let (fw, fh) = (frame.width as usize, frame.height as usize);
         if fw == 0 || fh == 0 || frame.rgb.len() != fw * fh * 3 {
@@ -110,15 +120,87 @@ pub fn pack_clip(window: &Window, h: usize, w: usize) -> Result<Array5<f32>> {
                 frame.rgb.len()
             )));
         }
-        let resized = resize_bilinear(&frame.rgb, fw, fh, 3, w, h);
-        for (i, px) in resized.chunks_exact(3).enumerate() {
-            let (y, x) = (i / w, i % w);
-            for (c, v) in px.iter().enumerate() {
-                clip[[0, c, t, y, x]] = scale_unit(*v);
-            }
+        let resizer = match &mut resizer {
+            Some(r) if r.in_w == fw && r.in_h == fh => r,
+            slot => slot.insert(Resizer::new(fw, fh, w, h)),
+        };
+        resizer.rows(&frame.rgb);
+        // Planes of [1, 3, T, h, w]: channel c of frame t starts at (c·T + t)·h·w.
+        for c in 0..3 {
+            let at = (c * t_len + t) * plane;
+            resizer.columns(c, &mut data[at..at + plane]);
         }
     }
     Ok(clip)
+}
+
+/// Taps and scratch rows of an RGB resize, kept while the frame size stays the same.
+struct Resizer {
+    in_w: usize,
+    in_h: usize,
+    out_w: usize,
+    xt: Vec<Tap>,
+    yt: Vec<Tap>,
+    /// The source rows some vertical tap reads.
+    needed: Vec<bool>,
+    /// Horizontally resized source rows, one plane per channel: `[c][y · out_w + x]`.
+    rows: [Vec<f32>; 3],
+}
+
+impl Resizer {
+    fn new(in_w: usize, in_h: usize, out_w: usize, out_h: usize) -> Resizer {
+        let yt = taps(in_h, out_h);
+        let mut needed = vec![false; in_h];
+        for t in &yt {
+            needed[t.i0] = true;
+            needed[t.i1] = true;
+        }
+        let rows = std::array::from_fn(|_| vec![0f32; in_h * out_w]);
+        Resizer {
+            in_w,
+            in_h,
+            out_w,
+            xt: taps(in_w, out_w),
+            yt,
+            needed,
+            rows,
+        }
+    }
+
+    /// Horizontal pass over the needed rows of an interleaved RGB image.
+    fn rows(&mut self, rgb: &[u8]) {
+        let (in_w, out_w) = (self.in_w, self.out_w);
+        let [r, g, b] = &mut self.rows;
+        let lines = rgb.chunks_exact(in_w * 3);
+        let planar = r
+            .chunks_exact_mut(out_w)
+            .zip(g.chunks_exact_mut(out_w))
+            .zip(b.chunks_exact_mut(out_w));
+        for ((line, ((r, g), b)), &needed) in lines.zip(planar).zip(&self.needed) {
+            if !needed {
+                continue;
+            }
+            for ((t, r), (g, b)) in self.xt.iter().zip(r).zip(g.iter_mut().zip(b)) {
+                let (p, q) = (&line[t.i0 * 3..t.i0 * 3 + 3], &line[t.i1 * 3..t.i1 * 3 + 3]);
+                *r = t.w0 * f32::from(p[0]) + t.w1 * f32::from(q[0]);
+                *g = t.w0 * f32::from(p[1]) + t.w1 * f32::from(q[1]);
+                *b = t.w0 * f32::from(p[2]) + t.w1 * f32::from(q[2]);
+            }
+        }
+    }
+
+    /// Vertical pass and scaling of channel `c` into an `out_h × out_w` plane.
+    fn columns(&self, c: usize, plane: &mut [f32]) {
+        let w = self.out_w;
+        let rows = &self.rows[c];
+        for (t, out) in self.yt.iter().zip(plane.chunks_exact_mut(w)) {
+            let r0 = &rows[t.i0 * w..(t.i0 + 1) * w];
+            let r1 = &rows[t.i1 * w..(t.i1 + 1) * w];
+            for ((d, a), b) in out.iter_mut().zip(r0).zip(r1) {
+                *d = scale_unit(t.w0 * a + t.w1 * b);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -195,6 +277,44 @@ mod tests {
         assert_eq!(scale_unit(0.0), -1.0);
         assert_eq!(scale_unit(255.0), 1.0);
         assert_eq!(scale_unit(127.5), 0.0);
+    }
+
+    #[test]
+    fn packing_equals_resize_then_scale_bit_for_bit() {
+        // Odd sizes, shrinking and enlarging, and a second frame size part-way through.
+        let frame = |index: u64, w: u32, h: u32| Frame {
+            index,
+            timestamp_s: 0.0,
+            width: w,
+            height: h,
+            rgb: (0..w * h * 3)
+                .map(|i| ((i as u64 * 2654435761 + index) >> 7) as u8)
+                .collect(),
+        };
+        for (w, h, sizes) in [(20, 9, [(37, 23), (37, 23), (11, 5)]), (7, 13, [(5, 3); 3])] {
+            let frames: Vec<Frame> = sizes
+                .iter()
+                .enumerate()
+                .map(|(i, &(fw, fh))| frame(i as u64, fw, fh))
+                .collect();
+            let window = Window {
+                frames: frames.clone(),
+                first_index: 0,
+                padded: false,
+            };
+            let clip = pack_clip(&window, h, w).unwrap();
+            for (t, f) in frames.iter().enumerate() {
+                let resized = resize_bilinear(&f.rgb, f.width as usize, f.height as usize, 3, w, h);
+                for y in 0..h {
+                    for x in 0..w {
+                        for c in 0..3 {
+                            let want = scale_unit(resized[(y * w + x) * 3 + c]);
+                            assert_eq!(clip[[0, c, t, y, x]].to_bits(), want.to_bits());
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -11,12 +11,13 @@ use std::collections::VecDeque;
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 use crate::draw::{self, WriteError};
 use crate::error::{Error, ExitCode, Result};
-use crate::output::{self, Report};
+use crate::output::{self, elapsed_ms, Report};
 use crate::pipeline::{Preparer, Scorer};
 use crate::render::Renderer;
 use crate::video::{self, Frame, FrameStream, VideoError, Window};
@@ -211,6 +212,8 @@ impl<'s> StreamScorer<'s> {
         if self.done {
             return Ok(None);
         }
+        // Everything until the window is complete is decoding (its `timings_ms.decode`).
+        let started = Instant::now();
         loop {
             let index = self.stream.position();
             if !self.schedule.needs(index) {
@@ -239,12 +242,12 @@ impl<'s> StreamScorer<'s> {
             }
             self.ring.push_back(frame);
             if target {
-                return self.score_ring().map(Some);
+                return self.score_ring(elapsed_ms(started)).map(Some);
             }
         }
     }
 
-    fn score_ring(&mut self) -> Result<Scored> {
+    fn score_ring(&mut self, decode_ms: f64) -> Result<Scored> {
         let first_index = self.ring.front().map_or(0, |f| f.index);
         let last_index = self.ring.back().map_or(0, |f| f.index);
         if self.ring.len() as u64 != self.schedule.frames
@@ -261,7 +264,9 @@ impl<'s> StreamScorer<'s> {
             first_index,
             padded: false,
         };
-        let prepared = self.preparer.prepare_window(&self.clip, window)?;
+        let mut prepared = self.preparer.prepare_window(&self.clip, window)?;
+        prepared.timings.decode = decode_ms;
+        prepared.timings.total += decode_ms;
         let frame = prepared.target.clone();
         let report = self.scorer.score_prepared(prepared)?;
         self.emitted += 1;

@@ -24,13 +24,25 @@
 //!
 //! # Frame selection
 //!
-//! The whole clip is decoded from the start, counting frames in display order (the decoder's
-//! output order, including the frames that come out of its final flush); only a ring of the
-//! last T decoded frames is kept, still in YUV, and only those are converted to RGB. The frame
-//! count the container reports is never used (MKV has none, others can be wrong).
-//! A later optimisation may seek to a keyframe before the target instead of decoding from the
-//! start (video-rs' `seek` only allows ±1 s and `seek_to_frame` is broken; seek the
-//! `format::context::Input` directly and count indices from the keyframe's timestamp).
+//! Frames are counted in display order (the decoder's output order, including the frames that
+//! come out of its final flush); only a ring of the last T decoded frames is kept, still in YUV,
+//! and only those are converted to RGB. By default the clip is decoded from its first frame and
+//! the frame count the container reports is never trusted (MKV has none, others can be wrong).
+//!
+//! Seeking, so that the last window of a long video costs about what a short clip does: when the
+//! demuxer's index lists every frame of the stream (as many entries as the container's frame
+//! count: MP4/MOV), their timestamps advance by one constant step (constant frame rate) and a
+//! keyframe other than the first lies at or before the window, the input is seeked to that
+//! keyframe (`avformat_seek_file` on the input itself; video-rs' `seek` only allows ±1 s and its
+//! `seek_to_frame` is broken), the decoder is flushed, and decoding goes on from there. A frame's
+//! index is then its presentation time on the grid `t0 + index × step` (t0: frame 0's, decoded
+//! first). That is trusted only while everything agrees: the first packet is the keyframe's, the
+//! keyframe comes out first with an index equal to its position in decode order (a closed GOP),
+//! every later frame is the next grid point, and with `Target::Last` the stream ends at the
+//! index's count. Anything else (variable frame rate, an open GOP's leading pictures, missing
+//! timestamps, a decoding error) falls back to decoding from the start, so indices, times and
+//! pixels are always those of a full decode (`tests/frames.rs` holds the two together). Damage
+//! before the keyframe then goes unnoticed, as damage after frame K does with `Target::Frame(K)`.
 //!
 //! [`FrameStream`] runs the same decode loop over the whole clip and hands out each frame once,
 //! converted to RGB only when asked ([`FrameStream::next_frame`] vs
@@ -39,10 +51,11 @@
 //! Decoding is strict: any demuxer or decoder error (a truncated file's incomplete packet or
 //! "partial file", an invalid NAL unit) is [`VideoError::Corrupt`], never a silently shorter
 //! clip. With `Target::Frame(K)` decoding stops once frame K is out, so damage after that point
-//! goes unnoticed (the frames returned are still the real ones).
+//! goes unnoticed, and after a seek so does damage before the keyframe (the frames returned are
+//! still the real ones).
 
 use std::cmp::Ordering;
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::ffi::c_int;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
@@ -151,6 +164,27 @@ pub fn read_window(
     target: Target,
     pad_short: bool,
 ) -> Result<Window, VideoError> {
+    read_window_traced(path, frames, target, pad_short).map(|(window, _)| window)
+}
+
+/// How [`read_window`] got its frames (for tests and benchmarks).
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecodeTrace {
+    /// Decoding restarted at a keyframe before the window instead of at the first frame.
+    pub seeked: bool,
+    /// Pictures that came out of the decoder (frames read from a frame directory).
+    pub decoded: u64,
+}
+
+/// [`read_window`], also saying how the frames were decoded.
+#[doc(hidden)]
+pub fn read_window_traced(
+    path: &Path,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+) -> Result<(Window, DecodeTrace), VideoError> {
     if frames == 0 {
         return Err(VideoError::EmptyWindow {
             path: path.to_path_buf(),
@@ -158,7 +192,13 @@ pub fn read_window(
     }
     let meta = std::fs::metadata(path).map_err(|e| io_error(path, &e))?;
     if meta.is_dir() {
-        read_frame_dir(path, frames, target, pad_short)
+        let window = read_frame_dir(path, frames, target, pad_short)?;
+        let decoded = window.frames.len() as u64;
+        let trace = DecodeTrace {
+            seeked: false,
+            decoded,
+        };
+        Ok((window, trace))
     } else {
         read_video_file(path, meta.len(), frames, target, pad_short)
     }
@@ -498,8 +538,54 @@ fn read_video_file(
     frames: usize,
     target: Target,
     pad_short: bool,
-) -> Result<Window, VideoError> {
+) -> Result<(Window, DecodeTrace), VideoError> {
     let mut decoder = VideoDecoder::open(path, size)?;
+    let mut wasted = 0;
+    let mut found = None;
+    if let Some(plan) = decoder.seek_plan(frames, target) {
+        found = decoder.decode_seeked(plan, frames, target);
+        if found.is_none() {
+            // Something did not add up: start over and count every frame.
+            wasted = decoder.pictures;
+            decoder = VideoDecoder::open(path, size)?;
+        }
+    }
+    let seeked = found.is_some();
+    let (ring, count) = match found {
+        Some(found) => found,
+        None => decode_from_start(&mut decoder, path, frames, target)?,
+    };
+    let trace = DecodeTrace {
+        seeked,
+        decoded: wasted + decoder.pictures,
+    };
+    // `count` frames end at the target (decoding stopped right after frame K).
+    let plan =
+        plan_window(count, frames, pad_short).map_err(|()| too_short(path, count, frames))?;
+
+    let mut converter = Converter::default();
+    let mut out: Vec<Frame> = Vec::with_capacity(frames);
+    for pending in ring.into_vec() {
+        out.push(converter.convert(&pending, path)?);
+    }
+    debug_assert_eq!(out.first().map(|f| f.index), Some(plan.first));
+    pad_front(&mut out, plan.pad);
+    let window = Window {
+        frames: out,
+        first_index: plan.first,
+        padded: plan.pad > 0,
+    };
+    Ok((window, trace))
+}
+
+/// Decode from the first frame, keeping the last `frames` frames up to the target; also the
+/// number of frames up to and including the target.
+fn decode_from_start(
+    decoder: &mut VideoDecoder,
+    path: &Path,
+    frames: usize,
+    target: Target,
+) -> Result<(Ring<Pending>, u64), VideoError> {
     let stop_at = match target {
         Target::Last => None,
         Target::Frame(k) => Some(k),
@@ -512,7 +598,6 @@ fn read_video_file(
             break;
         }
     }
-
     let count = decoder.count;
     if let Some(k) = stop_at {
         if count <= k {
@@ -523,21 +608,68 @@ fn read_video_file(
             });
         }
     }
-    // `count` frames end at the target (decoding stopped right after frame K).
-    let plan =
-        plan_window(count, frames, pad_short).map_err(|()| too_short(path, count, frames))?;
+    Ok((ring, count))
+}
 
-    let mut converter = Converter::default();
-    let mut out: Vec<Frame> = Vec::with_capacity(frames);
-    for pending in ring.into_vec() {
-        out.push(converter.convert(&pending, path)?);
+/// Where [`VideoDecoder::decode_seeked`] restarts, read from the demuxer's index.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct SeekPlan {
+    /// The last keyframe at or before the window's first frame: its position in decode order,
+    /// with a closed GOP also its display index.
+    keyframe: u64,
+    /// Every keyframe up to it: decode timestamp in the index (stream time base) and position.
+    keyframes: BTreeMap<i64, u64>,
+    /// The one timestamp step between consecutive frames, stream time base.
+    step: i64,
+    /// Frames in the stream, by the index.
+    total: u64,
+}
+
+/// The seek plan for a window ending at `target`, from the index entries' `(timestamp, flags)`
+/// in decode order, and the container's frame count. `None` (decode from the start) unless
+/// the index lists every frame (as many entries as the container counts), none is to be
+/// discarded, the timestamps advance by one constant step (constant frame rate), and a
+/// keyframe other than the first lies at or before the window's first frame.
+fn plan_seek(
+    entries: &[(i64, c_int)],
+    container_frames: i64,
+    frames: usize,
+    target: Target,
+) -> Option<SeekPlan> {
+    let total = u64::try_from(container_frames).ok().filter(|&n| n > 0)?;
+    if entries.len() as u64 != total {
+        return None;
     }
-    debug_assert_eq!(out.first().map(|f| f.index), Some(plan.first));
-    pad_front(&mut out, plan.pad);
-    Ok(Window {
-        frames: out,
-        first_index: plan.first,
-        padded: plan.pad > 0,
+    let last = match target {
+        Target::Last => total - 1,
+        Target::Frame(k) if k < total => k,
+        // Past the end by the index: let the full decode say how many frames there are.
+        Target::Frame(_) => return None,
+    };
+    let start = (last + 1).checked_sub(frames as u64)?;
+    let mut step = None;
+    let mut keyframes = BTreeMap::new();
+    for (i, pair) in entries.iter().enumerate() {
+        let (ts, flags) = *pair;
+        if flags & ffmpeg::ffi::AVINDEX_DISCARD_FRAME != 0 {
+            return None;
+        }
+        if i > 0 {
+            let d = ts.checked_sub(entries[i - 1].0)?;
+            if d <= 0 || *step.get_or_insert(d) != d {
+                return None;
+            }
+        }
+        if flags & ffmpeg::ffi::AVINDEX_KEYFRAME != 0 && i as u64 <= start {
+            keyframes.insert(ts, i as u64);
+        }
+    }
+    let keyframe = keyframes.values().copied().max().filter(|&k| k > 0)?;
+    Some(SeekPlan {
+        keyframe,
+        keyframes,
+        step: step?,
+        total,
     })
 }
 
@@ -562,6 +694,12 @@ struct VideoDecoder {
     eof_sent: bool,
     /// The decoder is drained: no frame will come any more.
     finished: bool,
+    /// Pictures received from the decoder, over seeks.
+    pictures: u64,
+    /// After a seek: the decode timestamp of the first video packet sent (`Some(None)`: it had
+    /// none); `None` until one is sent.
+    dts_after_seek: Option<Option<i64>>,
+    seeking: bool,
 }
 
 impl VideoDecoder {
@@ -629,19 +767,139 @@ impl VideoDecoder {
             frames_hint,
             eof_sent: false,
             finished: false,
+            pictures: 0,
+            dts_after_seek: None,
+            seeking: false,
         })
+    }
+
+    /// Where to seek for the window ending at `target` ([`plan_seek`] on this stream's index).
+    fn seek_plan(&self, frames: usize, target: Target) -> Option<SeekPlan> {
+        let stream = self.input.stream(self.stream_index)?;
+        let container_frames = stream.frames();
+        if container_frames <= 0 {
+            return None;
+        }
+        // SAFETY: the stream belongs to `self.input`, alive for this call; the index functions
+        // only read the demuxer's index (the pointer is `*mut` in the C signature only).
+        let st = unsafe { stream.as_ptr() }.cast_mut();
+        let count = unsafe { ffmpeg::ffi::avformat_index_get_entries_count(st) };
+        let mut entries = Vec::with_capacity(usize::try_from(count).ok()?);
+        for i in 0..count {
+            // SAFETY: `i` is below the entry count; the entry is copied out at once.
+            let entry = unsafe { ffmpeg::ffi::avformat_index_get_entry(st, i).as_ref() }?;
+            entries.push((entry.timestamp, entry.flags()));
+        }
+        plan_seek(&entries, container_frames, frames, target)
+    }
+
+    /// Decode the window ending at `target` from the plan's keyframe on: the ring of its last
+    /// `frames` frames and the frame count up to the target, exactly as [`decode_from_start`]
+    /// would give them. `None` when anything does not add up, so the caller decodes from the
+    /// start instead: the seek must land on one of the plan's keyframes (by the first packet's
+    /// decode timestamp), frame 0 and every frame after the seek must carry a presentation time
+    /// on the grid `t0 + index × step`, the first frame out must be that keyframe with its index
+    /// (by its time) equal to its position in decode order (a closed GOP), the indices must run
+    /// on from it without a gap, and for `Target::Last` the stream must end at the index's
+    /// frame count. Decoding errors also mean `None`; the full decode then reports them as
+    /// usual.
+    fn decode_seeked(
+        &mut self,
+        plan: SeekPlan,
+        frames: usize,
+        target: Target,
+    ) -> Option<(Ring<Pending>, u64)> {
+        // Frame 0's time anchors the grid; stamping it also fixes the time base as a full decode
+        // does.
+        let first = self.next_picture().ok()??;
+        let t0 = first.pts()?;
+        if first.timestamp() != Some(t0) {
+            return None;
+        }
+        self.stamp(first);
+
+        // The keyframe's presentation time if the GOP is closed (mov's seek takes a
+        // presentation time; where it lands is checked below either way).
+        let ts = i64::try_from(plan.keyframe)
+            .ok()?
+            .checked_mul(plan.step)?
+            .checked_add(t0)?;
+        // SAFETY: a valid, open input context; the stream index is its video stream's.
+        let ret = unsafe {
+            ffmpeg::ffi::avformat_seek_file(
+                self.input.as_mut_ptr(),
+                c_int::try_from(self.stream_index).ok()?,
+                i64::MIN,
+                ts,
+                ts,
+                0,
+            )
+        };
+        if ret < 0 {
+            return None;
+        }
+        self.decoder.flush();
+        self.eof_sent = false;
+        self.finished = false;
+        self.previous_s = None;
+        self.dts_after_seek = None;
+        self.seeking = true;
+
+        let stop_at = match target {
+            Target::Last => None,
+            Target::Frame(k) => Some(k),
+        };
+        let mut ring = Ring::new(frames);
+        let mut expected = None;
+        while let Some(yuv) = self.next_picture().ok()? {
+            let pts = yuv.pts()?;
+            if yuv.timestamp() != Some(pts) {
+                return None;
+            }
+            let offset = pts.checked_sub(t0)?;
+            if offset % plan.step != 0 {
+                return None;
+            }
+            let index = u64::try_from(offset / plan.step).ok()?;
+            let landed = match expected {
+                Some(e) if e == index => false,
+                Some(_) => return None,
+                None => true,
+            };
+            if landed {
+                let at = plan.keyframes.get(&(*self.dts_after_seek.as_ref()?)?)?;
+                if !yuv.is_key() || *at != index {
+                    return None;
+                }
+            }
+            self.count = index;
+            let expected = expected.insert(index + 1);
+            ring.push(self.stamp(yuv));
+            if stop_at == Some(index) {
+                return Some((ring, *expected));
+            }
+        }
+        (stop_at.is_none() && expected == Some(plan.total)).then_some((ring, plan.total))
     }
 
     /// The next frame in display order; `None` after the last. A clip of which no frame can be
     /// decoded is [`VideoError::Corrupt`].
     fn next(&mut self) -> Result<Option<Pending>, VideoError> {
+        Ok(self.next_picture()?.map(|yuv| self.stamp(yuv)))
+    }
+
+    /// The decoder's next picture, not yet given an index.
+    fn next_picture(&mut self) -> Result<Option<YuvFrame>, VideoError> {
         loop {
             if self.finished {
                 return Ok(None);
             }
             let mut yuv = YuvFrame::empty();
             match self.decoder.receive_frame(&mut yuv) {
-                Ok(()) => return Ok(Some(self.stamp(yuv))),
+                Ok(()) => {
+                    self.pictures += 1;
+                    return Ok(Some(yuv));
+                }
                 Err(ffmpeg::Error::Eof) => return self.finish(),
                 Err(ffmpeg::Error::Other { errno }) if errno == ffmpeg::util::error::EAGAIN => {}
                 Err(e) => {
@@ -659,7 +917,7 @@ impl VideoDecoder {
         }
     }
 
-    fn finish(&mut self) -> Result<Option<Pending>, VideoError> {
+    fn finish<T>(&mut self) -> Result<Option<T>, VideoError> {
         self.finished = true;
         if self.count == 0 {
             return Err(corrupt(&self.path, "no frame could be decoded"));
@@ -690,6 +948,9 @@ impl VideoDecoder {
             }
             if packet.stream() != self.stream_index {
                 continue;
+            }
+            if self.seeking && self.dts_after_seek.is_none() {
+                self.dts_after_seek = Some(packet.dts());
             }
             if packet.is_corrupt() {
                 // What the mov demuxer gives for a sample cut off by the end of the file.
@@ -1154,6 +1415,64 @@ mod tests {
         // The stream's duration is AV_NOPTS_VALUE times the time base: negative, unusable.
         assert_eq!(frames_hint(0, -1e12, 2.0, 25.0), Some(50));
         assert_eq!(frames_hint(0, f64::NAN, 0.0, 30.0), None);
+    }
+
+    /// Index entries of a constant-rate stream: `n` frames 512 ticks apart, starting at dts
+    /// -1024 (B-frames), a keyframe every `gop`.
+    fn entries(n: i64, gop: i64) -> Vec<(i64, c_int)> {
+        (0..n)
+            .map(|i| {
+                let key = if i % gop == 0 {
+                    ffmpeg::ffi::AVINDEX_KEYFRAME
+                } else {
+                    0
+                };
+                (-1024 + 512 * i, key)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn seek_plan_takes_the_last_keyframe_before_the_window() {
+        let e = entries(600, 60);
+        let plan = plan_seek(&e, 600, 16, Target::Last).unwrap();
+        // The window is 584..=599: the keyframe at 540.
+        assert_eq!((plan.keyframe, plan.step, plan.total), (540, 512, 600));
+        assert_eq!(plan.keyframes.len(), 10);
+        assert_eq!(plan.keyframes.get(&(-1024 + 512 * 540)), Some(&540));
+        // A window starting exactly at a keyframe seeks to it; one frame earlier, to the one before.
+        assert_eq!(
+            plan_seek(&e, 600, 16, Target::Frame(135)).unwrap().keyframe,
+            120
+        );
+        assert_eq!(
+            plan_seek(&e, 600, 16, Target::Frame(134)).unwrap().keyframe,
+            60
+        );
+    }
+
+    #[test]
+    fn seek_plan_declines_what_it_cannot_count() {
+        let e = entries(600, 60);
+        // Nothing to skip: the window starts before the second keyframe.
+        assert_eq!(plan_seek(&e, 600, 16, Target::Frame(74)), None);
+        assert_eq!(plan_seek(&entries(30, 250), 30, 16, Target::Last), None);
+        // Past the end by the index, or a window longer than the clip.
+        assert_eq!(plan_seek(&e, 600, 16, Target::Frame(600)), None);
+        assert_eq!(plan_seek(&e, 600, 601, Target::Last), None);
+        // The container counts other frames than the index lists (MKV: 0; or a mismatch).
+        assert_eq!(plan_seek(&e, 0, 16, Target::Last), None);
+        assert_eq!(plan_seek(&e, 601, 16, Target::Last), None);
+        // Variable frame rate: one step differs.
+        let mut vfr = e.clone();
+        for entry in &mut vfr[300..] {
+            entry.0 += 512;
+        }
+        assert_eq!(plan_seek(&vfr, 600, 16, Target::Last), None);
+        // A frame the demuxer marks for discarding (edit lists).
+        let mut discard = e.clone();
+        discard[3].1 |= ffmpeg::ffi::AVINDEX_DISCARD_FRAME;
+        assert_eq!(plan_seek(&discard, 600, 16, Target::Last), None);
     }
 
     #[test]

@@ -631,3 +631,37 @@ fn quiet_prints_nothing() {
     assert_eq!(run.stderr, "");
     assert_eq!(records(&out).len(), 2);
 }
+
+#[test]
+fn timings_go_before_source_and_change_nothing_else() {
+    let dir = temp_dir();
+    copies(dir.path(), 2);
+    let (plain, timed) = (dir.path().join("a.jsonl"), dir.path().join("b.jsonl"));
+    batch()
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&plain)
+        .run()
+        .exit(0);
+    batch()
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&timed)
+        .arg("--timings")
+        .run()
+        .exit(0);
+    // Field order on the wire: score's object (ending in timings_ms), then source.
+    for line in fs::read_to_string(&timed).unwrap().lines() {
+        let (t, s) = (line.find(r#","timings_ms":{"#), line.find(r#","source":{"#));
+        assert!(t.is_some() && t < s && line.ends_with("}}"), "{line}");
+    }
+    for (mut a, mut b) in records(&plain).into_iter().zip(records(&timed)) {
+        let t = b.as_object_mut().unwrap().remove("timings_ms").unwrap();
+        for k in ["decode", "detect", "preprocess", "importance", "total"] {
+            assert!(t[k].as_f64().is_some_and(|v| v >= 0.0), "{k}: {t}");
+        }
+        assert!(a.as_object_mut().unwrap().remove("source").is_some());
+        assert!(b.as_object_mut().unwrap().remove("source").is_some());
+        assert_close(&a, &b, "record");
+    }
+}

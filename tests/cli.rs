@@ -432,3 +432,48 @@ fn detector_threshold_overrides_the_metadata() {
         .iter()
         .all(|o| o["detector_score"] == 1.0));
 }
+
+#[test]
+fn timings_are_milliseconds_per_stage_at_the_end() {
+    let plain = score(fixture("fixtures/clips/textured.mp4")).run();
+    assert!(!plain.stdout.contains("timings_ms"), "only with --timings");
+    let out = score(fixture("fixtures/clips/textured.mp4"))
+        .arg("--timings")
+        .run();
+    let v = out.success();
+    // The last field on the wire, its keys in this order.
+    let at = out.stdout.find(r#","timings_ms":{"decode":"#);
+    let tail = &out.stdout[at.unwrap_or(0)..];
+    assert!(at.is_some() && !tail.contains("objects"), "{}", out.stdout);
+    let order = ["decode", "detect", "preprocess", "importance", "total"]
+        .map(|k| tail.find(&format!("\"{k}\":")));
+    assert!(order.windows(2).all(|w| w[0] < w[1]), "{tail}");
+    let t = v["timings_ms"].as_object().unwrap();
+    let mut names: Vec<_> = t.keys().map(String::as_str).collect();
+    names.sort_unstable();
+    assert_eq!(
+        names,
+        ["decode", "detect", "importance", "preprocess", "total"]
+    );
+    let ms = |k: &str| t[k].as_f64().unwrap();
+    for k in names {
+        assert!(ms(k).is_finite() && ms(k) >= 0.0, "{k}: {}", t[k]);
+    }
+    // The total spans every stage (a statement about the bookkeeping, not about speed).
+    let stages = ms("decode") + ms("detect") + ms("preprocess") + ms("importance");
+    assert!(ms("total") >= stages, "{t:?}");
+    // Without a detector there is no detect stage.
+    let dir = temp_dir();
+    let proposals = write(
+        dir.path(),
+        "p.json",
+        r#"[{"box": [10, 10, 100, 100], "label": "car", "score": 0.9}]"#,
+    );
+    let v = score(fixture("fixtures/clips/textured.mp4"))
+        .arg("--timings")
+        .arg("--proposals")
+        .arg(&proposals)
+        .run()
+        .success();
+    assert_eq!(v["timings_ms"]["detect"], 0.0);
+}

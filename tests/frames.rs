@@ -2,10 +2,14 @@
 //! their own display index (fixtures made by `scripts/make_clips.sh`), plus the broken inputs and
 //! RGB parity with the ffmpeg CLI.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use importance_cli::video::{decode_index_pattern, read_window, Target, VideoError, Window};
+use importance_cli::video::{
+    decode_index_pattern, read_window, read_window_traced, DecodeTrace, Frame, Target, VideoError,
+    Window,
+};
 
 fn clip(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -503,4 +507,179 @@ fn rgb_matches_the_ffmpeg_cli_on_tagged_colour() {
         assert!(status.success(), "making {name}");
         assert_cli_parity(&path, 8);
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Seeking: a window far into a clip is decoded from a keyframe before it, and must be exactly
+// what decoding from the first frame gives.
+
+/// The fixtures' index pattern (scripts/make_clips.sh) on 320x180 testsrc2: each frame shows
+/// its display index modulo 256.
+const INDEX_GRAPH: &str = "geq=lum='if(lt(Y,40),16+219*mod(floor(N/pow(2,floor(X/40))),2),\
+    if(lt(Y,80),235-219*mod(floor(N/pow(2,floor(X/40))),2),lum(X,Y)))':\
+    cb='if(lt(Y,40),128,cb(X,Y))':cr='if(lt(Y,40),128,cr(X,Y))'";
+
+/// Frames in the long clips made below (20 s at 30 fps).
+const LONG_TOTAL: u64 = 600;
+
+/// An index-encoded H.264 clip of `LONG_TOTAL` frames with B-frames and a keyframe every
+/// 2 s; `filter` follows the index pattern in the filter graph, `extra` adds output options.
+fn long_index_clip(
+    dir: &Path,
+    name: &str,
+    x264_params: &str,
+    filter: &str,
+    extra: &[&str],
+) -> PathBuf {
+    let path = dir.join(name);
+    let status = Command::new("ffmpeg")
+        .args(["-nostdin", "-v", "error", "-f", "lavfi", "-i"])
+        .arg("testsrc2=s=320x180:rate=30,format=yuv420p")
+        .args(["-vf", &format!("{INDEX_GRAPH}{filter}")])
+        .args(["-frames:v", &LONG_TOTAL.to_string()])
+        .args([
+            "-c:v", "libx264", "-preset", "veryfast", "-g", "60", "-bf", "3",
+        ])
+        .args(["-pix_fmt", "yuv420p", "-x264-params", x264_params])
+        .args(extra)
+        .arg(&path)
+        .status()
+        .expect("the ffmpeg CLI runs (scripts/setup.sh installs it)");
+    assert!(status.success(), "making {name}");
+    path
+}
+
+/// Every frame of `path` by a full decode (the streaming decoder never seeks), keeping only the
+/// frames at `wanted` indices.
+fn full_decode(path: &Path, wanted: &BTreeSet<u64>) -> (BTreeMap<u64, Frame>, u64) {
+    let mut stream = importance_cli::video::open_stream(path).unwrap();
+    let mut kept = BTreeMap::new();
+    let mut total = 0;
+    while let Some(frame) = stream.next_frame().unwrap() {
+        total += 1;
+        if wanted.contains(&frame.index) {
+            kept.insert(frame.index, frame);
+        }
+    }
+    (kept, total)
+}
+
+/// Windows (T, target) asked of every long clip: near the start (no keyframe to seek to),
+/// across and just after GOP boundaries, in the middle and at the end.
+fn long_cases() -> Vec<(usize, Target)> {
+    let mut cases = vec![(16, Target::Last), (1, Target::Last), (61, Target::Last)];
+    for k in [15, 59, 60, 74, 75, 76, 119, 120, 121, 300, 437, 598, 599] {
+        cases.push((16, Target::Frame(k)));
+    }
+    cases.push((1, Target::Frame(120)));
+    cases.push((1, Target::Frame(121)));
+    cases
+}
+
+/// Each case's window equals the full decode's frames (index, time and pixels), and the pixels
+/// show the right indices. Returns the traces.
+fn check_long_clip(path: &Path) -> Vec<((usize, Target), DecodeTrace)> {
+    let cases = long_cases();
+    let last_of = |target: Target| match target {
+        Target::Last => LONG_TOTAL - 1,
+        Target::Frame(k) => k,
+    };
+    let mut wanted = BTreeSet::new();
+    for &(t, target) in &cases {
+        let last = last_of(target);
+        wanted.extend(last + 1 - t as u64..=last);
+    }
+    let (reference, total) = full_decode(path, &wanted);
+    assert_eq!(total, LONG_TOTAL, "{}: frames", path.display());
+    let mut traces = Vec::new();
+    for (t, target) in cases {
+        let what = format!("{} T={t} {target:?}", path.display());
+        let (w, trace) = match read_window_traced(path, t, target, false) {
+            Ok(found) => found,
+            Err(e) => panic!("{what}: {e}"),
+        };
+        let last = last_of(target);
+        let expected: Vec<u64> = (last + 1 - t as u64..=last).collect();
+        assert_eq!(indices(&w), expected, "{what}: Frame::index");
+        assert_eq!(w.first_index, expected[0], "{what}");
+        let pixels: Vec<u64> = expected.iter().map(|i| i % 256).collect();
+        assert_eq!(
+            pixel_indices(&w),
+            pixels,
+            "{what}: index read from the pixels"
+        );
+        for f in &w.frames {
+            let r = &reference[&f.index];
+            assert_eq!(
+                f.timestamp_s, r.timestamp_s,
+                "{what}: frame {} time",
+                f.index
+            );
+            assert!(f.rgb == r.rgb, "{what}: frame {} pixels", f.index);
+        }
+        traces.push(((t, target), trace));
+    }
+    traces
+}
+
+#[test]
+fn seeking_gives_exactly_the_frames_of_a_full_decode() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = long_index_clip(dir.path(), "long.mp4", "scenecut=0:open-gop=0", "", &[]);
+    for ((t, target), trace) in check_long_clip(&path) {
+        let first = match target {
+            Target::Last => LONG_TOTAL - t as u64,
+            Target::Frame(k) => k + 1 - t as u64,
+        };
+        // A keyframe every 60 frames: one at or before the window other than frame 0 means a
+        // seek, which decodes frame 0 plus at most one GOP before the window.
+        let want_seek = first >= 60;
+        assert_eq!(trace.seeked, want_seek, "T={t} {target:?}: {trace:?}");
+        if want_seek {
+            assert!(
+                trace.decoded <= 1 + 60 + t as u64 + 3,
+                "T={t} {target:?}: {trace:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn clips_that_cannot_be_seeked_exactly_are_decoded_from_the_start() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mp4 = long_index_clip(dir.path(), "long.mp4", "scenecut=0:open-gop=0", "", &[]);
+    // Matroska has no frame count and indexes keyframes only.
+    let mkv = dir.path().join("long.mkv");
+    let status = Command::new("ffmpeg")
+        .args(["-nostdin", "-v", "error", "-i"])
+        .arg(&mp4)
+        .args(["-c", "copy"])
+        .arg(&mkv)
+        .status()
+        .unwrap();
+    assert!(status.success(), "making long.mkv");
+    // Variable frame rate: after every 7th frame one period is left out, so times are not one
+    // constant step apart.
+    let vfr = long_index_clip(
+        dir.path(),
+        "vfr.mp4",
+        "scenecut=0:open-gop=0",
+        ",setpts='(N+floor(N/7))/30/TB'",
+        &["-fps_mode", "passthrough"],
+    );
+    for path in [&mkv, &vfr] {
+        for ((t, target), trace) in check_long_clip(path) {
+            assert!(!trace.seeked, "{} T={t} {target:?}", path.display());
+        }
+    }
+    // An open GOP: leading pictures after a keyframe refer to the GOP before it. Seeking may be
+    // refused; either way the frames must be the full decode's (checked inside).
+    let open = long_index_clip(dir.path(), "open.mp4", "scenecut=0:open-gop=1", "", &[]);
+    check_long_clip(&open);
 }

@@ -21,8 +21,13 @@ mod tolerance {
     pub const BOX_NORM: f64 = 1e-5;
 }
 
-/// Fields not compared: where the models were loaded from depends on the checkout.
-const IGNORED: [&str; 2] = ["models.importance.path", "models.detector.path"];
+/// Fields not compared: where the models were loaded from depends on the checkout, and
+/// `timings_ms` (present with `--timings`) on the machine and its load.
+const IGNORED: [&str; 3] = [
+    "models.importance.path",
+    "models.detector.path",
+    "timings_ms",
+];
 
 /// (golden name, clip, extra arguments). `scripts/update_goldens.sh` has the same list; the
 /// `every_golden_has_a_case` test keeps the two in step.
@@ -44,6 +49,10 @@ fn golden_path(name: &str) -> String {
 }
 
 fn check(name: &str) {
+    check_with(name, &[]);
+}
+
+fn check_with(name: &str, more: &[&str]) {
     let (_, clip, extra) = CASES
         .iter()
         .find(|c| c.0 == name)
@@ -53,7 +62,10 @@ fn check(name: &str) {
         .unwrap_or_else(|e| panic!("{golden}: {e}"));
     let expected: Value =
         serde_json::from_str(&text).unwrap_or_else(|e| panic!("{golden}: not JSON: {e}"));
-    let actual = score(fixture(clip)).args(extra.iter()).run().success();
+    let actual = score(fixture(clip))
+        .args(extra.iter().chain(more))
+        .run()
+        .success();
 
     let mut diffs = Vec::new();
     compare("", &expected, &actual, &mut diffs);
@@ -77,8 +89,9 @@ fn compare(path: &str, expected: &Value, actual: &Value, diffs: &mut Vec<String>
     };
     match (expected, actual) {
         (Value::Object(e), Value::Object(a)) => {
-            let ek: Vec<_> = e.keys().collect();
-            let ak: Vec<_> = a.keys().collect();
+            let compared = |k: &&String| !IGNORED.contains(&join(path, k).as_str());
+            let ek: Vec<_> = e.keys().filter(compared).collect();
+            let ak: Vec<_> = a.keys().filter(compared).collect();
             if ek != ak {
                 diffs.push(format!("{path}: keys {ek:?}, got {ak:?}"));
             }
@@ -159,6 +172,12 @@ fn frame_directory() {
 #[test]
 fn short_clip_padded() {
     check("short10.mp4");
+}
+
+#[test]
+fn timings_change_nothing_else() {
+    check_with("textured.mp4", &["--timings"]);
+    check_with("frames", &["--timings"]);
 }
 
 #[test]

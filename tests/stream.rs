@@ -476,3 +476,23 @@ fn render_is_an_h264_video_of_the_records() {
         .count();
     assert_eq!(partial, 0);
 }
+
+#[test]
+fn timings_are_in_every_line_with_the_flag() {
+    let out = stream(fixture(TEXTURED))
+        .args(["--stride", "5", "--timings"])
+        .run();
+    let records = lines(&out, &out.stdout);
+    assert_eq!(indices(&records), [15, 20, 25]);
+    for r in &records {
+        let t = r["timings_ms"].as_object().expect("timings_ms");
+        let mut names: Vec<_> = t.keys().map(String::as_str).collect();
+        names.sort_unstable();
+        assert_eq!(
+            names,
+            ["decode", "detect", "importance", "preprocess", "total"]
+        );
+    }
+    let plain = stream(fixture(TEXTURED)).args(["--stride", "5"]).run();
+    assert!(!plain.stdout.contains("timings_ms"));
+}

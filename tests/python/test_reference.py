@@ -64,10 +64,12 @@ def test_reference_window_is_the_last_frames() -> None:
     assert importances == sorted(importances, reverse=True)
 
 
-@pytest.mark.parametrize("clip", ["textured.mp4", "textured.mkv", "frames"])
-def test_rust_cli_matches_the_reference(clip: str) -> None:
+@pytest.mark.parametrize(("clip", "extra"), [("textured.mp4", ()), ("textured.mkv", ("--timings",)), ("frames", ())])
+def test_rust_cli_matches_the_reference(clip: str, extra: tuple[str, ...]) -> None:
     expected = run_reference(CLIPS / clip)
-    got = run_cli(CLIPS / clip)
+    got = run_cli(CLIPS / clip, *extra)
+    # --timings adds `timings_ms` and nothing else; parity ignores it.
+    assert set(got) - set(expected) == ({"timings_ms"} if extra else set())
     assert got["frame"] == expected["frame"]
     assert got["window"] == expected["window"]
     assert len(got["objects"]) == len(expected["objects"])
