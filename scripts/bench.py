@@ -485,9 +485,12 @@ def report(results: dict[str, object]) -> str:
         rate = max(gemm.values())
         total = sum(flops.values())
         floor = total / (rate * 1e9)
+        runs = results.get("gemm_runs", [])
+        spread = ", ".join(f"{r['numpy']:.0f}/{r['torch']:.0f}" for r in runs)  # type: ignore[index, union-attr]
         out.append(
-            f"(f) fp32 GEMM {GEMM_SIZE}², {results['threads']} threads (ONNX Runtime's default intra-op pool here): "
-            f"numpy {gemm['numpy']:.0f} GFLOP/s, torch {gemm['torch']:.0f} GFLOP/s; the floor below uses the higher."
+            f"(f) fp32 GEMM {GEMM_SIZE}², {results['threads']} threads (ONNX Runtime's default intra-op pool here), "
+            f"best of the runs before and after the rest (numpy/torch: {spread} GFLOP/s): numpy "
+            f"{gemm['numpy']:.0f}, torch {gemm['torch']:.0f} GFLOP/s; the floor below uses the higher."
         )
         out.append(
             f"Importance model: {total / 1e9:.1f} GFLOP per clip counted from the ONNX graph (Conv "
@@ -580,7 +583,10 @@ def main(argv: list[str] | None = None) -> int:
         long = prepare_long_video() if "long" in only and (not args.quick or LONG_VIDEO.exists()) else None
         results: dict[str, object] = {"rows": [], "repeat": repeat, "threads": ort_threads()}
         rows: list[Row] = results["rows"]  # type: ignore[assignment]
-        steps: list[tuple[str, Callable[[], object]]] = []
+        # The GEMM rate before and after everything else: a neighbour that starts or stops
+        # mid-run shows up as a difference between the two.
+        gemm_runs: list[dict[str, float]] = []
+        steps: list[tuple[str, Callable[[], object]]] = [("f", lambda: gemm_runs.append(bench_gemm(ort_threads())))]
         if "a" in only:
             steps.append(("a", lambda: rows.append(bench_torch(samples))))
         if "b" in only:
@@ -596,7 +602,7 @@ def main(argv: list[str] | None = None) -> int:
                 steps.append(("e", lambda v=variant: rows.append(bench_sessions(samples[0], repeat, v))))
             if long is not None:
                 steps.append(("long", lambda v=variant: results.update(long=bench_long(samples[0], long, repeat, v))))
-        steps.append(("f", lambda: results.update(gemm=bench_gemm(ort_threads()))))
+        steps.append(("f", lambda: gemm_runs.append(bench_gemm(ort_threads()))))
         steps.append(("flops", lambda: results.update(flops=count_flops(IMPORTANCE))))
         if "a" in only:
             check = [sys.executable, str(SCRIPTS / "torch_pipeline.py"), str(samples[0]), *MODELS,
@@ -610,6 +616,8 @@ def main(argv: list[str] | None = None) -> int:
     except (BenchError, subprocess.CalledProcessError) as error:
         log(f"failed: {error}")
         return 1
+    results["gemm"] = {lib: max(run[lib] for run in gemm_runs) for lib in gemm_runs[0]}
+    results["gemm_runs"] = gemm_runs
     results.update(
         date=datetime.date.today().isoformat(),
         machine=machine(),
