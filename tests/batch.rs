@@ -337,18 +337,24 @@ fn shards_are_disjoint_and_cover_every_clip() {
 
 // --- nothing lost, nothing doubled -------------------------------------------------------------
 
-#[test]
-fn sigkill_mid_way_then_rerun_records_every_clip_once() {
-    let dir = temp_dir();
-    let inp = dir.path().join("in");
-    let total = 30;
+/// `total` copies of a clip and a one-worker, one-thread batch over them: slow enough to be
+/// interrupted mid-way. Returns the input directory, the output file and the command.
+fn interruptible_batch(dir: &Path, total: usize) -> (PathBuf, PathBuf, Cli) {
+    let inp = dir.join("in");
     copies(&inp, total);
-    let out = dir.path().join("r.jsonl");
+    let out = dir.join("r.jsonl");
     let cli = batch()
         .arg(&inp)
         .arg("--out")
         .arg(&out)
         .args(["--jobs", "1", "--threads", "1"]);
+    (inp, out, cli)
+}
+
+#[test]
+fn sigkill_mid_way_then_rerun_records_every_clip_once() {
+    let (dir, total) = (temp_dir(), 30);
+    let (inp, out, cli) = interruptible_batch(dir.path(), total);
 
     let mut child = spawn(&cli);
     wait_for_a_line(&mut child, &out);
@@ -394,16 +400,8 @@ fn sigkill_mid_way_then_rerun_records_every_clip_once() {
 
 #[test]
 fn ctrl_c_exits_130_with_only_whole_lines() {
-    let dir = temp_dir();
-    let inp = dir.path().join("in");
-    let total = 30;
-    copies(&inp, total);
-    let out = dir.path().join("r.jsonl");
-    let cli = batch()
-        .arg(&inp)
-        .arg("--out")
-        .arg(&out)
-        .args(["--jobs", "1", "--threads", "1"]);
+    let (dir, total) = (temp_dir(), 30);
+    let (inp, out, cli) = interruptible_batch(dir.path(), total);
     let mut child = spawn(&cli);
     wait_for_a_line(&mut child, &out);
     let kill = std::process::Command::new("kill")
