@@ -401,7 +401,7 @@ fn sigkill_mid_way_then_rerun_records_every_clip_once() {
 #[test]
 fn ctrl_c_exits_130_with_only_whole_lines() {
     let (dir, total) = (temp_dir(), 30);
-    let (inp, out, cli) = interruptible_batch(dir.path(), total);
+    let (_, out, cli) = interruptible_batch(dir.path(), total);
     let mut child = spawn(&cli);
     wait_for_a_line(&mut child, &out);
     let kill = std::process::Command::new("kill")
