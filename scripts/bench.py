@@ -39,6 +39,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import onnx
+
+import export
+
 REPO = Path(__file__).resolve().parent.parent
 CACHE = REPO / ".cache" / "bench"
 BINARY = REPO / "target" / "release" / "importance-cli"
@@ -200,6 +204,12 @@ def prepare_long_video() -> Path:
     return LONG_VIDEO
 
 
+def exporter_version(model: Path) -> str | None:
+    """The exporter version in a model's metadata: older exports lack later graph rewrites."""
+    props = {entry.key: entry.value for entry in onnx.load(str(model), load_external_data=False).metadata_props}
+    return json.loads(props.get(export.METADATA_KEY, "{}")).get("exporter_version")
+
+
 def prepare_models() -> None:
     """Paper-size models with random weights (the names scripts/bench_batch.sh caches)."""
     exports = [
@@ -208,7 +218,7 @@ def prepare_models() -> None:
                     "--min-size", str(DETECTOR_MIN_SIZE)]),
     ]  # fmt: skip
     for path, args in exports:
-        if not path.exists():
+        if not path.exists() or exporter_version(path) != export.EXPORTER_VERSION:
             log(f"exporting {path.name} (random weights; a minute or two)")
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
 

@@ -6,7 +6,11 @@ head is a large share of the cost.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
+import torchvision.ops.poolers
 from torch import nn
 from torchvision.models import detection
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
@@ -160,3 +164,27 @@ class BoxOnlyDetector(nn.Module):
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         result = self.model([image])[0]
         return result["boxes"], result["labels"], result["scores"]
+
+
+def _merge_levels_by_gather(levels: torch.Tensor, unmerged_results: list[torch.Tensor]) -> torch.Tensor:
+    """Put per-level RoIAlign results back in RoI order with one Concat and one Gather.
+
+    torchvision's export version scatters each level into a zero tensor (ScatterElements over the
+    whole [RoIs, C, 7, 7] block, once per level), which ONNX Runtime runs on one thread. Here only
+    a 1-D inverse permutation is scattered; the values are the same.
+    """
+    order = torch.cat([torch.where(levels == level)[0] for level in range(len(unmerged_results))])
+    positions = torch.arange(order.size(0), dtype=order.dtype, device=order.device)
+    inverse = torch.zeros_like(order).scatter(0, order, positions)
+    return torch.cat(unmerged_results)[inverse]
+
+
+@contextlib.contextmanager
+def export_friendly_roi_merge() -> Iterator[None]:
+    """While tracing for export, MultiScaleRoIAlign merges levels by gather (see above)."""
+    original = torchvision.ops.poolers._onnx_merge_levels
+    torchvision.ops.poolers._onnx_merge_levels = _merge_levels_by_gather
+    try:
+        yield
+    finally:
+        torchvision.ops.poolers._onnx_merge_levels = original

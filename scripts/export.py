@@ -29,9 +29,10 @@ import onnxruntime as ort
 import torch
 
 import detector_model
+import graph_passes
 import importance_model
 
-EXPORTER_VERSION = "1"
+EXPORTER_VERSION = "2"
 OPSET = 17
 MIN_OPSET = 16  # RoIAlign's half_pixel mode (aligned=True) arrived in opset 16; 15 computes it wrong
 IMPORTANCE_TOLERANCE = 1e-4
@@ -109,6 +110,9 @@ def export_importance(
         dynamic_axes={"clip": {0: "batch"}, "boxes": {0: "batch"}, "scores": {0: "batch"}},
         opset=opset,
     )
+    graph = onnx.load_from_string(data)
+    folded_pads = graph_passes.fold_same_pads(graph)
+    data = graph.SerializeToString()
     metadata: dict[str, object] = {
         "contract": 1,
         "kind": "importance",
@@ -121,6 +125,7 @@ def export_importance(
         "preset": preset.name,
         "channels": model.channels,
         "ablation": model.describe()["ablation"],
+        "folded_pads": folded_pads,
         "exporter_version": EXPORTER_VERSION,
         "opset": opset,
         "torch": torch.__version__,
@@ -190,14 +195,15 @@ def export_detector(
     """Export box-only, attach metadata, verify detections as sets; returns detections compared."""
     wrapper = detector_model.BoxOnlyDetector(model).eval()
     images = detector_model.synthetic_images(torch.Generator().manual_seed(verify_seed))
-    data = _onnx_bytes(
-        wrapper,
-        (images[0],),
-        input_names=["image"],
-        output_names=["boxes", "labels", "scores"],
-        dynamic_axes={"image": {1: "height", 2: "width"}, "boxes": {0: "detections"}, "labels": {0: "detections"},
-                      "scores": {0: "detections"}},
-    )  # fmt: skip
+    with detector_model.export_friendly_roi_merge():
+        data = _onnx_bytes(
+            wrapper,
+            (images[0],),
+            input_names=["image"],
+            output_names=["boxes", "labels", "scores"],
+            dynamic_axes={"image": {1: "height", 2: "width"}, "boxes": {0: "detections"},
+                          "labels": {0: "detections"}, "scores": {0: "detections"}},
+        )  # fmt: skip
     metadata: dict[str, object] = {
         "contract": 1,
         "kind": "detector",

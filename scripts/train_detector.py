@@ -31,9 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import synth
 import torch
-import train
 from torch import nn
 from torchvision.models.detection import FasterRCNN
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
@@ -43,6 +41,8 @@ from torchvision.ops import MultiScaleRoIAlign
 import detector_model
 import export
 import reference
+import synth
+import train
 
 ROAD_LABELS = (1, 3, 8, 10)
 DEFAULT_ARCH_SEED = 3  # export.FIXTURE_DETECTOR_SEED: the same start as the fixture detector

@@ -137,6 +137,8 @@ def test_resnet50_detector_exports_box_only(tmp_path) -> None:
     assert export.main(args) == 0
     graph = onnx.load(str(out)).graph
     assert not any("mask" in node.name.lower() for node in graph.node)
+    # The RoI level merge scatters one 1-D permutation, not the pooled features once per level.
+    assert sum(node.op_type == "ScatterElements" for node in graph.node) == 1
     boxes, labels, scores = session(out).run(
         None, {"image": np.random.default_rng(0).random((3, 240, 320), np.float32)}
     )

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import synth
 
 import reference
+import synth
 
 
 def test_same_seed_gives_the_same_frames_and_labels() -> None:

@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
-import toi_to_gt
 from PIL import Image
+
+import toi_to_gt
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "toi_to_gt.py"
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-import synth
 import torch
-import train
 
 import export
 import importance_model as im
+import synth
+import train
 
 HOOD = list(im.HOOD_BOX)
 
