@@ -51,6 +51,7 @@ IMPORTANCE = CACHE / "importance-paper.onnx"
 DETECTOR = CACHE / "detector-r50.onnx"
 DETECTOR_MIN_SIZE = 512
 LONG_VIDEO = CACHE / "long-720p-10min.mp4"
+GNU_TIME = "/usr/bin/time"  # Debian package `time` (scripts/setup.sh installs it)
 LONG_SECONDS = 600
 # A keyframe every 2 s, as camera recordings have; seeking decodes at most one GOP before the window.
 LONG_GOP = 60
@@ -124,41 +125,54 @@ def environment() -> dict[str, str]:
     return env
 
 
+def measured(cmd: Sequence[str], stats: Path) -> list[str]:
+    """`cmd` under GNU time, which writes the command's peak RSS (KiB) to `stats`.
+
+    wait4's ru_maxrss of a child of this process would not do: Linux carries the parent's RSS
+    high-water mark across fork and exec, so every child would report this (torch-sized) process.
+    """
+    return [GNU_TIME, "-f", "%M", "-o", str(stats), *cmd]
+
+
+def peak_rss_kib(stats: Path) -> int:
+    return int(stats.read_text().split()[-1])
+
+
 def run(cmd: Sequence[str], env: dict[str, str] | None = None) -> Proc:
-    """Run to completion; wall time and the process's own peak RSS (wait4)."""
-    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+    """Run to completion; wall time and the command's own peak RSS."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "rss"
         started = time.perf_counter()
-        proc = subprocess.Popen(list(cmd), stdout=out, stderr=err, cwd=REPO, env=env or environment())
-        _, status, usage = os.wait4(proc.pid, 0)
+        proc = subprocess.run(measured(cmd, stats), stdout=out, stderr=err, cwd=REPO, env=env or environment())
         wall = time.perf_counter() - started
-        proc.returncode = os.waitstatus_to_exitcode(status)
         if proc.returncode != 0:
             err.seek(0)
             tail = err.read().decode(errors="replace")[-3000:]
             raise BenchError(f"{' '.join(cmd)}: exit {proc.returncode}\n{tail}")
         out.seek(0)
-        return Proc(wall, usage.ru_maxrss, out.read().decode())
+        return Proc(wall, peak_rss_kib(stats), out.read().decode())
 
 
 def run_watching(cmd: Sequence[str], output: Path) -> tuple[Proc, list[float]]:
     """Run, noting when each complete line appears in `output` (seconds after the start)."""
-    with tempfile.TemporaryFile() as err:
+    with tempfile.TemporaryFile() as err, tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "rss"
         started = time.perf_counter()
-        proc = subprocess.Popen(list(cmd), stdout=subprocess.DEVNULL, stderr=err, cwd=REPO, env=environment())
+        proc = subprocess.Popen(measured(cmd, stats), stdout=subprocess.DEVNULL, stderr=err, cwd=REPO,
+                                env=environment())  # fmt: skip
         arrivals: list[float] = []
         while True:
-            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            returncode = proc.poll()
             now = time.perf_counter() - started
             lines = output.read_bytes().count(b"\n") if output.exists() else 0
             arrivals.extend([now] * (lines - len(arrivals)))
-            if pid:
+            if returncode is not None:
                 break
             time.sleep(0.005)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        if proc.returncode != 0:
+        if returncode != 0:
             err.seek(0)
-            raise BenchError(f"{' '.join(cmd)}: exit {proc.returncode}\n{err.read().decode(errors='replace')[-3000:]}")
-        return Proc(time.perf_counter() - started, usage.ru_maxrss, ""), arrivals
+            raise BenchError(f"{' '.join(cmd)}: exit {returncode}\n{err.read().decode(errors='replace')[-3000:]}")
+        return Proc(time.perf_counter() - started, peak_rss_kib(stats), ""), arrivals
 
 
 # --- inputs -------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 APT_PACKAGES=(pkg-config clang libclang-dev libavcodec-dev libavformat-dev libavutil-dev libswscale-dev
-  libswresample-dev libavdevice-dev libavfilter-dev ffmpeg python3-venv)
+  libswresample-dev libavdevice-dev libavfilter-dev ffmpeg python3-venv time)
 
 say() { printf 'setup: %s\n' "$*" >&2; }
 
