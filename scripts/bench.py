@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Performance benchmark: importance-cli against the Python pipelines, side by side in one run.
 
-  bench.py [--quick] [--repeat N] [--only a,b,b2,c,d,e,long] [--out FILE | --no-write]
+  bench.py [--quick] [--repeat N] [--only a,b,b2,c,d,e,long,agreement] [--no-openvino] [--out FILE | --no-write]
 
 Prepares its inputs in .cache/bench/ (git-ignored, kept between runs): 720p H.264 clips of 30
 frames (1 s) from several ffmpeg test sources, a 10-minute 720p video, and paper-size models
@@ -13,14 +13,19 @@ Mask R-CNN R50-FPN box-only at min size 512). Then measures, on the same clips, 
   (b2) scripts/reference.py as a command, one process per clip
   (c)  importance-cli score, one process per clip
   (d)  importance-cli batch, per clip (interval between consecutive records)
-  (e)  the two ONNX Runtime sessions alone in the Rust process (importance-cli bench-sessions)
+  (e)  the two sessions alone in the Rust process (importance-cli bench-sessions)
   (f)  the fp32 GEMM rate (numpy and torch, 2048x2048 matmul, as many threads as ONNX Runtime)
 
 plus scoring the last window of the 10-minute video against a 1-second clip, and the importance
 model's FLOPs counted from its ONNX graph (the fp32 floor is FLOPs / GEMM rate). Prints one table
 and writes it to docs/benchmarks.md. A benchmark, not a test: nothing here asserts a time.
 
-More runtimes (issue 9) are more entries in VARIANTS: each is measured as (c), (d) and (e).
+(c), (d) and (e) run once per backend: ONNX Runtime, then, when scripts/fetch_openvino.sh has
+installed the OpenVINO libraries (the binary is then built with `--features openvino`), OpenVINO
+in fp32 and in bf16 (rows (c-ov32), (c-ov16), ...). For each OpenVINO precision, the agreement
+with ONNX Runtime fp32 is printed too: on the bundled demo models and clips, the share of boxes
+matched within 2 px and the largest importance difference; on the paper-size importance model, the
+largest difference on fixed boxes. `--no-openvino` leaves those rows out.
 """
 
 from __future__ import annotations
@@ -77,13 +82,28 @@ MODELS = ["--importance-model", str(IMPORTANCE), "--detector-model", str(DETECTO
 
 @dataclass(frozen=True)
 class Variant:
-    """One way of running the CLI: a label and the options that select it."""
+    """One way of running the CLI: a label, the options that select it, and a suffix for its rows' keys."""
 
     label: str
     args: tuple[str, ...] = ()
+    suffix: str = ""
+    openvino: bool = False
 
 
-VARIANTS: list[Variant] = [Variant("ONNX Runtime")]
+ORT = Variant("ONNX Runtime")
+OPENVINO_FP32 = Variant("OpenVINO fp32", ("--backend", "openvino", "--precision", "fp32"), "-ov32", openvino=True)
+OPENVINO_BF16 = Variant("OpenVINO bf16", ("--backend", "openvino", "--precision", "bf16"), "-ov16", openvino=True)
+VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16]
+OPENVINO_LIBS = REPO / ".openvino" / "lib"
+# Clips and models of the bf16 agreement check: the demo models on the bundled synthetic clips.
+AGREEMENT_CLIPS = [
+    "fixtures/synth/crossing/clip_00001.mp4",
+    "fixtures/synth/lead_and_crossing/clip_00000.mp4",
+    "fixtures/synth/parked/clip_00000.mp4",
+    "fixtures/clips/textured.mp4",
+    "fixtures/clips/index.mp4",
+]
+AGREEMENT_PX = 2.0
 
 
 class BenchError(RuntimeError):
@@ -237,8 +257,10 @@ def prepare_models() -> None:
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
 
 
-def build_binary() -> None:
-    subprocess.run(["cargo", "build", "--release", "--quiet"], check=True, cwd=REPO)
+def build_binary(openvino: bool) -> None:
+    """The release binary; with the OpenVINO backend when its libraries are installed."""
+    features = ["--features", "openvino"] if openvino else []
+    subprocess.run(["cargo", "build", "--release", "--quiet", *features], check=True, cwd=REPO)
 
 
 # --- the pipelines ------------------------------------------------------------------------------
@@ -322,7 +344,8 @@ def bench_reference_cli(clips: list[Path]) -> Row:
 def bench_score(clips: list[Path], variant: Variant) -> Row:
     procs = [run([str(BINARY), "score", str(clip), *MODELS, "--timings", *variant.args]) for clip in clips]
     timings = [json.loads(p.stdout)["timings_ms"] for p in procs]
-    return Row("c", f"importance-cli score, one process per clip ({variant.label})", median([p.wall_s for p in procs]),
+    label = f"importance-cli score, one process per clip ({variant.label})"
+    return Row("c" + variant.suffix, label, median([p.wall_s for p in procs]),
                stage_medians(timings), max(p.peak_rss_kib for p in procs), "incl. model loading")  # fmt: skip
 
 
@@ -349,8 +372,8 @@ def bench_batch(clips: list[Path], variant: Variant) -> Row:
     intervals = [b - a for a, b in zip(arrivals, arrivals[1:], strict=False)]
     timings = [r["timings_ms"] for r in records[1:]]
     note = f"{len(intervals)} intervals; {proc.wall_s / len(clips):.3f} s/clip with loading"
-    return Row("d", f"importance-cli batch ({variant.label})", median(intervals), stage_medians(timings),
-               proc.peak_rss_kib, note)  # fmt: skip
+    return Row("d" + variant.suffix, f"importance-cli batch ({variant.label})", median(intervals),
+               stage_medians(timings), proc.peak_rss_kib, note)  # fmt: skip
 
 
 def bench_sessions(clip: Path, repeat: int, variant: Variant) -> Row:
@@ -358,7 +381,7 @@ def bench_sessions(clip: Path, repeat: int, variant: Variant) -> Row:
     times = json.loads(proc.stdout)
     detect, importance = median(times["detect_ms"]) / 1e3, median(times["importance_ms"]) / 1e3
     note = f"first runs {times['first_detect_ms'] / 1e3:.2f} + {times['first_importance_ms'] / 1e3:.2f} s"
-    return Row("e", f"ONNX sessions alone, in Rust ({variant.label})", detect + importance,
+    return Row("e" + variant.suffix, f"sessions alone, in Rust ({variant.label})", detect + importance,
                {"detect": detect, "importance": importance}, proc.peak_rss_kib, note)  # fmt: skip
 
 
@@ -449,6 +472,52 @@ def bench_long(clip: Path, long: Path, repeat: int, variant: Variant) -> dict[st
             decodes.append(json.loads(proc.stdout)["timings_ms"]["decode"] / 1e3)
     return {"short_s": median(short_s), "long_s": median(long_s),
             "short_decode_s": median(short_decode), "long_decode_s": median(long_decode)}  # fmt: skip
+
+
+def matched_pairs(ours: list[dict], theirs: list[dict], tolerance_px: float) -> list[tuple[dict, dict]]:
+    """Objects of two outputs paired one to one: same label, every box edge within tolerance (greedy,
+    nearest first)."""
+    candidates = sorted(
+        (max(abs(a - b) for a, b in zip(o["box"], t["box"], strict=True)), i, j)
+        for i, o in enumerate(ours)
+        for j, t in enumerate(theirs)
+        if o["label"] == t["label"]
+    )
+    used_o: set[int] = set()
+    used_t: set[int] = set()
+    pairs = []
+    for distance, i, j in candidates:
+        if distance <= tolerance_px and i not in used_o and j not in used_t:
+            used_o.add(i)
+            used_t.add(j)
+            pairs.append((ours[i], theirs[j]))
+    return pairs
+
+
+def bench_agreement(variant: Variant, paper_clip: Path) -> dict[str, object]:
+    """What `variant` changes against ONNX Runtime fp32: on the bundled demo models and clips, the
+    share of boxes matched within 2 px and the largest importance difference over matched boxes;
+    on the paper-size importance model, the largest difference on one fixed set of 12 boxes (the
+    random-weight R50 finds no road objects to compare)."""
+    matched = total = 0
+    worst = 0.0
+    for clip in AGREEMENT_CLIPS:
+        base = json.loads(run([str(BINARY), "score", clip]).stdout)["objects"]
+        other = json.loads(run([str(BINARY), "score", clip, *variant.args]).stdout)["objects"]
+        pairs = matched_pairs(base, other, AGREEMENT_PX)
+        matched += 2 * len(pairs)
+        total += len(base) + len(other)
+        worst = max([worst, *(abs(a["importance"] - b["importance"]) for a, b in pairs)])
+    boxes = [{"box": [80.0 * i, 200.0 + 10 * (i % 3), 80.0 * i + 120, 420.0 + 15 * (i % 4)], "label": "car",
+              "score": 0.9} for i in range(12)]  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        proposals = Path(tmp) / "boxes.json"
+        proposals.write_text(json.dumps(boxes))
+        fixed = ["score", str(paper_clip), "--importance-model", str(IMPORTANCE), "--proposals", str(proposals)]
+        base = json.loads(run([str(BINARY), *fixed]).stdout)["objects"]
+        other = json.loads(run([str(BINARY), *fixed, *variant.args]).stdout)["objects"]
+    paper_worst = max(abs(a["importance"] - b["importance"]) for a, b in zip(base, other, strict=True))
+    return {"label": variant.label, "matched": matched, "total": total, "worst": worst, "paper_worst": paper_worst}
 
 
 # --- the report ---------------------------------------------------------------------------------
@@ -554,6 +623,33 @@ def report(results: dict[str, object]) -> str:
     if checks:
         out.append("Acceptance (issue 7): " + "; ".join(checks) + ".")
         out.append("")
+    checks = []
+    for suffix, goal, name in (("-ov32", 1.3, "OpenVINO fp32"), ("-ov16", 3.0, "OpenVINO bf16")):
+        for key in ("e", "d"):
+            base, other = by_key.get(key), by_key.get(key + suffix)
+            if base and other and "importance" in base.stages and "importance" in other.stages:
+                ratio = base.stages["importance"] / other.stages["importance"]
+                checks.append(f"({key}) importance ONNX Runtime ÷ {name} = {ratio:.2f} (target ≥ {goal})")
+    for suffix, name in (("-ov32", "OpenVINO fp32"), ("-ov16", "OpenVINO bf16")):
+        for key in ("d", "c"):
+            base, other = by_key.get(key), by_key.get(key + suffix)
+            if base and other:
+                ratio = base.per_clip_s / other.per_clip_s
+                checks.append(f"({key}) end to end ONNX Runtime ÷ {name} = {ratio:.2f} (target ≥ 1.5)")
+    if checks:
+        out.append("Acceptance (issue 9): " + "; ".join(checks) + ".")
+        out.append("")
+    for agreement in results.get("agreement", []):  # type: ignore[union-attr]
+        share = agreement["matched"] / max(agreement["total"], 1)
+        out.append(
+            f"{agreement['label']} against ONNX Runtime fp32: on the bundled demo models and {len(AGREEMENT_CLIPS)} "
+            f"bundled clips, {agreement['matched']} of {agreement['total']} boxes ({share:.0%}) matched within "
+            f"{AGREEMENT_PX:.0f} px (same label), largest importance difference over matched boxes "
+            f"{agreement['worst']:.2e}; paper-size importance model on 12 fixed boxes: largest difference "
+            f"{agreement['paper_worst']:.2e}."
+        )
+    if results.get("agreement"):
+        out.append("")
     if results.get("parity"):
         out.append(f"Same models in torch and ONNX: {results['parity']}.")
         out.append("")
@@ -585,7 +681,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="2 clips, no long video unless cached, no file written")
     parser.add_argument("--repeat", type=int, default=None, help="clips (samples) per pipeline (default 6; quick 2)")
-    parser.add_argument("--only", default="a,b,b2,c,d,e,long", help="comma-separated subset of a,b,b2,c,d,e,long")
+    parser.add_argument("--only", default="a,b,b2,c,d,e,long,agreement",
+                        help="comma-separated subset of a,b,b2,c,d,e,long,agreement")  # fmt: skip
+    parser.add_argument("--no-openvino", action="store_true", help="leave out the OpenVINO rows")
     parser.add_argument("--out", default=str(REPO / "docs" / "benchmarks.md"))
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--reference-worker", nargs="+", help=argparse.SUPPRESS)
@@ -599,7 +697,11 @@ def main(argv: list[str] | None = None) -> int:
     load_before = load_average()
     try:
         CACHE.mkdir(parents=True, exist_ok=True)
-        build_binary()
+        openvino = (OPENVINO_LIBS / "libopenvino_c.so").exists() and not args.no_openvino
+        if not openvino:
+            log("OpenVINO rows skipped (" + ("--no-openvino" if args.no_openvino else
+                f"no {OPENVINO_LIBS}/libopenvino_c.so: run scripts/fetch_openvino.sh") + ")")  # fmt: skip
+        build_binary(openvino)
         prepare_models()
         # (d) gets one clip more: its first record only starts the intervals.
         clips = prepare_clips(min(repeat + 1, len(CLIP_SOURCES)))
@@ -607,6 +709,8 @@ def main(argv: list[str] | None = None) -> int:
         long = prepare_long_video() if "long" in only and (not args.quick or LONG_VIDEO.exists()) else None
         results: dict[str, object] = {"rows": [], "repeat": repeat, "threads": ort_threads()}
         rows: list[Row] = results["rows"]  # type: ignore[assignment]
+        agreements: list[dict[str, object]] = []
+        results["agreement"] = agreements
         # The GEMM rate before and after everything else: a neighbour that starts or stops
         # mid-run shows up as a difference between the two.
         gemm_runs: list[dict[str, float]] = []
@@ -618,14 +722,18 @@ def main(argv: list[str] | None = None) -> int:
         if "b2" in only:
             steps.append(("b2", lambda: rows.append(bench_reference_cli(samples))))
         for variant in VARIANTS:
+            if variant.openvino and not openvino:
+                continue
             if "c" in only:
                 steps.append(("c", lambda v=variant: rows.append(bench_score(samples, v))))
             if "d" in only:
                 steps.append(("d", lambda v=variant: rows.append(bench_batch(clips, v))))
             if "e" in only:
                 steps.append(("e", lambda v=variant: rows.append(bench_sessions(samples[0], repeat, v))))
-            if long is not None:
+            if long is not None and variant == ORT:
                 steps.append(("long", lambda v=variant: results.update(long=bench_long(samples[0], long, repeat, v))))
+            if variant.openvino and "agreement" in only:
+                steps.append(("agreement", lambda v=variant: agreements.append(bench_agreement(v, samples[0]))))
         steps.append(("f", lambda: gemm_runs.append(bench_gemm(ort_threads()))))
         steps.append(("flops", lambda: results.update(flops=count_flops(IMPORTANCE))))
         if "a" in only:

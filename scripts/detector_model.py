@@ -18,6 +18,8 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
 from torchvision.models.detection.rpn import AnchorGenerator
 from torchvision.ops import MultiScaleRoIAlign
 
+import importance_model
+
 # torchvision's COCO category names by id (91 slots; "N/A" marks ids COCO does not use).
 COCO_LABELS: list[str] = list(detection.MaskRCNN_ResNet50_FPN_Weights.COCO_V1.meta["categories"])
 
@@ -66,8 +68,7 @@ def build_torchvision(arch: str, weights: str, min_size: int) -> detection.MaskR
         torch.manual_seed(0)  # random weights are the same on every export
         model = builder(weights=None, weights_backbone=None, **kwargs)
         if weights != "random":
-            state = torch.load(weights, map_location="cpu", weights_only=True)
-            model.load_state_dict(state)
+            importance_model.load_strict(model, weights)
     return strip_masks(model).eval()
 
 
@@ -116,6 +117,54 @@ def build_tiny(seed: int, min_size: int = 320, max_size: int = 544) -> detection
     model = strip_masks(model).eval()
     _calibrate_classifier(model, torch.Generator().manual_seed(seed))
     return model
+
+
+class SmallBackbone(nn.Sequential):
+    """Six 3x3 convolutions (the last dilated) to one 64-channel map at 1/8 resolution: a 12 px
+    wide pedestrian 20 m ahead spans more than one cell there, against less than one at 1/16."""
+
+    SPEC = ((3, 16, 2, 1), (16, 32, 2, 1), (32, 32, 1, 1), (32, 48, 2, 1), (48, 48, 1, 1), (48, 64, 1, 2))
+
+    def __init__(self) -> None:
+        layers: list[nn.Module] = []
+        for cin, cout, stride, dilation in self.SPEC:
+            layers += [nn.Conv2d(cin, cout, 3, stride=stride, padding=dilation, dilation=dilation), nn.ReLU()]
+        super().__init__(*layers)
+        self.out_channels = 64
+
+
+def build_small(seed: int) -> detection.FasterRCNN:
+    """A box-only torchvision detector (Faster R-CNN = Mask R-CNN without its mask branch) with
+    SmallBackbone, anchors from 12 px with tall ratios for pedestrians and traffic lights, at the
+    frame's own resolution for 640x360 (min size 360, max size 640)."""
+    torch.manual_seed(seed)
+    backbone = SmallBackbone()
+    anchors = AnchorGenerator(sizes=((12, 24, 48, 96, 192),), aspect_ratios=((0.5, 1.0, 2.0, 3.5),))
+    return detection.FasterRCNN(
+        backbone,
+        min_size=360,
+        max_size=640,
+        rpn_anchor_generator=anchors,
+        box_roi_pool=MultiScaleRoIAlign(featmap_names=["0"], output_size=7, sampling_ratio=2),
+        box_head=TwoMLPHead(backbone.out_channels * 7 * 7, 128),
+        box_predictor=FastRCNNPredictor(128, len(COCO_LABELS)),
+        rpn_pre_nms_top_n_test=300,
+        rpn_post_nms_top_n_test=100,
+        box_score_thresh=BOX_SCORE_THRESH,
+        box_detections_per_img=100,
+    ).eval()
+
+
+SYNTHETIC_ARCHS = ("tiny", "small")
+
+
+def build_synthetic(arch: str, seed: int) -> detection.FasterRCNN:
+    """The small detectors trained on synth.py frames: `tiny` (build_tiny) or `small` (build_small)."""
+    if arch == "tiny":
+        return build_tiny(seed)
+    if arch == "small":
+        return build_small(seed)
+    raise ValueError(f"unknown detector arch {arch!r}; choose from {', '.join(SYNTHETIC_ARCHS)}")
 
 
 def _calibrate_classifier(model: detection.MaskRCNN, generator: torch.Generator) -> None:

@@ -231,6 +231,31 @@ def export_detector(
     return compared
 
 
+def training_command(checkpoint: Path) -> str | None:
+    """The command that trained a train.py checkpoint (`foldK*.pt` or `model*.pt`), from the summary
+    train.py wrote beside it; None when there is none."""
+    fold = checkpoint.name.split(".")[0]
+    for name in (f"{fold}.summary.json", "summary.json"):
+        try:
+            summary = json.loads((checkpoint.parent / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(summary, dict) and isinstance(summary.get("command"), str):
+            return summary["command"]
+    return None
+
+
+def extra_provenance(pairs: list[str]) -> dict[str, object]:
+    """`--provenance KEY=VALUE` options, e.g. the data set a model was trained on."""
+    extra: dict[str, object] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ExportError(f"--provenance {pair!r}: expected KEY=VALUE")
+        extra[key] = value
+    return extra
+
+
 def build_importance(args: argparse.Namespace) -> tuple[importance_model.ImportanceModel, dict[str, object]]:
     ablation = importance_model.Ablation(
         interaction_graph=not args.no_graph, global_descriptor=not args.no_global, self_term=not args.no_self
@@ -242,6 +267,9 @@ def build_importance(args: argparse.Namespace) -> tuple[importance_model.Importa
         provenance.update(
             trained=True, checkpoint=Path(args.checkpoint).name, checkpoint_sha256=sha256_of(args.checkpoint)
         )
+        command = training_command(Path(args.checkpoint))
+        if command:
+            provenance["training_command"] = command
     else:
         importance_model.random_init(model, args.random_init)
         provenance.update(trained=False, random_init_seed=args.random_init)
@@ -254,6 +282,7 @@ def build_importance(args: argparse.Namespace) -> tuple[importance_model.Importa
 def cmd_importance(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     model, provenance = build_importance(args)
+    provenance |= extra_provenance(args.provenance)
     worst = export_importance(model, Path(args.out), provenance, opset=args.opset)
     size = Path(args.out).stat().st_size
     print(f"{args.out}: {size / 1e6:.1f} MB, max |ONNX - PyTorch| = {worst:.2e}, "
@@ -262,9 +291,20 @@ def cmd_importance(args: argparse.Namespace) -> None:
 
 def cmd_detector(args: argparse.Namespace) -> None:
     started = time.perf_counter()
-    if args.arch == "tiny":
-        model = detector_model.build_tiny(args.seed, min_size=args.min_size or 320)
-        provenance: dict[str, object] = {"arch": "tiny", "weights": "random", "seed": args.seed, "trained": False}
+    if args.arch in detector_model.SYNTHETIC_ARCHS:
+        if args.min_size is not None:
+            raise ExportError(f"--min-size does not apply to --arch {args.arch} (its input size is fixed)")
+        model = detector_model.build_synthetic(args.arch, args.seed)
+        provenance: dict[str, object] = {"arch": args.arch, "seed": args.seed}
+        if args.weights in ("random", "coco"):
+            if args.weights == "coco":
+                raise ExportError(f"--arch {args.arch} has no COCO weights: pass --weights random or a state_dict")
+            provenance |= {"weights": "random", "trained": False}
+        else:
+            importance_model.load_strict(model, args.weights)
+            provenance |= {"weights": Path(args.weights).name, "checkpoint_sha256": sha256_of(args.weights),
+                           "trained": True}  # fmt: skip
+        model.eval()
     else:
         model = detector_model.build_torchvision(args.arch, args.weights, args.min_size or 800)
         named = args.weights in ("coco", "random")
@@ -274,8 +314,8 @@ def cmd_detector(args: argparse.Namespace) -> None:
             "trained": args.weights != "random",
             "min_size": args.min_size or 800,
         }
-    threshold = args.score_threshold
-    compared = export_detector(model, Path(args.out), provenance, threshold)
+    provenance |= extra_provenance(args.provenance)
+    compared = export_detector(model, Path(args.out), provenance, args.score_threshold)
     size = Path(args.out).stat().st_size
     print(f"{args.out}: {size / 1e6:.1f} MB, {compared} detections matched within "
           f"{DETECTOR_BOX_TOLERANCE_PX} px, {time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
@@ -285,12 +325,13 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
         preset="tiny", checkpoint=None, random_init=FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
-        no_graph=False, no_global=False, no_self=False, opset=OPSET, out=str(out_dir / "importance-tiny.onnx"),
+        no_graph=False, no_global=False, no_self=False, opset=OPSET, provenance=[],
+        out=str(out_dir / "importance-tiny.onnx"),
     )  # fmt: skip
     cmd_importance(importance_args)
     detector_args = argparse.Namespace(
         arch="tiny", weights="random", seed=FIXTURE_DETECTOR_SEED, min_size=None,
-        score_threshold=FIXTURE_DETECTOR_THRESHOLD, out=str(out_dir / "detector-tiny.onnx"),
+        score_threshold=FIXTURE_DETECTOR_THRESHOLD, provenance=[], out=str(out_dir / "detector-tiny.onnx"),
     )  # fmt: skip
     cmd_detector(detector_args)
 
@@ -309,15 +350,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     imp.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
     imp.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
     imp.add_argument("--opset", type=int, default=OPSET)
+    imp.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra metadata, e.g. data='synth.py --count 600 --seed 1000' (repeatable)")  # fmt: skip
     imp.add_argument("--out", required=True)
     imp.set_defaults(func=cmd_importance)
 
     det = sub.add_parser("detector", help="export a box-only Mask R-CNN detector")
-    det.add_argument("--arch", choices=[*detector_model.ARCHS, "tiny"], default="maskrcnn_resnet50_fpn_v2")
+    det.add_argument("--arch", choices=[*detector_model.ARCHS, *detector_model.SYNTHETIC_ARCHS],
+                     default="maskrcnn_resnet50_fpn_v2")  # fmt: skip
     det.add_argument("--weights", default="coco", help="coco (download), random, or a state_dict path")
     det.add_argument("--min-size", type=int, default=None, help="shorter side the model resizes to (800)")
     det.add_argument("--score-threshold", type=float, default=0.5, help="default threshold the CLI applies")
-    det.add_argument("--seed", type=int, default=0, help="seed for --arch tiny")
+    det.add_argument("--seed", type=int, default=0, help="seed of the random weights for --arch tiny/small")
+    det.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra metadata (repeatable)")  # fmt: skip
     det.add_argument("--out", required=True)
     det.set_defaults(func=cmd_detector)
 

@@ -10,6 +10,7 @@ PyTorch port of I3D, so its `rgb_imagenet.pt` loads into `backbone` without rena
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -301,7 +302,7 @@ def _check_and_load(module: nn.Module, state: Mapping[str, torch.Tensor], ignore
     module.load_state_dict(state, strict=False)
 
 
-def _read_state_dict(path: str) -> dict[str, torch.Tensor]:
+def _read_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
     state = torch.load(path, map_location="cpu", weights_only=True)
     if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
         state = state["state_dict"]
@@ -310,9 +311,14 @@ def _read_state_dict(path: str) -> dict[str, torch.Tensor]:
     return dict(state)
 
 
+def load_strict(module: nn.Module, path: str | os.PathLike[str]) -> None:
+    """A state_dict file (torch.save) that must fit `module` exactly; CheckpointError lists what does not."""
+    _check_and_load(module, _read_state_dict(path), ignored_prefixes=())
+
+
 def load_checkpoint(model: ImportanceModel, path: str) -> None:
     """A full checkpoint of this model (a state_dict saved by torch.save), loaded strictly."""
-    _check_and_load(model, _read_state_dict(path), ignored_prefixes=())
+    load_strict(model, path)
 
 
 def load_i3d_backbone(model: ImportanceModel, path: str) -> None:

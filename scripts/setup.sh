@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One idempotent set-up for a fresh machine: system packages (FFmpeg for video-rs), the ONNX Runtime
-# shared library (.ort/), the Python environment (.venv/) and the release binary.
+# shared library (.ort/), the OpenVINO libraries for `--features openvino` builds (.openvino/), the
+# Python environment (.venv/) and the release binary.
 # Re-running skips whatever is already in place.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,6 +24,7 @@ if ((${#missing[@]})); then
 fi
 
 scripts/fetch_ort.sh
+scripts/fetch_openvino.sh
 
 # The venv is rebuilt only when the pinned requirements change (their hash is kept beside it).
 stamp=.venv/.requirements.sha256

@@ -34,9 +34,6 @@ import numpy as np
 import torch
 from torch import nn
 from torchvision.models.detection import FasterRCNN
-from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
-from torchvision.models.detection.rpn import AnchorGenerator
-from torchvision.ops import MultiScaleRoIAlign
 
 import detector_model
 import export
@@ -82,50 +79,9 @@ def to_target(item: dict[str, object]) -> tuple[torch.Tensor, dict[str, torch.Te
     return image, {"boxes": boxes, "labels": labels}
 
 
-class SmallBackbone(nn.Sequential):
-    """Seven 3x3 convolutions (the last dilated) to one 64-channel map at 1/16 resolution:
-    a receptive field of about 155 px, against build_tiny's 31 px."""
-
-    SPEC = ((3, 16, 2, 1), (16, 32, 2, 1), (32, 32, 1, 1), (32, 48, 2, 1), (48, 48, 1, 1), (48, 64, 2, 1),
-            (64, 64, 1, 2))  # fmt: skip
-
-    def __init__(self) -> None:
-        layers: list[nn.Module] = []
-        for cin, cout, stride, dilation in self.SPEC:
-            layers += [nn.Conv2d(cin, cout, 3, stride=stride, padding=dilation, dilation=dilation), nn.ReLU()]
-        super().__init__(*layers)
-        self.out_channels = 64
-
-
-def build_small(seed: int) -> FasterRCNN:
-    """A box-only torchvision detector (Faster R-CNN = Mask R-CNN without its mask branch) with
-    SmallBackbone, anchors from 16 px with tall ratios for pedestrians and traffic lights, at the
-    frame's own resolution for 640x360 (min size 360, max size 640)."""
-    torch.manual_seed(seed)
-    backbone = SmallBackbone()
-    anchors = AnchorGenerator(sizes=((16, 32, 64, 128, 256),), aspect_ratios=((0.5, 1.0, 2.0, 3.5),))
-    return FasterRCNN(
-        backbone,
-        min_size=360,
-        max_size=640,
-        rpn_anchor_generator=anchors,
-        box_roi_pool=MultiScaleRoIAlign(featmap_names=["0"], output_size=7, sampling_ratio=2),
-        box_head=TwoMLPHead(backbone.out_channels * 7 * 7, 128),
-        box_predictor=FastRCNNPredictor(128, len(detector_model.COCO_LABELS)),
-        rpn_pre_nms_top_n_test=300,
-        rpn_post_nms_top_n_test=100,
-        box_score_thresh=detector_model.BOX_SCORE_THRESH,
-        box_detections_per_img=100,
-    ).eval()
-
-
 def build(arch: str, arch_seed: int) -> FasterRCNN:
     """`tiny`: detector_model.build_tiny (its state_dict loads there); `small`: build_small."""
-    if arch == "tiny":
-        return detector_model.build_tiny(arch_seed)
-    if arch == "small":
-        return build_small(arch_seed)
-    raise ValueError(f"unknown detector arch {arch!r}")
+    return detector_model.build_synthetic(arch, arch_seed)
 
 
 def prepare_for_training(model: FasterRCNN) -> None:
@@ -229,21 +185,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def export_trained(checkpoint: Path, out: Path, score_threshold: float, arch: str, arch_seed: int) -> int:
-    """Export a trained detector (a state_dict of build(arch)'s box-only model), verified."""
-    model = build(arch, arch_seed)
-    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    model.load_state_dict(state)
-    model.eval()
-    provenance: dict[str, object] = {"arch": arch, "weights": checkpoint.name, "trained": True,
-                                     "checkpoint_sha256": export.sha256_of(checkpoint), "seed": arch_seed}  # fmt: skip
-    return export.export_detector(model, out, provenance, score_threshold)
-
-
 def cmd_export(args: argparse.Namespace) -> int:
-    compared = export_trained(Path(args.checkpoint), Path(args.out), args.score_threshold, args.arch, args.arch_seed)
-    train.log(f"{args.out}: {compared} detections matched")
-    return 0
+    """The same as `export.py detector --arch ARCH --weights CHECKPOINT` (kept for old commands)."""
+    return export.main(["detector", "--arch", args.arch, "--weights", args.checkpoint, "--seed", str(args.arch_seed),
+                        "--score-threshold", str(args.score_threshold), "--out", args.out])  # fmt: skip
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use importance_cli::video::Target;
-use importance_cli::{BoxSource, Settings};
+use importance_cli::{BackendKind, BoxSource, Precision, Settings};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -12,7 +12,7 @@ use importance_cli::{BoxSource, Settings};
     version,
     about = "Score which objects in the last frame of a driving clip matter to the driver",
     after_help = "Exit codes: 0 success, 1 other failure, 2 usage, 3 bad input (clip or proposals), \
-                  4 model problem (incl. ONNX Runtime not found)."
+                  4 model problem (incl. ONNX Runtime or OpenVINO not found, or not built in)."
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -162,19 +162,50 @@ pub struct ModelArgs {
     #[arg(long)]
     pub pad_short: bool,
 
-    /// Threads per ONNX Runtime session [default: ONNX Runtime's choice].
+    /// Threads per session (ONNX Runtime's intra-op threads, OpenVINO's inference threads)
+    /// [default: the runtime's choice].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
+
+    /// The runtime that runs both models: ONNX Runtime, or OpenVINO on the CPU (a build with the
+    /// cargo feature `openvino`).
+    #[arg(long, value_name = "NAME", value_enum, default_value_t = BackendArg::Ort)]
+    pub backend: BackendArg,
+
+    /// Compute precision inside the runtime; bf16 needs --backend openvino (inputs and outputs
+    /// stay float32; results differ slightly from fp32).
+    #[arg(long, value_name = "P", value_enum, default_value_t = PrecisionArg::Fp32)]
+    pub precision: PrecisionArg,
 
     /// ONNX Runtime shared library [default: $ORT_DYLIB_PATH, then .ort/lib of the checkout
     /// this binary was built in, then beside the executable].
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
 
+    /// The folder of the OpenVINO libraries (libopenvino_c.so and its plugins), or that file
+    /// [default: $OPENVINO_LIB_DIR, then .openvino/lib of the checkout this binary was built in,
+    /// then beside the executable].
+    #[arg(long, value_name = "PATH")]
+    pub openvino_lib: Option<PathBuf>,
+
     /// Add `timings_ms` to each record: wall-clock milliseconds for decode, detect,
     /// preprocess, importance and the clip's total.
     #[arg(long)]
     pub timings: bool,
+}
+
+/// `--backend` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    Ort,
+    Openvino,
+}
+
+/// `--precision` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PrecisionArg {
+    Fp32,
+    Bf16,
 }
 
 /// Which window of a clip is scored.
@@ -223,7 +254,16 @@ impl ModelArgs {
             detector_threshold: self.detector_threshold.map(|p| p as f32),
             pad_short: self.pad_short,
             threads: self.threads.map(usize::from),
+            backend: match self.backend {
+                BackendArg::Ort => BackendKind::Ort,
+                BackendArg::Openvino => BackendKind::OpenVino,
+            },
+            precision: match self.precision {
+                PrecisionArg::Fp32 => Precision::Fp32,
+                PrecisionArg::Bf16 => Precision::Bf16,
+            },
             ort_lib: self.ort_lib.clone(),
+            openvino_lib: self.openvino_lib.clone(),
             timings: self.timings,
         }
     }
@@ -297,6 +337,42 @@ mod tests {
         assert_eq!((s.threshold, s.detector_threshold), (0.5, None));
         assert_eq!(a.target(), Target::Last);
         assert!(!a.pretty && !s.pad_short);
+        assert_eq!(
+            (s.backend, s.precision),
+            (BackendKind::Ort, Precision::Fp32)
+        );
+        assert_eq!(s.openvino_lib, None);
+    }
+
+    #[test]
+    fn backend_and_precision() {
+        let s = parse(&[
+            "c.mp4",
+            "--backend",
+            "openvino",
+            "--precision",
+            "bf16",
+            "--openvino-lib",
+            "/opt/ov",
+        ])
+        .unwrap()
+        .settings();
+        assert_eq!(
+            (s.backend, s.precision),
+            (BackendKind::OpenVino, Precision::Bf16)
+        );
+        assert_eq!(s.openvino_lib, Some(PathBuf::from("/opt/ov")));
+        let s = parse_stream(&["v.mp4", "--backend", "openvino"])
+            .unwrap()
+            .model
+            .settings();
+        assert_eq!(s.backend, BackendKind::OpenVino);
+        for bad in [
+            &["c.mp4", "--backend", "tensorrt"][..],
+            &["c.mp4", "--precision", "fp16"],
+        ] {
+            assert_eq!(parse(bad).unwrap_err().exit_code(), 2, "{bad:?}");
+        }
     }
 
     #[test]

@@ -3,10 +3,10 @@
 use std::collections::BTreeMap;
 
 use ndarray::Array3;
-use ort::value::TensorRef;
 
+use crate::backend::Tensor;
 use crate::error::{Error, ModelError, Result};
-use crate::model::{one_line, DetectorMeta, DetectorModel, DETECTOR_CONTRACT};
+use crate::model::{DetectorMeta, DetectorModel, DETECTOR_CONTRACT};
 use crate::proposals::Proposal;
 use crate::video::Frame;
 
@@ -111,7 +111,6 @@ pub fn detect(
 ) -> Result<Vec<Proposal>> {
     let path = model.file.path.clone();
     let fail = |source| Error::model("detect", &path, source);
-    let infer = |e: ort::Error| fail(ModelError::Inference(one_line(&e.to_string())));
     let contract = |reason: String| {
         fail(ModelError::Contract {
             reason,
@@ -119,23 +118,31 @@ pub fn detect(
         })
     };
 
-    let input = TensorRef::from_array_view(image).map_err(infer)?;
+    const OUTPUTS: [&str; 3] = ["boxes", "labels", "scores"];
     let outputs = model
         .session
-        .run(ort::inputs!["image" => input])
-        .map_err(infer)?;
-    let get = |name: &str| {
-        outputs
-            .get(name)
-            .ok_or_else(|| contract(format!("no output `{name}`")))
+        .run(&[("image", image.view().into_dyn())], &OUTPUTS)
+        .map_err(fail)?;
+    let [boxes, ids, scores]: [Option<Tensor>; 3] = outputs
+        .try_into()
+        .map_err(|_| Error::Internal("the backend returned another number of outputs".into()))?;
+    let present =
+        |t: Option<Tensor>, name: &str| t.ok_or_else(|| contract(format!("no output `{name}`")));
+    let (boxes, ids, scores) = (
+        present(boxes, "boxes")?,
+        present(ids, "labels")?,
+        present(scores, "scores")?,
+    );
+    let box_shape = &boxes.shape;
+    let (Some(boxes), Some(ids), Some(scores)) = (boxes.f32(), ids.i64(), scores.f32()) else {
+        return Err(contract(
+            "outputs `boxes` and `scores` must be float32, `labels` int64".into(),
+        ));
     };
-    let (box_shape, boxes) = get("boxes")?.try_extract_tensor::<f32>().map_err(infer)?;
-    let (_, ids) = get("labels")?.try_extract_tensor::<i64>().map_err(infer)?;
-    let (_, scores) = get("scores")?.try_extract_tensor::<f32>().map_err(infer)?;
     let k = scores.len();
     if box_shape.len() != 2 || box_shape[1] != 4 || boxes.len() != 4 * k || ids.len() != k {
         return Err(contract(format!(
-            "outputs disagree: `boxes` {box_shape}, {} labels, {k} scores",
+            "outputs disagree: `boxes` {box_shape:?}, {} labels, {k} scores",
             ids.len()
         )));
     }

@@ -17,7 +17,7 @@ pub enum ExitCode {
     Usage = 2,
     /// Bad input: the clip or the proposals file.
     BadInput = 3,
-    /// Model problem, ONNX Runtime not found included.
+    /// Model problem, a runtime library not found (or not built in) included.
     Model = 4,
     /// Stopped by Ctrl-C (SIGINT), after flushing what was finished (`batch`).
     Interrupted = 130,
@@ -56,6 +56,14 @@ pub enum ModelError {
         reason: String,
         contract: &'static str,
     },
+    /// The file passed the ONNX checks of another runtime, or is not a model at all, but this
+    /// backend cannot read or compile it.
+    #[error("{backend} cannot read it ({reason}); expected {contract}; if it is a valid ONNX model, try --backend ort")]
+    Backend {
+        backend: &'static str,
+        reason: String,
+        contract: &'static str,
+    },
     #[error("inference failed: {0}")]
     Inference(String),
 }
@@ -81,6 +89,18 @@ pub enum Error {
     /// No usable ONNX Runtime shared library.
     #[error("onnxruntime: {}: {reason}", path.display())]
     Runtime { path: PathBuf, reason: String },
+    /// No usable OpenVINO libraries (or CPU plugin).
+    #[error("openvino: {}: {reason}", path.display())]
+    OpenVino { path: PathBuf, reason: String },
+    /// A backend this binary was built without (a cargo feature that was off).
+    #[error(
+        "{}: this importance-cli was built without {}; rebuild it with `cargo build --release \
+         --features {}` (and get the libraries with scripts/fetch_{}.sh), or use --backend ort",
+        backend.name(), backend.title(), backend.name(), backend.name()
+    )]
+    NotBuilt {
+        backend: crate::backend::BackendKind,
+    },
     /// A setting that is not valid (for callers that build a `Settings` by hand).
     #[error("settings: {0}")]
     Settings(String),
@@ -93,14 +113,17 @@ impl Error {
     pub fn exit_code(&self) -> ExitCode {
         match self {
             Error::Video(_) | Error::Proposals { .. } => ExitCode::BadInput,
-            Error::Model { .. } | Error::Runtime { .. } => ExitCode::Model,
+            Error::Model { .. }
+            | Error::Runtime { .. }
+            | Error::OpenVino { .. }
+            | Error::NotBuilt { .. } => ExitCode::Model,
             Error::Settings(_) => ExitCode::Usage,
             Error::Internal(_) => ExitCode::Failure,
         }
     }
 
     /// The stage that failed, as the message starts with it (`decode`, `proposals`, `model`,
-    /// `detect`, `importance`, `onnxruntime`, `settings`, `internal`); `batch` error records
+    /// `detect`, `importance`, `onnxruntime`, `openvino`, `settings`, `internal`); `batch` error records
     /// carry it as a field.
     pub fn stage(&self) -> &'static str {
         match self {
@@ -108,6 +131,8 @@ impl Error {
             Error::Proposals { .. } => "proposals",
             Error::Model { stage, .. } => stage,
             Error::Runtime { .. } => "onnxruntime",
+            Error::OpenVino { .. } => "openvino",
+            Error::NotBuilt { backend } => backend.name(),
             Error::Settings(_) => "settings",
             Error::Internal(_) => "internal",
         }

@@ -1,10 +1,10 @@
 //! The importance stage: `clip [1,3,T,H,W]` and `boxes [1,N,4]` in, `scores [1,N]` out.
 
 use ndarray::{Array3, Array5};
-use ort::value::TensorRef;
 
+use crate::backend::TensorData;
 use crate::error::{Error, ModelError, Result};
-use crate::model::{one_line, ImportanceModel, IMPORTANCE_CONTRACT};
+use crate::model::{ImportanceModel, IMPORTANCE_CONTRACT};
 
 /// Score every slot (padded ones included); the caller drops the hood slots.
 pub fn score(
@@ -25,26 +25,37 @@ pub fn score(
     let n = m.proposals;
     let path = model.file.path.clone();
     let fail = |source| Error::model("importance", &path, source);
-    let infer = |e: ort::Error| fail(ModelError::Inference(one_line(&e.to_string())));
-
-    let clip = TensorRef::from_array_view(clip).map_err(infer)?;
-    let boxes = TensorRef::from_array_view(boxes).map_err(infer)?;
-    let outputs = model
-        .session
-        .run(ort::inputs!["clip" => clip, "boxes" => boxes])
-        .map_err(infer)?;
-    let scores = outputs.get("scores").ok_or_else(|| {
+    let contract = |reason: String| {
         fail(ModelError::Contract {
-            reason: "no output `scores`".into(),
+            reason,
             contract: IMPORTANCE_CONTRACT,
         })
-    })?;
-    let (shape, values) = scores.try_extract_tensor::<f32>().map_err(infer)?;
-    if **shape != [1, n as i64] {
-        return Err(fail(ModelError::Contract {
-            reason: format!("output `scores` has shape {shape}, expected [1, {n}]"),
-            contract: IMPORTANCE_CONTRACT,
-        }));
+    };
+
+    let outputs = model
+        .session
+        .run(
+            &[
+                ("clip", clip.view().into_dyn()),
+                ("boxes", boxes.view().into_dyn()),
+            ],
+            &["scores"],
+        )
+        .map_err(fail)?;
+    let scores = outputs
+        .into_iter()
+        .next()
+        .flatten()
+        .ok_or_else(|| contract("no output `scores`".into()))?;
+    let want = [1, n as i64];
+    if scores.shape != want {
+        return Err(contract(format!(
+            "output `scores` has shape {:?}, expected {want:?}",
+            scores.shape
+        )));
     }
-    Ok(values.to_vec())
+    match scores.data {
+        TensorData::F32(values) => Ok(values),
+        TensorData::I64(_) => Err(contract("output `scores` is int64, not float32".into())),
+    }
 }

@@ -64,9 +64,7 @@ fn bench_sessions(args: &BenchSessionsArgs) -> anyhow::Result<()> {
 
 fn score(args: &ScoreArgs) -> anyhow::Result<()> {
     let mut scorer = Scorer::new(&args.settings())?;
-    for note in scorer.notes() {
-        message(&format!("note: {note}"));
-    }
+    tell(&scorer);
     let prepared = scorer.preparer().prepare(&args.clip, args.target())?;
     let frame = args.draw.as_ref().map(|_| prepared.target.clone());
     let report = scorer.score_prepared(prepared)?;
@@ -81,9 +79,7 @@ fn score(args: &ScoreArgs) -> anyhow::Result<()> {
 /// `stream`: JSON lines as the windows are scored (plus pictures, video, progress bar).
 fn stream(args: &StreamArgs) -> anyhow::Result<()> {
     let mut scorer = Scorer::new(&args.model.settings())?;
-    for note in scorer.notes() {
-        message(&format!("note: {note}"));
-    }
+    tell(&scorer);
     if args.model.pad_short {
         message("note: --pad-short has no effect with stream");
     }
@@ -142,9 +138,7 @@ fn batch_run(args: &BatchArgs) -> Result<importance_cli::ExitCode, batch::BatchE
         clips.retain(|clip| shard.contains(&clip.path));
     }
     let mut scorer = Scorer::new(&args.model.settings())?;
-    for note in scorer.notes() {
-        message(&format!("note: {note}"));
-    }
+    tell(&scorer);
     let plan = batch::plan(clips, &args.output())?;
 
     // First Ctrl-C: finish and write the clip being scored, then stop (exit 130); a second one
@@ -207,6 +201,16 @@ fn report(err: &anyhow::Error) -> u8 {
         .unwrap_or(importance_cli::ExitCode::Failure);
     message(&format!("{err:#}"));
     code.code() as u8
+}
+
+/// The scorer's warnings and notes, one line each on stderr.
+fn tell(scorer: &Scorer) {
+    for warning in scorer.warnings() {
+        message(&format!("warning: {warning}"));
+    }
+    for note in scorer.notes() {
+        message(&format!("note: {note}"));
+    }
 }
 
 /// One line on stderr; if stderr itself is gone there is nobody left to tell.

@@ -1,18 +1,14 @@
-//! ONNX Runtime set-up, model sessions, the `importance-cli` metadata and the contract checks
-//! (DESIGN §2). The rest of the crate knows models only through the types here.
+//! Model files: loading them through a [`Backend`], the `importance-cli` metadata and the
+//! contract checks (DESIGN §2). Both are shared by every backend; the rest of the crate knows
+//! models only through the types here.
 
 use std::collections::BTreeMap;
-use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
-use ort::environment::Environment;
-use ort::session::builder::GraphOptimizationLevel;
-use ort::session::Session;
-use ort::value::{TensorElementType, ValueType};
 use serde_json::Value;
 use sha2::{Digest, Sha256};
 
+use crate::backend::{Backend, BackendKind, Precision, Session};
 use crate::error::{Error, ModelError, Result};
 
 /// The one contract version this build reads.
@@ -33,264 +29,267 @@ pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
 /// Largest `frames`, `height`, `width` or `proposals` a model may ask for.
 pub const MAX_DIM: u64 = 4096;
 
-/// Where `scripts/fetch_ort.sh` puts the library, fixed at compile time so that a binary built in
-/// a checkout finds that checkout's library wherever it is run from.
-pub const PROJECT_ORT_LIB: &str =
-    concat!(env!("CARGO_MANIFEST_DIR"), "/.ort/lib/libonnxruntime.so");
-const ORT_LIB_NAME: &str = "libonnxruntime.so";
-const HOW_TO_GET_ORT: &str = "get it with scripts/fetch_ort.sh (or scripts/setup.sh), \
-    or point --ort-lib or ORT_DYLIB_PATH at libonnxruntime.so";
-
 // ---------------------------------------------------------------------------------------------
-// Finding and loading ONNX Runtime
+// Loading
 
-/// Find the ONNX Runtime library: `--ort-lib`, then `ORT_DYLIB_PATH`, then the project-local
-/// `.ort/lib`, then beside the executable. A path the user named that does not exist is an
-/// error rather than a reason to look further, so that a typo is never silently bypassed.
-pub fn find_runtime(flag: Option<&Path>) -> Result<PathBuf> {
-    let exe_dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf));
-    find_runtime_in(
-        flag,
-        std::env::var_os("ORT_DYLIB_PATH"),
-        Path::new(PROJECT_ORT_LIB),
-        exe_dir.as_deref(),
-    )
+/// Read, hash and load the model at `path` into `backend`, and read its metadata; `flag` names
+/// the option that chooses it, for the "not found" message; `fixed_shapes` as in
+/// [`Backend::load`].
+fn load(
+    backend: &dyn Backend,
+    path: &Path,
+    flag: &'static str,
+    contract: &'static str,
+    fixed_shapes: bool,
+) -> Result<(Box<dyn Session>, ModelFile, Option<String>)> {
+    let err = |source| Error::model("model", path, source);
+    let bytes = match std::fs::read(path) {
+        Ok(bytes) => bytes,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(err(ModelError::NotFound { flag }))
+        }
+        Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
+    };
+    // Hashing a paper-size model takes about as long as a fifth of building its session,
+    // which runs mostly on one core: do it on the other.
+    let (session, sha256) = std::thread::scope(|scope| {
+        let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
+        let session = backend.load(&bytes, fixed_shapes, contract);
+        (session, hash.join())
+    });
+    let session = session.map_err(err)?;
+    let sha256 =
+        sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
+    // Read from the file itself rather than from the runtime, so that every backend sees the
+    // same metadata; the runtime has already accepted the file, so this rarely fails.
+    let metadata = onnx_metadata(&bytes, METADATA_KEY).map_err(|reason| {
+        err(ModelError::NotOnnx {
+            reason: format!("cannot read its metadata_props: {reason}"),
+            contract,
+        })
+    })?;
+    let file = ModelFile {
+        path: path.to_path_buf(),
+        sha256,
+        backend: backend.kind(),
+        precision: session.precision(),
+    };
+    Ok((session, file, metadata))
 }
 
-fn find_runtime_in(
-    flag: Option<&Path>,
-    env: Option<OsString>,
-    project: &Path,
-    exe_dir: Option<&Path>,
-) -> Result<PathBuf> {
-    let named = |path: &Path, source: &str| -> Result<PathBuf> {
-        if path.is_file() {
-            Ok(path.to_path_buf())
-        } else {
-            Err(Error::Runtime {
-                path: path.to_path_buf(),
-                reason: format!("no such file (from {source}); {HOW_TO_GET_ORT}"),
-            })
-        }
+/// Load an importance model and check it against the contract and its own metadata.
+pub fn load_importance(backend: &dyn Backend, path: &Path) -> Result<ImportanceModel> {
+    let (session, file, metadata) =
+        load(backend, path, "importance-model", IMPORTANCE_CONTRACT, true)?;
+    let err = |source| Error::model("model", path, source);
+    let io = session.signature();
+    let meta = match metadata {
+        Some(json) => match parse_metadata(&json).map_err(err)? {
+            Metadata::Importance(meta) => meta,
+            Metadata::Detector(_) => {
+                return Err(err(ModelError::WrongKind {
+                    found: "is a detector model (metadata kind \"detector\")".into(),
+                    contract: IMPORTANCE_CONTRACT,
+                }))
+            }
+        },
+        None => ImportanceMeta::from_shapes(&io).map_err(err)?,
     };
-    if let Some(path) = flag {
-        return named(path, "--ort-lib");
-    }
-    if let Some(env) = env.filter(|v| !v.is_empty()) {
-        return named(Path::new(&env), "ORT_DYLIB_PATH");
-    }
-    if project.is_file() {
-        return Ok(project.to_path_buf());
-    }
-    if let Some(beside) = exe_dir.map(|d| d.join(ORT_LIB_NAME)) {
-        if beside.is_file() {
-            return Ok(beside);
-        }
-    }
-    Err(Error::Runtime {
-        path: PathBuf::from(ORT_LIB_NAME),
-        reason: format!(
-            "not found (looked at --ort-lib, ORT_DYLIB_PATH, {}, and beside the executable); {HOW_TO_GET_ORT}",
-            project.display()
-        ),
+    check_importance(&meta, &io).map_err(err)?;
+    Ok(ImportanceModel {
+        session,
+        file,
+        meta,
     })
 }
 
-/// Process-wide: ONNX Runtime allows one environment per process, and the library is loaded once.
-static ENVIRONMENT: Mutex<Option<Environment>> = Mutex::new(None);
-
-/// The loaded ONNX Runtime: one environment, shared by every session of the process.
-pub struct Runtime {
-    env: Environment,
-    lib: PathBuf,
-    threads: Option<usize>,
+/// Load a detector and check it against the contract.
+pub fn load_detector(backend: &dyn Backend, path: &Path) -> Result<DetectorModel> {
+    // Its tensors change shape with every image and every set of detections.
+    let (session, file, metadata) =
+        load(backend, path, "detector-model", DETECTOR_CONTRACT, false)?;
+    let err = |source| Error::model("model", path, source);
+    let io = session.signature();
+    let meta = match metadata {
+        Some(json) => match parse_metadata(&json).map_err(err)? {
+            Metadata::Detector(meta) => meta,
+            Metadata::Importance(_) => {
+                return Err(err(ModelError::WrongKind {
+                    found: "is an importance model (metadata kind \"importance\")".into(),
+                    contract: DETECTOR_CONTRACT,
+                }))
+            }
+        },
+        None => DetectorMeta::defaults(),
+    };
+    check_detector(&io).map_err(err)?;
+    Ok(DetectorModel {
+        session,
+        file,
+        meta,
+    })
 }
 
-impl Runtime {
-    /// Load the library at `lib` (once per process; later calls reuse the first library) and
-    /// create the environment. `threads` limits each session's intra-op thread pool.
-    pub fn load(lib: &Path, threads: Option<usize>) -> Result<Runtime> {
-        let runtime_err = |reason: String| Error::Runtime {
-            path: lib.to_path_buf(),
-            reason,
-        };
-        let mut slot = ENVIRONMENT
-            .lock()
-            .map_err(|_| runtime_err("environment lock poisoned".into()))?;
-        let env = match slot.as_ref() {
-            Some(env) => env.clone(),
-            None => {
-                // Absolute, so that a relative path means relative to the working directory
-                // (ort would otherwise try the executable's directory first).
-                let lib = std::path::absolute(lib).unwrap_or_else(|_| lib.to_path_buf());
-                let builder = ort::init_from(&lib).map_err(|e| {
-                    runtime_err(format!("cannot load the library: {e}; {HOW_TO_GET_ORT}"))
-                })?;
-                let env = builder
-                    .with_name("importance-cli")
-                    .with_telemetry(false)
-                    .build()
-                    .map_err(|e| runtime_err(format!("cannot create the environment: {e}")))?;
-                *slot = Some(env.clone());
-                env
-            }
-        };
-        Ok(Runtime {
-            env,
-            lib: lib.to_path_buf(),
-            threads,
-        })
-    }
-
-    pub fn library(&self) -> &Path {
-        &self.lib
-    }
-
-    /// Read, hash and load the model at `path` as a session; `flag` names the option that
-    /// chooses it, for the "not found" message; `memory_pattern` suits models of fixed shapes.
-    fn session(
-        &self,
-        path: &Path,
-        flag: &'static str,
-        contract: &'static str,
-        memory_pattern: bool,
-    ) -> Result<(Session, ModelFile)> {
-        let err = |source| Error::model("model", path, source);
-        let bytes = match std::fs::read(path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Err(err(ModelError::NotFound { flag }))
-            }
-            Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
-        };
-        // ort's builder errors carry the builder and are not Send/Sync: turn them into text here.
-        let mut builder = Session::builder(&self.env)
-            .map_err(|e| err(ModelError::Inference(one_line(&e.to_string()))))?;
-        let builder_err = |e: ort::Error<_>| err(ModelError::Inference(one_line(&e.to_string())));
-        if let Some(n) = self.threads {
-            builder = builder.with_intra_threads(n).map_err(builder_err)?;
-            builder = builder.with_inter_threads(1).map_err(builder_err)?;
-        }
-        // Every graph optimisation (ONNX Runtime's default too; said here so that it stays).
-        builder = builder
-            .with_optimization_level(GraphOptimizationLevel::All)
-            .map_err(builder_err)?;
-        // Idle pool threads sleep instead of spinning: the two sessions' pools (and batch's
-        // decode workers, and anything else on the machine) then stop taking cores from the one
-        // that is running. Measured here: importance 5% and detector 2% faster alone, 10% and
-        // 6% faster beside a busy process (docs/benchmarks.md).
-        builder = builder.with_intra_op_spinning(false).map_err(builder_err)?;
-        if !memory_pattern {
-            builder = builder.with_memory_pattern(false).map_err(builder_err)?;
-        }
-        // Hashing a paper-size model takes about as long as a fifth of building its session,
-        // which runs mostly on one core: do it on the other.
-        let (session, sha256) = std::thread::scope(|scope| {
-            let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
-            let session = builder.commit_from_memory(&bytes);
-            (session, hash.join())
-        });
-        let session = session.map_err(|e| {
-            err(ModelError::NotOnnx {
-                reason: one_line(&e.to_string()),
-                contract,
-            })
-        })?;
-        let sha256 =
-            sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
-        let file = ModelFile {
-            path: path.to_path_buf(),
-            sha256,
-        };
-        Ok((session, file))
-    }
-
-    /// Load an importance model and check it against the contract and its own metadata.
-    pub fn load_importance(&self, path: &Path) -> Result<ImportanceModel> {
-        let (session, file) = self.session(path, "importance-model", IMPORTANCE_CONTRACT, true)?;
-        let err = |source| Error::model("model", path, source);
-        let io = Signature::of(&session);
-        let meta = match read_metadata(&session) {
-            Some(json) => match parse_metadata(&json).map_err(err)? {
-                Metadata::Importance(meta) => meta,
-                Metadata::Detector(_) => {
-                    return Err(err(ModelError::WrongKind {
-                        found: "is a detector model (metadata kind \"detector\")".into(),
-                        contract: IMPORTANCE_CONTRACT,
-                    }))
-                }
-            },
-            None => ImportanceMeta::from_shapes(&io).map_err(err)?,
-        };
-        check_importance(&meta, &io).map_err(err)?;
-        Ok(ImportanceModel {
-            session,
-            file,
-            meta,
-        })
-    }
-
-    /// Load a detector and check it against the contract.
-    pub fn load_detector(&self, path: &Path) -> Result<DetectorModel> {
-        // The detector's tensors change shape with every image and every set of detections, so
-        // ONNX Runtime's memory pattern (planned per shape) only piles up plans: off, about 300 MB
-        // less peak RSS in `batch` at the same speed.
-        let (session, file) = self.session(path, "detector-model", DETECTOR_CONTRACT, false)?;
-        let err = |source| Error::model("model", path, source);
-        let io = Signature::of(&session);
-        let meta = match read_metadata(&session) {
-            Some(json) => match parse_metadata(&json).map_err(err)? {
-                Metadata::Detector(meta) => meta,
-                Metadata::Importance(_) => {
-                    return Err(err(ModelError::WrongKind {
-                        found: "is an importance model (metadata kind \"importance\")".into(),
-                        contract: DETECTOR_CONTRACT,
-                    }))
-                }
-            },
-            None => DetectorMeta::defaults(),
-        };
-        check_detector(&io).map_err(err)?;
-        Ok(DetectorModel {
-            session,
-            file,
-            meta,
-        })
-    }
-}
-
-/// ORT messages can span lines; ours are one line.
+/// Runtime messages can span lines; ours are one line.
 pub(crate) fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
-fn read_metadata(session: &Session) -> Option<String> {
-    session.metadata().ok()?.custom(METADATA_KEY)
+// ---------------------------------------------------------------------------------------------
+// The ONNX protobuf, as far as the metadata needs it
+
+/// `metadata_props[key]` of an ONNX `ModelProto` (the last entry with that key, as ONNX Runtime
+/// reads it), straight from the protobuf: `ModelProto` field 14 holds `StringStringEntryProto`s
+/// (field 1 the key, field 2 the value). Every other top-level field, the graph included, is
+/// skipped unread. An error means the bytes are not a `ModelProto` with a graph.
+pub fn onnx_metadata(bytes: &[u8], key: &str) -> Result<Option<String>, String> {
+    const GRAPH: u64 = 7;
+    const METADATA_PROPS: u64 = 14;
+    let mut reader = Proto { bytes, at: 0 };
+    let mut found = None;
+    let mut has_graph = false;
+    while !reader.done() {
+        let (field, wire) = reader.key()?;
+        match (field, wire) {
+            (METADATA_PROPS, Wire::Len) => {
+                let entry = reader.len_delimited()?;
+                let (k, v) = string_pair(entry)?;
+                if k == key.as_bytes() {
+                    let text = String::from_utf8(v.to_vec())
+                        .map_err(|_| format!("the value of `{key}` is not UTF-8"))?;
+                    found = Some(text);
+                }
+            }
+            (GRAPH, Wire::Len) => {
+                reader.len_delimited()?;
+                has_graph = true;
+            }
+            _ => reader.skip(wire)?,
+        }
+    }
+    if !has_graph {
+        return Err("no graph".into());
+    }
+    Ok(found)
+}
+
+/// Key (field 1) and value (field 2) of a `StringStringEntryProto`; absent ones are empty.
+fn string_pair(bytes: &[u8]) -> Result<(&[u8], &[u8]), String> {
+    let mut reader = Proto { bytes, at: 0 };
+    let (mut key, mut value): (&[u8], &[u8]) = (&[], &[]);
+    while !reader.done() {
+        match reader.key()? {
+            (1, Wire::Len) => key = reader.len_delimited()?,
+            (2, Wire::Len) => value = reader.len_delimited()?,
+            (_, wire) => reader.skip(wire)?,
+        }
+    }
+    Ok((key, value))
+}
+
+/// Protobuf wire types (groups, long deprecated, are not accepted).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wire {
+    Varint,
+    Fixed64,
+    Len,
+    Fixed32,
+}
+
+/// A cursor over protobuf bytes; every read is bounds-checked.
+struct Proto<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Proto<'a> {
+    fn done(&self) -> bool {
+        self.at >= self.bytes.len()
+    }
+
+    fn varint(&mut self) -> Result<u64, String> {
+        let mut value = 0u64;
+        for shift in (0..64).step_by(7) {
+            let byte = *self
+                .bytes
+                .get(self.at)
+                .ok_or_else(|| format!("truncated at byte {}", self.at))?;
+            self.at += 1;
+            value |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                return Ok(value);
+            }
+        }
+        Err(format!("a varint longer than 10 bytes at byte {}", self.at))
+    }
+
+    fn key(&mut self) -> Result<(u64, Wire), String> {
+        let at = self.at;
+        let key = self.varint()?;
+        let wire = match key & 7 {
+            0 => Wire::Varint,
+            1 => Wire::Fixed64,
+            2 => Wire::Len,
+            5 => Wire::Fixed32,
+            other => return Err(format!("wire type {other} at byte {at}")),
+        };
+        let field = key >> 3;
+        if field == 0 {
+            return Err(format!("field number 0 at byte {at}"));
+        }
+        Ok((field, wire))
+    }
+
+    fn take(&mut self, n: u64) -> Result<&'a [u8], String> {
+        let end = usize::try_from(n)
+            .ok()
+            .and_then(|n| self.at.checked_add(n))
+            .filter(|&end| end <= self.bytes.len())
+            .ok_or_else(|| format!("a field of {n} bytes runs past the end at byte {}", self.at))?;
+        let slice = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(slice)
+    }
+
+    fn len_delimited(&mut self) -> Result<&'a [u8], String> {
+        let n = self.varint()?;
+        self.take(n)
+    }
+
+    fn skip(&mut self, wire: Wire) -> Result<(), String> {
+        match wire {
+            Wire::Varint => self.varint().map(drop),
+            Wire::Fixed64 => self.take(8).map(drop),
+            Wire::Fixed32 => self.take(4).map(drop),
+            Wire::Len => self.len_delimited().map(drop),
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
 // Loaded models
 
-/// A model file as the output reports it.
+/// A model file as the output reports it, and what runs it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ModelFile {
     pub path: PathBuf,
     /// Hex SHA-256 of the file's bytes.
     pub sha256: String,
+    pub backend: BackendKind,
+    /// What the backend compiled the model for (a runtime may not honour a request).
+    pub precision: Precision,
 }
 
 /// A checked importance model; scored by [`crate::importance::score`].
 pub struct ImportanceModel {
-    pub(crate) session: Session,
+    pub(crate) session: Box<dyn Session>,
     pub file: ModelFile,
     pub meta: ImportanceMeta,
 }
 
 /// A checked detector; run by [`crate::detect::detect`].
 pub struct DetectorModel {
-    pub(crate) session: Session,
+    pub(crate) session: Box<dyn Session>,
     pub file: ModelFile,
     pub meta: DetectorMeta,
 }
@@ -521,31 +520,6 @@ pub struct Signature {
 }
 
 impl Signature {
-    fn of(session: &Session) -> Signature {
-        let spec = |o: &ort::value::Outlet| {
-            let (elem, dims) = match o.dtype() {
-                ValueType::Tensor { ty, shape, .. } => (
-                    match ty {
-                        TensorElementType::Float32 => Elem::F32,
-                        TensorElementType::Int64 => Elem::I64,
-                        other => Elem::Other(format!("{other:?}")),
-                    },
-                    shape.to_vec(),
-                ),
-                other => (Elem::Other(format!("{other:?}")), vec![]),
-            };
-            TensorSpec {
-                name: o.name().to_string(),
-                elem,
-                dims,
-            }
-        };
-        Signature {
-            inputs: session.inputs().iter().map(spec).collect(),
-            outputs: session.outputs().iter().map(spec).collect(),
-        }
-    }
-
     fn input(&self, name: &str) -> Option<&TensorSpec> {
         self.inputs.iter().find(|t| t.name == name)
     }
@@ -983,40 +957,54 @@ mod tests {
     }
 
     #[test]
-    fn runtime_lookup_order() {
-        let dir = tempfile::tempdir().unwrap();
-        let lib = |name: &str| {
-            let p = dir.path().join(name);
-            std::fs::write(&p, b"").unwrap();
-            p
-        };
-        let (flag, env, project) = (lib("flag.so"), lib("env.so"), lib("project.so"));
-        let exe_dir = dir.path().join("bin");
-        std::fs::create_dir(&exe_dir).unwrap();
-        std::fs::write(exe_dir.join(ORT_LIB_NAME), b"").unwrap();
-        let missing = dir.path().join("missing.so");
-        let env_os = || Some(env.clone().into_os_string());
-
-        let found = |f: Option<&Path>, e: Option<OsString>, p: &Path| {
-            find_runtime_in(f, e, p, Some(&exe_dir))
-        };
-        assert_eq!(found(Some(&flag), env_os(), &project).unwrap(), flag);
-        assert_eq!(found(None, env_os(), &project).unwrap(), env);
-        assert_eq!(found(None, None, &project).unwrap(), project);
-        assert_eq!(found(None, Some("".into()), &project).unwrap(), project);
-        assert_eq!(
-            found(None, None, &missing).unwrap(),
-            exe_dir.join(ORT_LIB_NAME)
-        );
-        // A named path that does not exist is an error, not a reason to look further.
-        for err in [
-            found(Some(&missing), env_os(), &project).unwrap_err(),
-            found(None, Some(missing.clone().into_os_string()), &project).unwrap_err(),
-        ] {
-            assert_eq!(err.exit_code().code(), 4);
-            assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
+    fn reads_metadata_props_from_the_protobuf() {
+        // A hand-made ModelProto: ir_version 8, a graph (skipped unread), two metadata entries
+        // with the same key (the last wins, as in ONNX Runtime) and one with another key.
+        fn entry(key: &str, value: &str) -> Vec<u8> {
+            let mut e = vec![0x0a, key.len() as u8];
+            e.extend(key.as_bytes());
+            e.extend([0x12, value.len() as u8]);
+            e.extend(value.as_bytes());
+            let mut field = vec![0x72, e.len() as u8]; // field 14, length-delimited
+            field.extend(e);
+            field
         }
-        let err = find_runtime_in(None, None, &missing, None).unwrap_err();
-        assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
+        let mut model = vec![0x08, 0x08]; // ir_version = 8
+        model.extend([0x3a, 0x03, 0x01, 0x02, 0x03]); // graph: 3 opaque bytes
+        model.extend(entry(METADATA_KEY, "{\"old\":1}"));
+        model.extend(entry("other", "x"));
+        model.extend(entry(METADATA_KEY, "{\"new\":2}"));
+        assert_eq!(
+            onnx_metadata(&model, METADATA_KEY).unwrap().as_deref(),
+            Some("{\"new\":2}")
+        );
+        assert_eq!(onnx_metadata(&model, "missing").unwrap(), None);
+        // Not a model: text, a truncated field, no graph.
+        assert!(onnx_metadata(b"this is not a protobuf\n", METADATA_KEY).is_err());
+        assert!(onnx_metadata(&model[..model.len() - 3], METADATA_KEY).is_err());
+        assert!(onnx_metadata(&[0x08, 0x08], METADATA_KEY).is_err());
+        assert!(onnx_metadata(
+            &[0x3a, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01],
+            METADATA_KEY
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn fixture_models_carry_their_metadata() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for (file, kind) in [
+            ("fixtures/models/importance-tiny.onnx", "importance"),
+            ("fixtures/models/detector-tiny.onnx", "detector"),
+        ] {
+            let bytes = std::fs::read(root.join(file)).unwrap();
+            let json = onnx_metadata(&bytes, METADATA_KEY).unwrap().expect(file);
+            let parsed = parse_metadata(&json).unwrap();
+            match (kind, parsed) {
+                ("importance", Metadata::Importance(m)) => assert_eq!(m.trained, Some(false)),
+                ("detector", Metadata::Detector(m)) => assert!(m.from_metadata),
+                (kind, other) => panic!("{file}: expected {kind}, got {other:?}"),
+            }
+        }
     }
 }

@@ -4,6 +4,8 @@ use std::io::{self, Write};
 
 use serde::Serialize;
 
+use crate::backend::{BackendKind, Precision};
+
 pub const SCHEMA_VERSION: u32 = 1;
 
 /// One scored clip.
@@ -75,14 +77,23 @@ pub struct ImportanceInfo {
     pub sha256: String,
     /// From the model's metadata; `null` when it does not say.
     pub trained: Option<bool>,
+    /// The runtime that ran it (`ort`, `openvino`).
+    pub backend: BackendKind,
+    /// What the runtime computed in (`fp32`, `bf16`).
+    pub precision: Precision,
 }
 
 /// Where the boxes came from.
 #[derive(Debug, Clone, Serialize)]
 #[serde(untagged)]
 pub enum DetectorInfo {
-    /// `{"path": ..., "sha256": ...}`
-    Model { path: String, sha256: String },
+    /// `{"path": ..., "sha256": ..., "backend": ..., "precision": ...}`
+    Model {
+        path: String,
+        sha256: String,
+        backend: BackendKind,
+        precision: Precision,
+    },
     /// `{"proposals": "<path of the --proposals file>"}`
     Proposals { proposals: String },
 }
@@ -190,6 +201,8 @@ mod tests {
                     path: "i.onnx".into(),
                     sha256: "ab".into(),
                     trained: None,
+                    backend: BackendKind::Ort,
+                    precision: Precision::Fp32,
                 },
                 detector,
             },
@@ -205,6 +218,8 @@ mod tests {
             &report(DetectorInfo::Model {
                 path: "d.onnx".into(),
                 sha256: "cd".into(),
+                backend: BackendKind::OpenVino,
+                precision: Precision::Bf16,
             }),
             false,
         )
@@ -215,8 +230,10 @@ mod tests {
                 r#"{"schema_version":1,"clip":"c.mp4","#,
                 r#""frame":{"index":29,"timestamp_s":0.9666666666666667,"width":640,"height":360},"#,
                 r#""window":{"first_index":14,"frames":16,"padded":false},"#,
-                r#""models":{"importance":{"path":"i.onnx","sha256":"ab","trained":null},"#,
-                r#""detector":{"path":"d.onnx","sha256":"cd"}},"threshold":0.5,"#,
+                r#""models":{"importance":{"path":"i.onnx","sha256":"ab","trained":null,"#,
+                r#""backend":"ort","precision":"fp32"},"#,
+                r#""detector":{"path":"d.onnx","sha256":"cd","backend":"openvino","precision":"bf16"}},"#,
+                r#""threshold":0.5,"#,
                 r#""objects":[{"box":[1.0,2.0,3.0,4.0],"box_norm":[0.1,0.2,0.3,0.4],"#,
                 r#""label":"car","label_id":3,"detector_score":0.97,"importance":0.81,"important":true}]}"#,
                 "\n"

@@ -1,18 +1,17 @@
 //! Score one clip end to end (DESIGN §1), without any knowledge of the command line.
 //!
-//! [`Scorer::new`] does everything that does not depend on the clip once — finds and loads ONNX
-//! Runtime, loads and checks the models, reads a proposals file — so a caller that scores many
-//! clips reuses the sessions.
+//! [`Scorer::new`] does everything that does not depend on the clip once — finds and loads the
+//! runtime (ONNX Runtime or OpenVINO, see [`crate::backend`]), loads and checks the models, reads a
+//! proposals file — so a caller that scores many clips reuses the sessions.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::backend::{self, BackendKind, BackendOptions, Precision};
 use crate::detect::{self, Labels};
 use crate::error::{Error, Result};
 use crate::importance;
-use crate::model::{
-    find_runtime, DetectorModel, ImportanceModel, Runtime, DEFAULT_DETECTOR_THRESHOLD,
-};
+use crate::model::{self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD};
 use crate::output::{
     elapsed_ms, sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report,
     Timings, WindowInfo, SCHEMA_VERSION,
@@ -44,10 +43,17 @@ pub struct Settings {
     pub detector_threshold: Option<f32>,
     /// Repeat the first frame of a clip shorter than T instead of refusing it.
     pub pad_short: bool,
-    /// Intra-op threads per session; `None` lets ONNX Runtime choose.
+    /// Intra-op threads per session; `None` lets the runtime choose.
     pub threads: Option<usize>,
-    /// `--ort-lib`; `None` searches the usual places (see [`find_runtime`]).
+    /// Which runtime runs both models.
+    pub backend: BackendKind,
+    /// bf16 only with OpenVINO.
+    pub precision: Precision,
+    /// `--ort-lib`; `None` searches the usual places (see [`crate::ort_backend::find_runtime`]).
     pub ort_lib: Option<PathBuf>,
+    /// `--openvino-lib`; `None` searches the usual places (see
+    /// [`crate::backend::BackendOptions::openvino_lib`]).
+    pub openvino_lib: Option<PathBuf>,
     /// Put each clip's [`Timings`] into its report.
     pub timings: bool,
 }
@@ -66,13 +72,15 @@ enum Boxes {
 
 /// Models loaded and checked, ready to score clips.
 pub struct Scorer {
-    _runtime: Runtime,
     importance: ImportanceModel,
     boxes: Boxes,
     threshold: f64,
     pad_short: bool,
     timings: bool,
     notes: Vec<String>,
+    warnings: Vec<String>,
+    // Last, so that it is dropped after the sessions it made (fields drop in order).
+    _backend: Box<dyn backend::Backend>,
 }
 
 fn probability(name: &str, p: f64) -> Result<()> {
@@ -89,19 +97,24 @@ impl Scorer {
         if let Some(p) = settings.detector_threshold {
             probability("detector threshold", f64::from(p))?;
         }
-        if settings.threads == Some(0) {
-            return Err(Error::Settings("threads must be at least 1".into()));
-        }
-        let lib = find_runtime(settings.ort_lib.as_deref())?;
-        let runtime = Runtime::load(&lib, settings.threads)?;
+        let opened = backend::open(&BackendOptions {
+            kind: settings.backend,
+            precision: settings.precision,
+            threads: settings.threads,
+            ort_lib: settings.ort_lib.clone(),
+            openvino_lib: settings.openvino_lib.clone(),
+        })?;
+        let runtime = opened.as_ref();
         // Building a session is mostly single-threaded: the two models load side by side. The
         // importance model's problems are still reported first.
         let (importance, detector) = std::thread::scope(|scope| {
             let detector = match &settings.boxes {
-                BoxSource::Detector(path) => Some(scope.spawn(|| runtime.load_detector(path))),
+                BoxSource::Detector(path) => {
+                    Some(scope.spawn(|| model::load_detector(runtime, path)))
+                }
                 BoxSource::Proposals(_) => None,
             };
-            let importance = runtime.load_importance(&settings.importance_model);
+            let importance = model::load_importance(runtime, &settings.importance_model);
             let detector = detector.map(|handle| {
                 handle.join().unwrap_or_else(|_| {
                     Err(Error::Internal("loading the detector panicked".into()))
@@ -111,6 +124,16 @@ impl Scorer {
         });
         let importance = importance?;
         let mut notes = Vec::new();
+        let mut warnings = runtime.warnings();
+        if importance.file.precision != settings.precision {
+            warnings.push(format!(
+                "{} compiled {} for {} instead of the requested {}",
+                settings.backend.title(),
+                settings.importance_model.display(),
+                importance.file.precision.name(),
+                settings.precision.name()
+            ));
+        }
         if !importance.meta.from_metadata {
             notes.push(format!(
                 "{}: no `importance-cli` metadata; using its input shapes ({} frames, {}×{}, {} boxes) \
@@ -126,6 +149,15 @@ impl Scorer {
         let boxes = match (&settings.boxes, detector) {
             (BoxSource::Detector(path), Some(model)) => {
                 let model = model?;
+                if model.file.precision != settings.precision {
+                    warnings.push(format!(
+                        "{} compiled {} for {} instead of the requested {}",
+                        settings.backend.title(),
+                        path.display(),
+                        model.file.precision.name(),
+                        settings.precision.name()
+                    ));
+                }
                 if !model.meta.from_metadata {
                     notes.push(format!(
                         "{}: no `importance-cli` metadata; keeping the paper's road classes with \
@@ -166,19 +198,26 @@ impl Scorer {
             }
         };
         Ok(Scorer {
-            _runtime: runtime,
             importance,
             boxes,
             threshold: settings.threshold,
             pad_short: settings.pad_short,
             timings: settings.timings,
             notes,
+            warnings,
+            _backend: opened,
         })
     }
 
     /// Things the user should know (defaults used, options without effect), one line each.
     pub fn notes(&self) -> &[String] {
         &self.notes
+    }
+
+    /// Things that may make the results differ from what the user expects (bf16 without native
+    /// support, a precision the runtime did not honour), one line each.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// What decoding and preprocessing need, detached from the sessions so that other threads
@@ -227,6 +266,8 @@ impl Scorer {
                 let info = DetectorInfo::Model {
                     path: path_string(&model.file.path),
                     sha256: model.file.sha256.clone(),
+                    backend: model.file.backend,
+                    precision: model.file.precision,
                 };
                 (kept, info)
             }
@@ -275,6 +316,8 @@ impl Scorer {
                     path: path_string(&self.importance.file.path),
                     sha256: self.importance.file.sha256.clone(),
                     trained: meta.trained,
+                    backend: self.importance.file.backend,
+                    precision: self.importance.file.precision,
                 },
                 detector,
             },

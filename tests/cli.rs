@@ -225,9 +225,59 @@ fn bad_arguments_exit_2() {
         &["score", TEXTURED, "--detector-threshold", "2"],
         &["score", TEXTURED, "--threads", "0"],
         &["score", TEXTURED, "--frame", "-3"],
+        &["score", TEXTURED, "--backend", "tensorrt"],
+        &["score", TEXTURED, "--precision", "fp16"],
     ] {
         Cli::new().args(args).run().usage_error();
     }
+}
+
+#[test]
+fn bf16_with_onnx_runtime_is_a_usage_error() {
+    let needles = ["--precision bf16 needs --backend openvino"];
+    score(fixture(TEXTURED))
+        .args(["--precision", "bf16"])
+        .run()
+        .failure(2, &needles);
+    score(fixture(TEXTURED))
+        .args(["--backend", "ort", "--precision", "bf16"])
+        .run()
+        .failure(2, &needles);
+    Cli::new()
+        .args(["stream", fixture(TEXTURED), "--precision", "bf16"])
+        .args(["--importance-model", IMPORTANCE_TINY])
+        .args(["--detector-model", DETECTOR_TINY])
+        .run()
+        .failure(2, &needles);
+    let dir = temp_dir();
+    let out = dir.path().join("out.jsonl");
+    Cli::new()
+        .args(["batch", fixture(TEXTURED), "--precision", "bf16"])
+        .args(["--importance-model", IMPORTANCE_TINY])
+        .args(["--detector-model", DETECTOR_TINY])
+        .arg("--out")
+        .arg(&out)
+        .run()
+        .failure(2, &needles);
+    assert!(!out.exists(), "no output on a usage error");
+}
+
+/// A build without the cargo feature `openvino` (tests/openvino.rs covers the other).
+#[cfg(not(feature = "openvino"))]
+#[test]
+fn openvino_in_a_build_without_it_exits_4() {
+    score(fixture(TEXTURED))
+        .args(["--backend", "openvino"])
+        .run()
+        .failure(
+            4,
+            &[
+                "openvino: ",
+                "built without OpenVINO",
+                "--features openvino",
+                "--backend ort",
+            ],
+        );
 }
 
 // --- success ----------------------------------------------------------------------------------
@@ -309,6 +359,10 @@ fn objects_follow_the_schema() {
     }
     assert_eq!(v["models"]["importance"]["trained"], false);
     assert_eq!(v["models"]["detector"]["path"], DETECTOR_TINY);
+    for model in ["importance", "detector"] {
+        assert_eq!(v["models"][model]["backend"], "ort");
+        assert_eq!(v["models"][model]["precision"], "fp32");
+    }
     assert_eq!(
         v["models"]["importance"]["sha256"].as_str().unwrap().len(),
         64
@@ -400,6 +454,9 @@ fn help_lists_the_exit_codes() {
         "--threads",
         "--pretty",
         "--ort-lib",
+        "--backend",
+        "--precision",
+        "--openvino-lib",
     ] {
         assert!(out.stdout.contains(flag), "help lacks {flag}");
     }

@@ -97,6 +97,23 @@ def test_checkpoint_export_is_marked_trained(tmp_path) -> None:
     assert export.main(args) == 0
     meta = metadata_of(out)
     assert meta["trained"] is True and meta["checkpoint_sha256"] == export.sha256_of(checkpoint)
+    assert "training_command" not in meta
+
+
+def test_a_train_py_checkpoint_records_its_training_command_and_data(tmp_path) -> None:
+    model = im.build("tiny")
+    im.random_init(model, 2)
+    checkpoint = tmp_path / "fold0.best.pt"
+    torch.save(model.state_dict(), checkpoint)
+    (tmp_path / "fold0.summary.json").write_text(json.dumps({"command": "train.py train --fold 0", "seconds": 1}))
+    out = tmp_path / "trained.onnx"
+    args = ["importance", "--preset", "tiny", "--checkpoint", str(checkpoint), "--out", str(out),
+            "--provenance", "data=synth.py --count 600 --seed 1000"]  # fmt: skip
+    assert export.main(args) == 0
+    meta = metadata_of(out)
+    assert meta["training_command"] == "train.py train --fold 0"
+    assert meta["data"] == "synth.py --count 600 --seed 1000"
+    assert export.main([*args[:-2], "--provenance", "no-equals-sign"]) == 1
 
 
 def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:

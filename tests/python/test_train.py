@@ -15,6 +15,7 @@ import export
 import importance_model as im
 import synth
 import train
+import train_detector
 
 HOOD = list(im.HOOD_BOX)
 
@@ -230,8 +231,6 @@ def test_train_command_runs_folds_and_writes_checkpoints(tmp_path: Path, tiny_se
 
 
 def test_detector_training_step_and_export(tmp_path: Path) -> None:
-    import train_detector
-
     items = train_detector.synthetic_frames(seed=5, first=0, count=2, width=320, height=180)
     assert all(item["image"].shape == (180, 320, 3) for item in items)  # type: ignore[union-attr]
     model = train_detector.build("tiny", 3)
@@ -244,7 +243,19 @@ def test_detector_training_step_and_export(tmp_path: Path) -> None:
     checkpoint = tmp_path / "detector.pt"
     torch.save(model.state_dict(), checkpoint)
     out = tmp_path / "detector.onnx"
-    train_detector.export_trained(checkpoint, out, 0.5, "tiny", 3)
+    args = ["detector", "--arch", "tiny", "--weights", str(checkpoint), "--score-threshold", "0.4", "--out", str(out)]
+    assert export.main(args) == 0
     (entry,) = [p for p in onnx.load(str(out)).metadata_props if p.key == "importance-cli"]
     meta = json.loads(entry.value)
-    assert meta["trained"] is True and meta["kind"] == "detector" and meta["score_threshold"] == 0.5
+    assert meta["trained"] is True and meta["kind"] == "detector" and meta["score_threshold"] == 0.4
+    assert meta["checkpoint_sha256"] == export.sha256_of(checkpoint)
+
+
+def test_a_detector_checkpoint_of_another_arch_is_refused(tmp_path: Path, capsys) -> None:
+    checkpoint = tmp_path / "tiny.pt"
+    torch.save(train_detector.build("tiny", 3).state_dict(), checkpoint)
+    out = tmp_path / "small.onnx"
+    assert export.main(["detector", "--arch", "small", "--weights", str(checkpoint), "--out", str(out)]) == 1
+    message = capsys.readouterr().err
+    assert message.startswith("export.py: detector: missing keys: ") and message.count("\n") == 1
+    assert not out.exists()

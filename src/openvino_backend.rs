@@ -1,0 +1,417 @@
+//! OpenVINO on the CPU as a [`Backend`] (cargo feature `openvino`): finding and loading its
+//! shared libraries, and one compiled model with one infer request per session.
+//!
+//! The same ONNX files as ONNX Runtime, read by OpenVINO's ONNX frontend; metadata and contract
+//! checks are [`crate::model`]'s, as for every backend.
+
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+
+use ndarray::ArrayViewD;
+use openvino::{
+    CompiledModel, Core, DeviceType, ElementType, InferRequest, InferenceError, Model, PropertyKey,
+    RwPropertyKey, Shape,
+};
+
+use crate::backend::{
+    cpu_has_native_bf16, Backend, BackendKind, LibrarySearch, Precision, Session, Tensor,
+    TensorData,
+};
+use crate::error::{Error, ModelError, Result};
+use crate::model::{one_line, Elem, Signature, TensorSpec};
+
+/// Where `scripts/fetch_openvino.sh` puts the libraries, fixed at compile time so that a binary
+/// built in a checkout finds that checkout's libraries wherever it is run from.
+pub const PROJECT_OPENVINO_LIB: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/.openvino/lib");
+const C_LIB_NAME: &str = "libopenvino_c.so";
+const HOW_TO_GET: &str = "get them with scripts/fetch_openvino.sh (or scripts/setup.sh), or point \
+    --openvino-lib or OPENVINO_LIB_DIR at the folder of libopenvino_c.so; or use --backend ort";
+const TITLE: &str = "OpenVINO";
+
+// ---------------------------------------------------------------------------------------------
+// Finding and loading OpenVINO
+
+/// Find OpenVINO's C library: `--openvino-lib`, then `OPENVINO_LIB_DIR`, then the project-local
+/// `.openvino/lib`, then beside the executable. As for ONNX Runtime, a path the user named that
+/// holds no library is an error rather than a reason to look further.
+pub fn find_library(flag: Option<&Path>) -> Result<PathBuf> {
+    let exe_dir = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf));
+    find_library_in(
+        flag,
+        std::env::var_os("OPENVINO_LIB_DIR"),
+        Path::new(PROJECT_OPENVINO_LIB),
+        exe_dir.as_deref(),
+    )
+}
+
+fn find_library_in(
+    flag: Option<&Path>,
+    env: Option<OsString>,
+    project: &Path,
+    exe_dir: Option<&Path>,
+) -> Result<PathBuf> {
+    let search = LibrarySearch {
+        flag: ("--openvino-lib", flag),
+        env: ("OPENVINO_LIB_DIR", env),
+        project,
+        exe_dir,
+        file_name: C_LIB_NAME,
+        how_to_get: HOW_TO_GET,
+    };
+    search.find(c_library_in, |path, reason| Error::OpenVino {
+        path,
+        reason,
+    })
+}
+
+/// The C library that `path` names: the file itself, or in a folder `libopenvino_c.so`, else
+/// the versioned `libopenvino_c.so.NNNN` that is all the PyPI wheel ships (its
+/// `openvino/libs/` can then be used as it is).
+fn c_library_in(path: &Path) -> Option<PathBuf> {
+    if path.is_file() {
+        return Some(path.to_path_buf());
+    }
+    if !path.is_dir() {
+        return None;
+    }
+    let plain = path.join(C_LIB_NAME);
+    if plain.is_file() {
+        return Some(plain);
+    }
+    let versioned = format!("{C_LIB_NAME}.");
+    std::fs::read_dir(path)
+        .ok()?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with(&versioned))
+        })
+        .max()
+}
+
+/// OpenVINO with the CPU plugin, for one precision and thread count.
+pub struct OpenVino {
+    lib: PathBuf,
+    precision: Precision,
+    threads: Option<usize>,
+    /// The CPU as OpenVINO names it.
+    cpu: String,
+    warnings: Vec<String>,
+}
+
+impl OpenVino {
+    /// Load the C library at `lib` (once per process; later calls reuse the first library) and
+    /// check that the CPU plugin beside it loads, so that a broken installation is reported
+    /// here and not as a problem of the first model.
+    pub fn load(lib: &Path, precision: Precision, threads: Option<usize>) -> Result<OpenVino> {
+        let lib_err = |reason: String| Error::OpenVino {
+            path: lib.to_path_buf(),
+            reason,
+        };
+        // Absolute, so that the library's own $ORIGIN look-ups (libopenvino.so, the plugins)
+        // do not depend on the loader's search path.
+        let absolute = std::path::absolute(lib).unwrap_or_else(|_| lib.to_path_buf());
+        openvino_sys::library::load_from(absolute).map_err(|e| {
+            lib_err(format!(
+                "cannot load the library: {}; {HOW_TO_GET}",
+                one_line(&e)
+            ))
+        })?;
+        let core = Core::new().map_err(|e| {
+            lib_err(format!(
+                "cannot start OpenVINO: {}; {HOW_TO_GET}",
+                one_line(&e.to_string())
+            ))
+        })?;
+        let cpu = core
+            .get_property(&DeviceType::CPU, &PropertyKey::DeviceFullName)
+            .map_err(|e| {
+                lib_err(format!(
+                    "no usable CPU plugin beside it: {}; {HOW_TO_GET}",
+                    one_line(&e.to_string())
+                ))
+            })?;
+        let mut warnings = Vec::new();
+        if precision == Precision::Bf16 && !cpu_has_native_bf16() {
+            warnings.push(format!(
+                "--precision bf16 on a CPU without native bf16 (AVX512-BF16/AMX): {cpu}; \
+                 OpenVINO may run fp32 instead or emulate bf16 slowly"
+            ));
+        }
+        Ok(OpenVino {
+            lib: lib.to_path_buf(),
+            precision,
+            threads,
+            cpu,
+            warnings,
+        })
+    }
+
+    pub fn library(&self) -> &Path {
+        &self.lib
+    }
+
+    pub fn cpu(&self) -> &str {
+        &self.cpu
+    }
+
+    /// A Core for one model. In the 0.11 bindings properties are set on the Core and hold for
+    /// every model it compiles later; a Core per model also lets the two models compile side by
+    /// side (the bindings need `&mut Core` to compile).
+    fn core(&self) -> Result<Core, String> {
+        let mut core = Core::new().map_err(|e| e.to_string())?;
+        let mut set = |key: RwPropertyKey, value: &str| {
+            core.set_property(&DeviceType::CPU, &key, value)
+                .map_err(|e| e.to_string())
+        };
+        // Explicit both ways: on a CPU with AMX, OpenVINO's default is bf16, not fp32.
+        let precision = match self.precision {
+            Precision::Fp32 => "f32",
+            Precision::Bf16 => "bf16",
+        };
+        set(RwPropertyKey::HintInferencePrecision, precision)?;
+        // One clip at a time: one stream, all its threads on that request.
+        set(RwPropertyKey::HintPerformanceMode, "LATENCY")?;
+        set(RwPropertyKey::NumStreams, "1")?;
+        if let Some(n) = self.threads {
+            set(RwPropertyKey::InferenceNumThreads, &n.to_string())?;
+        }
+        Ok(core)
+    }
+}
+
+impl Backend for OpenVino {
+    fn kind(&self) -> BackendKind {
+        BackendKind::OpenVino
+    }
+
+    fn load(
+        &self,
+        onnx: &[u8],
+        _fixed_shapes: bool,
+        contract: &'static str,
+    ) -> Result<Box<dyn Session>, ModelError> {
+        let unreadable = |e: InferenceError| ModelError::Backend {
+            backend: TITLE,
+            reason: one_line(&e.to_string()),
+            contract,
+        };
+        let mut core = self
+            .core()
+            .map_err(|e| ModelError::Inference(format!("{TITLE}: {}", one_line(&e))))?;
+        let model = core
+            .read_model_from_buffer(onnx, None)
+            .map_err(unreadable)?;
+        let signature = signature_of(&model).map_err(unreadable)?;
+        let mut compiled = core
+            .compile_model(&model, DeviceType::CPU)
+            .map_err(unreadable)?;
+        drop(model);
+        // What the plugin settled on, which the output reports.
+        let precision = match compiled
+            .get_property(&PropertyKey::Rw(RwPropertyKey::HintInferencePrecision))
+            .as_deref()
+        {
+            Ok("bf16") => Precision::Bf16,
+            Ok("f32") => Precision::Fp32,
+            _ => self.precision,
+        };
+        let request = compiled.create_infer_request().map_err(unreadable)?;
+        Ok(Box::new(OvSession {
+            request,
+            _compiled: compiled,
+            _core: core,
+            signature,
+            precision,
+        }))
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+}
+
+fn elem(ty: ElementType) -> Elem {
+    match ty {
+        ElementType::F32 => Elem::F32,
+        ElementType::I64 => Elem::I64,
+        other => Elem::Other(other.to_string()),
+    }
+}
+
+/// The inputs and outputs of the model as read from the file (before compilation, so with the
+/// element types and shapes of the ONNX graph); `-1` for a dynamic dimension.
+fn signature_of(model: &Model) -> Result<Signature, InferenceError> {
+    let spec = |node: openvino::Node| -> Result<TensorSpec, InferenceError> {
+        let shape = node.get_partial_shape()?;
+        let dims = if shape.get_rank().is_dynamic() {
+            Vec::new()
+        } else {
+            shape
+                .get_dimensions()
+                .iter()
+                .map(|d| if d.is_dynamic() { -1 } else { d.get_min() })
+                .collect()
+        };
+        Ok(TensorSpec {
+            name: node.get_name()?,
+            elem: elem(node.get_element_type()?),
+            dims,
+        })
+    };
+    let inputs = (0..model.get_inputs_len()?)
+        .map(|i| model.get_input_by_index(i).and_then(spec))
+        .collect::<Result<_, _>>()?;
+    let outputs = (0..model.get_outputs_len()?)
+        .map(|i| model.get_output_by_index(i).and_then(spec))
+        .collect::<Result<_, _>>()?;
+    Ok(Signature { inputs, outputs })
+}
+
+/// One compiled model and its infer request.
+struct OvSession {
+    // Fields drop in order: the request before the model it was made from, the Core last.
+    request: InferRequest,
+    _compiled: CompiledModel,
+    _core: Core,
+    signature: Signature,
+    precision: Precision,
+}
+
+impl Session for OvSession {
+    fn signature(&self) -> Signature {
+        self.signature.clone()
+    }
+
+    fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    fn run(
+        &mut self,
+        inputs: &[(&str, ArrayViewD<'_, f32>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Option<Tensor>>, ModelError> {
+        let fail = |e: InferenceError| {
+            ModelError::Inference(format!("{TITLE}: {}", one_line(&e.to_string())))
+        };
+        for (name, view) in inputs {
+            let dims = view
+                .shape()
+                .iter()
+                .map(|&d| i64::try_from(d))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|_| ModelError::Inference(format!("input `{name}` is too large")))?;
+            // The bindings only offer tensors that own their memory: one copy in.
+            let mut tensor =
+                openvino::Tensor::new(ElementType::F32, &Shape::new(&dims).map_err(fail)?)
+                    .map_err(fail)?;
+            let dst = tensor.get_data_mut::<f32>().map_err(fail)?;
+            if dst.len() != view.len() {
+                return Err(ModelError::Inference(format!(
+                    "input `{name}`: {} values for a tensor of {}",
+                    view.len(),
+                    dst.len()
+                )));
+            }
+            match view.as_slice() {
+                Some(src) => dst.copy_from_slice(src),
+                None => dst.iter_mut().zip(view.iter()).for_each(|(d, s)| *d = *s),
+            }
+            self.request.set_tensor(name, &tensor).map_err(fail)?;
+        }
+        self.request.infer().map_err(fail)?;
+        outputs
+            .iter()
+            .map(|name| {
+                if !self.signature.outputs.iter().any(|o| o.name == *name) {
+                    return Ok(None);
+                }
+                let tensor = self.request.get_tensor(name).map_err(fail)?;
+                let shape = tensor.get_shape().map_err(fail)?.get_dimensions().to_vec();
+                // An empty tensor (no detections) may have no data pointer at all: never ask.
+                let empty = tensor.get_size().map_err(fail)? == 0;
+                let data = match tensor.get_element_type().map_err(fail)? {
+                    ElementType::F32 if empty => TensorData::F32(Vec::new()),
+                    ElementType::F32 => {
+                        TensorData::F32(tensor.get_data::<f32>().map_err(fail)?.to_vec())
+                    }
+                    ElementType::I64 if empty => TensorData::I64(Vec::new()),
+                    ElementType::I64 => {
+                        TensorData::I64(tensor.get_data::<i64>().map_err(fail)?.to_vec())
+                    }
+                    other => {
+                        return Err(ModelError::Inference(format!(
+                            "{TITLE}: output `{name}` is {other}, not a float32 or int64 tensor"
+                        )))
+                    }
+                };
+                Ok(Some(Tensor { shape, data }))
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn library_lookup_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let folder = |name: &str, file: &str| {
+            let p = dir.path().join(name);
+            std::fs::create_dir(&p).unwrap();
+            std::fs::write(p.join(file), b"").unwrap();
+            p
+        };
+        let flag = folder("flag", C_LIB_NAME);
+        let env = folder("env", C_LIB_NAME);
+        // The wheel's folder: only the versioned name.
+        let project = folder("project", "libopenvino_c.so.2641");
+        let exe_dir = folder("bin", C_LIB_NAME);
+        let missing = dir.path().join("missing");
+        let env_os = || Some(env.clone().into_os_string());
+
+        let found = |f: Option<&Path>, e: Option<OsString>, p: &Path| {
+            find_library_in(f, e, p, Some(&exe_dir))
+        };
+        assert_eq!(
+            found(Some(&flag), env_os(), &project).unwrap(),
+            flag.join(C_LIB_NAME)
+        );
+        // A file named directly is taken as it is.
+        let file = flag.join(C_LIB_NAME);
+        assert_eq!(found(Some(&file), None, &project).unwrap(), file);
+        assert_eq!(
+            found(None, env_os(), &project).unwrap(),
+            env.join(C_LIB_NAME)
+        );
+        assert_eq!(
+            found(None, None, &project).unwrap(),
+            project.join("libopenvino_c.so.2641")
+        );
+        assert_eq!(
+            found(None, Some("".into()), &missing).unwrap(),
+            exe_dir.join(C_LIB_NAME)
+        );
+        // A named path without the library is an error, not a reason to look further.
+        for err in [
+            found(Some(&missing), env_os(), &project).unwrap_err(),
+            found(None, Some(missing.clone().into_os_string()), &project).unwrap_err(),
+            found(Some(dir.path()), None, &project).unwrap_err(),
+        ] {
+            assert_eq!(err.exit_code().code(), 4);
+            let msg = err.to_string();
+            assert!(msg.starts_with("openvino: "), "{msg}");
+            assert!(msg.contains("scripts/fetch_openvino.sh"), "{msg}");
+            assert!(msg.contains("--backend ort"), "{msg}");
+        }
+        let err = find_library_in(None, None, &missing, None).unwrap_err();
+        assert!(err.to_string().contains("not found"), "{err}");
+    }
+}
