@@ -232,8 +232,8 @@ def export_detector(
 
 
 def training_command(checkpoint: Path) -> str | None:
-    """The command that trained a train.py checkpoint (`foldK*.pt` or `model*.pt`), from the summary
-    train.py wrote beside it; None when there is none."""
+    """The command that trained a checkpoint (train.py's `foldK*.pt` or `model*.pt`, train_detector.py's
+    `detector.pt`), from the summary the script wrote beside it; None when there is none."""
     fold = checkpoint.name.split(".")[0]
     for name in (f"{fold}.summary.json", "summary.json"):
         try:
@@ -283,6 +283,10 @@ def cmd_importance(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     model, provenance = build_importance(args)
     provenance |= extra_provenance(args.provenance)
+    if args.importance_threshold is not None:
+        if not 0.0 <= args.importance_threshold <= 1.0:
+            raise ExportError(f"--importance-threshold {args.importance_threshold} is not in [0, 1]")
+        provenance["importance_threshold"] = args.importance_threshold
     worst = export_importance(model, Path(args.out), provenance, opset=args.opset)
     size = Path(args.out).stat().st_size
     print(f"{args.out}: {size / 1e6:.1f} MB, max |ONNX - PyTorch| = {worst:.2e}, "
@@ -304,6 +308,9 @@ def cmd_detector(args: argparse.Namespace) -> None:
             importance_model.load_strict(model, args.weights)
             provenance |= {"weights": Path(args.weights).name, "checkpoint_sha256": sha256_of(args.weights),
                            "trained": True}  # fmt: skip
+            command = training_command(Path(args.weights))
+            if command:
+                provenance["training_command"] = command
         model.eval()
     else:
         model = detector_model.build_torchvision(args.arch, args.weights, args.min_size or 800)
@@ -325,7 +332,7 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
         preset="tiny", checkpoint=None, random_init=FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
-        no_graph=False, no_global=False, no_self=False, opset=OPSET, provenance=[],
+        no_graph=False, no_global=False, no_self=False, opset=OPSET, provenance=[], importance_threshold=None,
         out=str(out_dir / "importance-tiny.onnx"),
     )  # fmt: skip
     cmd_importance(importance_args)
@@ -350,6 +357,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     imp.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
     imp.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
     imp.add_argument("--opset", type=int, default=OPSET)
+    imp.add_argument("--importance-threshold", type=float, metavar="P",
+                     help="the CLI's default --threshold for this model (e.g. chosen on validation data)")  # fmt: skip
     imp.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
                      help="extra metadata, e.g. data='synth.py --count 600 --seed 1000' (repeatable)")  # fmt: skip
     imp.add_argument("--out", required=True)

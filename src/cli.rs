@@ -150,9 +150,10 @@ pub struct ModelArgs {
     #[arg(long, value_name = "FILE")]
     pub proposals: Option<PathBuf>,
 
-    /// Importance at or above which an object is `important`.
-    #[arg(long, value_name = "P", default_value_t = 0.5, value_parser = probability)]
-    pub threshold: f64,
+    /// Importance at or above which an object is `important` [default: the importance model's
+    /// metadata `importance_threshold`, else 0.5].
+    #[arg(long, value_name = "P", value_parser = probability)]
+    pub threshold: Option<f64>,
 
     /// Detector score threshold [default: the detector's metadata, else 0.5].
     #[arg(long, value_name = "P", value_parser = probability)]
@@ -310,7 +311,7 @@ mod tests {
             (o.stride, o.start_s, o.end_s),
             (Some(15), Some(2.5), Some(10.0))
         );
-        assert_eq!(a.model.settings().threshold, 0.7);
+        assert_eq!(a.model.settings().threshold, Some(0.7));
         assert_eq!(
             a.model.settings().boxes,
             BoxSource::Proposals("p.json".into())
@@ -334,7 +335,8 @@ mod tests {
         let s = a.settings();
         assert_eq!(s.importance_model, PathBuf::from("models/importance.onnx"));
         assert_eq!(s.boxes, BoxSource::Detector("models/detector.onnx".into()));
-        assert_eq!((s.threshold, s.detector_threshold), (0.5, None));
+        // No threshold here: the importance model's metadata or 0.5 decides (pipeline).
+        assert_eq!((s.threshold, s.detector_threshold), (None, None));
         assert_eq!(a.target(), Target::Last);
         assert!(!a.pretty && !s.pad_short);
         assert_eq!(
@@ -411,7 +413,7 @@ mod tests {
                 .unwrap()
                 .model
                 .threshold,
-            1.0
+            Some(1.0)
         );
     }
 }

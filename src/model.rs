@@ -26,6 +26,9 @@ pub const DETECTOR_CONTRACT: &str =
 pub const PAPER_HOOD_BOX: [f32; 4] = [0.07, 0.91, 0.97, 1.0];
 pub const PAPER_ROAD_CLASSES: [i64; 9] = [1, 2, 3, 4, 6, 7, 8, 10, 13];
 pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
+/// The importance threshold for `important` when neither `--threshold` nor the model's metadata
+/// gives one.
+pub const DEFAULT_IMPORTANCE_THRESHOLD: f64 = 0.5;
 /// Largest `frames`, `height`, `width` or `proposals` a model may ask for.
 pub const MAX_DIM: u64 = 4096;
 
@@ -307,6 +310,9 @@ pub struct ImportanceMeta {
     pub hood_box: [f32; 4],
     /// `trained` from the metadata; `None` when absent.
     pub trained: Option<bool>,
+    /// `importance_threshold`: the threshold for `important` that the model's trainer chose
+    /// (e.g. on validation data); `None` when absent.
+    pub importance_threshold: Option<f64>,
     /// False when the model had no metadata and the paper defaults were used.
     pub from_metadata: bool,
 }
@@ -404,6 +410,8 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                     ));
                 }
             }
+            let importance_threshold = optional_probability(obj, "importance_threshold")
+                .map_err(|reason| bad(reason, contract))?;
             Ok(Metadata::Importance(ImportanceMeta {
                 frames,
                 height,
@@ -411,6 +419,7 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 proposals,
                 hood_box,
                 trained: obj.get("trained").and_then(Value::as_bool),
+                importance_threshold,
                 from_metadata: true,
             }))
         }
@@ -436,20 +445,9 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                     )
                 })?),
             };
-            let score_threshold = match obj.get("score_threshold") {
-                None | Some(Value::Null) => None,
-                Some(v) => Some(
-                    v.as_f64()
-                        .filter(|p| (0.0..=1.0).contains(p))
-                        .map(|p| p as f32)
-                        .ok_or_else(|| {
-                            bad(
-                                format!("`score_threshold` must be a number in [0,1], got {v}"),
-                                contract,
-                            )
-                        })?,
-                ),
-            };
+            let score_threshold = optional_probability(obj, "score_threshold")
+                .map_err(|reason| bad(reason, contract))?
+                .map(|p| p as f32);
             Ok(Metadata::Detector(DetectorMeta {
                 keep,
                 labels,
@@ -473,6 +471,22 @@ fn parse_box01(v: &Value) -> Option<[f32; 4]> {
         *dst = x as f32;
     }
     (b[0] <= b[2] && b[1] <= b[3]).then_some(b)
+}
+
+/// An optional metadata key holding a probability: absent or null is `None`, anything but a
+/// number in [0,1] is the reason it is refused.
+fn optional_probability(
+    obj: &serde_json::Map<String, Value>,
+    key: &str,
+) -> std::result::Result<Option<f64>, String> {
+    match obj.get(key) {
+        None | Some(Value::Null) => Ok(None),
+        Some(v) => v
+            .as_f64()
+            .filter(|p| (0.0..=1.0).contains(p))
+            .map(Some)
+            .ok_or_else(|| format!("`{key}` must be a number in [0,1], got {v}")),
+    }
 }
 
 fn parse_labels(v: &Value) -> Option<BTreeMap<i64, String>> {
@@ -619,6 +633,7 @@ impl ImportanceMeta {
             proposals: fixed(boxes.dims[1], "`boxes` N")?,
             hood_box: PAPER_HOOD_BOX,
             trained: None,
+            importance_threshold: None,
             from_metadata: false,
         })
     }
@@ -809,6 +824,30 @@ mod tests {
         // `trained` is informational: absent means unknown.
         let m = importance(&with_key(GOOD_IMPORTANCE, "trained", None));
         assert_eq!(m.trained, None);
+    }
+
+    #[test]
+    fn an_importance_threshold_in_the_metadata_is_read_and_checked() {
+        assert_eq!(importance(GOOD_IMPORTANCE).importance_threshold, None);
+        let m = importance(&with_key(
+            GOOD_IMPORTANCE,
+            "importance_threshold",
+            Some("0.3"),
+        ));
+        assert_eq!(m.importance_threshold, Some(0.3));
+        for bad in ["1.5", "-0.1", "\"high\""] {
+            let err = parse_metadata(&with_key(
+                GOOD_IMPORTANCE,
+                "importance_threshold",
+                Some(bad),
+            ))
+            .expect_err("out of [0,1] is refused");
+            assert!(
+                err.to_string()
+                    .contains("`importance_threshold` must be a number in [0,1]"),
+                "{err}"
+            );
+        }
     }
 
     #[test]

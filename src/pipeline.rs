@@ -11,7 +11,9 @@ use crate::backend::{self, BackendKind, BackendOptions, Precision};
 use crate::detect::{self, Labels};
 use crate::error::{Error, Result};
 use crate::importance;
-use crate::model::{self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD};
+use crate::model::{
+    self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
+};
 use crate::output::{
     elapsed_ms, sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report,
     Timings, WindowInfo, SCHEMA_VERSION,
@@ -37,8 +39,9 @@ pub enum BoxSource {
 pub struct Settings {
     pub importance_model: PathBuf,
     pub boxes: BoxSource,
-    /// Importance threshold for `important`, in [0,1].
-    pub threshold: f64,
+    /// Importance threshold for `important`, in [0,1]; `None`: the importance model's metadata
+    /// `importance_threshold`, else [`DEFAULT_IMPORTANCE_THRESHOLD`].
+    pub threshold: Option<f64>,
     /// Overrides the detector's metadata `score_threshold`, in [0,1].
     pub detector_threshold: Option<f32>,
     /// Repeat the first frame of a clip shorter than T instead of refusing it.
@@ -93,7 +96,9 @@ fn probability(name: &str, p: f64) -> Result<()> {
 
 impl Scorer {
     pub fn new(settings: &Settings) -> Result<Scorer> {
-        probability("threshold", settings.threshold)?;
+        if let Some(p) = settings.threshold {
+            probability("threshold", p)?;
+        }
         if let Some(p) = settings.detector_threshold {
             probability("detector threshold", f64::from(p))?;
         }
@@ -197,10 +202,14 @@ impl Scorer {
                 }
             }
         };
+        let threshold = settings
+            .threshold
+            .or(importance.meta.importance_threshold)
+            .unwrap_or(DEFAULT_IMPORTANCE_THRESHOLD);
         Ok(Scorer {
             importance,
             boxes,
-            threshold: settings.threshold,
+            threshold,
             pad_short: settings.pad_short,
             timings: settings.timings,
             notes,

@@ -113,7 +113,11 @@ def test_a_train_py_checkpoint_records_its_training_command_and_data(tmp_path) -
     meta = metadata_of(out)
     assert meta["training_command"] == "train.py train --fold 0"
     assert meta["data"] == "synth.py --count 600 --seed 1000"
+    assert "importance_threshold" not in meta
     assert export.main([*args[:-2], "--provenance", "no-equals-sign"]) == 1
+    assert export.main([*args, "--importance-threshold", "0.3"]) == 0
+    assert metadata_of(out)["importance_threshold"] == 0.3
+    assert export.main([*args, "--importance-threshold", "1.3"]) == 1
 
 
 def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:

@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# Make the bundled demo models (fixtures/models/synth/, which models/ points at) from training runs:
+#
+#   scripts/demo_models.sh --detector-checkpoint DIR/detector.pt --run DIR --fold K [--out-dir fixtures/models/synth]
+#
+# - the detector: `export.py detector --arch small` of the checkpoint (scripts/train_detector.py),
+#   at the score threshold 0.5;
+# - the importance model: `export.py importance --preset tiny` of DIR/foldK.best.pt (scripts/train.py,
+#   fold K of 3 on the 600 training clips of scripts/ablation.sh), with `importance_threshold` set
+#   to the threshold that maximises F1 on fold K's own validation clips (scored by `batch` with the
+#   detector above): the test clips and the bundled fixture clips play no part in any choice.
+# The variant flags (--no-graph, ...) of the run are read from its summary.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+out_dir=fixtures/models/synth
+detector_checkpoint=
+run=
+fold=
+while (($#)); do
+  case $1 in
+    --detector-checkpoint) detector_checkpoint=$2; shift 2 ;;
+    --run) run=$2; shift 2 ;;
+    --fold) fold=$2; shift 2 ;;
+    --out-dir) out_dir=$2; shift 2 ;;
+    *) echo "demo_models: unknown option $1" >&2; exit 2 ;;
+  esac
+done
+[[ -n $detector_checkpoint && -n $run && -n $fold ]] || { echo "demo_models: need --detector-checkpoint, --run and --fold" >&2; exit 2; }
+
+py=.venv/bin/python
+bin=target/release/importance-cli
+clips=.cache/train/synth600
+data="synth.py --count 600 --seed 1000 (640x360, 30 frames)"
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+mkdir -p "$out_dir"
+
+$py scripts/export.py detector --arch small --weights "$detector_checkpoint" --score-threshold 0.5 \
+  --provenance "data=synth.py --scenario random --seed 0 frames (scripts/train_detector.py)" \
+  --out "$out_dir/detector.onnx"
+
+# The run's ablation flags, from the command in its summary.
+flags=$($py -c 'import json, sys; cmd = json.load(open(sys.argv[1]))["command"].split()
+print(" ".join(f for f in cmd if f in ("--no-graph", "--no-global", "--no-self")))' "$run/fold$fold.summary.json")
+# shellcheck disable=SC2086 # $flags: zero or more flags
+$py scripts/export.py importance --preset tiny --checkpoint "$run/fold$fold.best.pt" $flags \
+  --provenance "data=$data" --out "$tmp/importance.onnx"
+
+# Fold K validates on the K-th third of the clips, in file order (train.py's fold_indices).
+$py - "$clips" "$fold" "$tmp" <<'EOF'
+import json, sys
+from pathlib import Path
+clips, fold, tmp = Path(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+lines = (clips / "gt.jsonl").read_text().splitlines()
+block = len(lines) // 3
+chosen = lines[fold * block : (fold + 1) * block if fold < 2 else len(lines)]
+(tmp / "gt.jsonl").write_text("\n".join(chosen) + "\n")
+(tmp / "inputs.txt").write_text("\n".join(str(clips / json.loads(l)["clip"]) for l in chosen) + "\n")
+EOF
+mapfile -t inputs <"$tmp/inputs.txt"
+$bin batch "${inputs[@]}" --importance-model "$tmp/importance.onnx" --detector-model "$out_dir/detector.onnx" \
+  --out "$tmp/val.jsonl" --quiet
+best=$(for t in 0.05 0.1 0.15 0.2 0.25 0.3 0.35 0.4 0.45 0.5 0.55 0.6 0.65 0.7 0.75 0.8 0.85 0.9; do
+  $bin eval --pred "$tmp/val.jsonl" --gt "$tmp/gt.jsonl" --key stem --threshold "$t" 2>/dev/null |
+    $py -c 'import json, sys; r = json.load(sys.stdin); print(r.get("f1") or 0, sys.argv[1])' "$t"
+done | sort -g | tail -n 1)
+threshold=${best#* }
+echo "demo_models: importance threshold $threshold (F1 ${best% *} on fold $fold's validation clips)" >&2
+
+# shellcheck disable=SC2086
+$py scripts/export.py importance --preset tiny --checkpoint "$run/fold$fold.best.pt" $flags \
+  --provenance "data=$data" --importance-threshold "$threshold" --out "$out_dir/importance.onnx"
+echo "demo_models: wrote $out_dir/detector.onnx and $out_dir/importance.onnx" >&2
