@@ -11,6 +11,8 @@ cargo test --locked --release
 # The second backend (cargo feature `openvino`, libraries from scripts/fetch_openvino.sh).
 cargo clippy --locked --all-targets --features openvino --quiet -- -D warnings
 cargo test --locked --release --features openvino
+# pytest runs the binary that the feature build left in target/release (tests/python/test_openvino.py).
+export IMPORTANCE_CLI_REQUIRE_OPENVINO=1
 .venv/bin/ruff check scripts tests/python
 .venv/bin/ruff format --check scripts tests/python
 .venv/bin/python -m pytest -q

@@ -62,9 +62,8 @@ def test_tiny_preset_exports_and_verifies(tmp_path) -> None:
     assert meta["trained"] is False and meta["opset"] == export.OPSET
 
 
-def test_paper_preset_exports_and_verifies(tmp_path) -> None:
-    out = tmp_path / "paper.onnx"
-    assert export.main(["importance", "--preset", "paper", "--random-init", "0", "--out", str(out)]) == 0
+def test_paper_preset_exports_and_verifies(paper_importance) -> None:
+    out = paper_importance
     check_importance_contract(out, im.PRESETS["paper"])
     assert 80e6 < out.stat().st_size < 95e6
     clip, boxes = im.synthetic_inputs(im.PRESETS["paper"], batch=2, seed=11)
