@@ -1,23 +1,24 @@
 #!/usr/bin/env python3
-"""Train the tiny detector (detector_model.build_tiny) on synthetic frames, and export it.
+"""Train a small detector (detector_model.build_tiny or build_small) on synthetic frames, and export it.
 
-  train_detector.py train --out-dir DIR [--images 1500] [--val-images 200] [--seed 0] [--epochs 8]
-                          [--batch-size 4] [--lr 0.01] [--threads N] [--arch-seed 3]
-  train_detector.py export --checkpoint DIR/detector.pt --out detector.onnx [--score-threshold P]
-                           [--arch-seed 3]
+  train_detector.py train --out-dir DIR [--arch tiny|small] [--images 1500] [--val-images 200] [--seed 0]
+                          [--epochs 8] [--batch-size 4] [--lr 0.01] [--threads N] [--arch-seed 3]
+  train_detector.py export --checkpoint DIR/detector.pt --out detector.onnx [--arch tiny|small]
+                           [--score-threshold P] [--arch-seed 3]
 
 Training images are the last frames of synth.py clips (seed --seed, scenario `random`, 640x360),
 each passed through the same H.264 encode and ffmpeg decode as the clips the CLI scores, with the
 synth labels (every labelled object, important or not) as targets under their COCO ids (person 1,
-car 3, truck 8, traffic light 10). The architecture is exactly `build_tiny` (its random weights as
-the start, the calibrated classifier re-initialised), so the state_dict loads into build_tiny;
-only training-time knobs (RPN proposals and RoI samples per image) are lowered for speed.
+car 3, truck 8, traffic light 10). The architecture is exactly `detector_model.build_synthetic(arch)`
+(its random weights as the start, the classifier re-initialised), so the state_dict loads there;
+only training-time knobs (RPN proposals and RoI samples per image) are lowered for speed. `small`
+(a 1/8-resolution backbone with anchors from 12 px) finds pedestrians far better than `tiny`.
 Validation: per-class box AP (11-point, IoU > 0.5) on held-out frames, and the recall of the
 important objects at the score threshold.
 
 Writes DIR/detector.pt (a state_dict of the box-only model), DIR/log.jsonl, DIR/summary.json.
-`export` builds build_tiny(--arch-seed), loads the checkpoint and exports it verified through
-export.export_detector, with metadata `"trained": true`.
+`export` is `export.py detector --arch ARCH --weights DIR/detector.pt` (verified, `"trained": true`,
+with the training command from DIR/summary.json).
 """
 
 from __future__ import annotations
