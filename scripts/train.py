@@ -503,9 +503,19 @@ def make_dataset(labels: Path, out: Path, jitter: float, miss: float, seed: int)
                 proposals.append({"box": [round(float(v), 2) for v in box], "label_id": obj["label_id"],
                                   "score": round(float(rng.uniform(0.5, 1.0)), 4)})  # fmt: skip
             proposals.sort(key=lambda p: -p["score"])
-            clip = os.path.relpath(labels.parent / record["clip"], out.parent)
-            important = [o["box"] for o in record["objects"] if o["important"]]
-            lines.append(json.dumps({"clip": clip, "proposals": proposals, "important": important}))
+            lines.append(dataset_line(record, proposals, labels, out))
+    return write_dataset(lines, out)
+
+
+def dataset_line(record: dict, proposals: list[dict[str, object]], labels: Path, out: Path) -> str:
+    """One data-set line for a synth.py labels record: its clip relative to `out`, the proposals,
+    the important boxes."""
+    clip = os.path.relpath(labels.parent / record["clip"], out.parent)
+    important = [o["box"] for o in record["objects"] if o["important"]]
+    return json.dumps({"clip": clip, "proposals": proposals, "important": important})
+
+
+def write_dataset(lines: list[str], out: Path) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("".join(line + "\n" for line in lines))
     return len(lines)
@@ -533,12 +543,8 @@ def dataset_from_predictions(predictions: Path, labels: Path, out: Path, min_sco
             objects = sorted(by_name[name], key=lambda o: -float(o.get("detector_score", 1.0)))  # type: ignore[arg-type]
             proposals = [{"box": o["box"], "label_id": o.get("label_id"), "score": o.get("detector_score")}
                          for o in objects if float(o.get("detector_score", 1.0)) >= min_score]  # type: ignore[arg-type]  # fmt: skip
-            clip = os.path.relpath(labels.parent / record["clip"], out.parent)
-            important = [o["box"] for o in record["objects"] if o["important"]]
-            lines.append(json.dumps({"clip": clip, "proposals": proposals, "important": important}))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("".join(line + "\n" for line in lines))
-    return len(lines)
+            lines.append(dataset_line(record, proposals, labels, out))
+    return write_dataset(lines, out)
 
 
 # ---------------------------------------------------------------------------------------------
