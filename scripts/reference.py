@@ -1,12 +1,16 @@
 #!/usr/bin/env python3
-"""Python reference pipeline: the oracle the Rust CLI is held to (DESIGN.md §1, §2).
+"""Python reference pipeline: the oracle the Rust CLI is held to (docs/architecture.md: the pipeline
+and the model contract).
 
   reference.py CLIP --importance-model F --detector-model F [--frame K] [--pad-short]
-               [--threshold 0.5] [--detector-threshold P] [--pretty]
+               [--threshold P] [--detector-threshold P] [--pretty]
 
 Decodes the clip with the ffmpeg CLI (same swscale conversion as the Rust decoder), takes the T
 frames ending at the target, runs both ONNX models with onnxruntime and prints the JSON that
-`importance-cli score` prints (schema v1). Written for clarity, not speed.
+`importance-cli score` prints with its default backend (schema v1; `backend` "ort", `precision`
+"fp32"). As in the CLI, `--threshold` defaults to the importance model's metadata
+`importance_threshold`, else 0.5, and `--detector-threshold` to the detector's `score_threshold`,
+else 0.5. Written for clarity, not speed.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import onnxruntime as ort
 METADATA_KEY = "importance-cli"
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 FRAME_DIR_FPS = 30.0  # frame directories carry no timing; the Rust side assumes the same
-# Must match the Rust decoder's YUV->RGB conversion (see src/video.rs).
+# Must match the Rust decoder's YUV->RGB conversion (docs/architecture.md).
 FFMPEG_RGB_ARGS = ["-f", "rawvideo", "-pix_fmt", "rgb24", "-sws_flags", "area", "-fps_mode", "passthrough"]
 
 
@@ -106,7 +110,7 @@ def read_window(path: Path, frames: int, target: int | None, pad_short: bool) ->
 
 
 def resize_bilinear(image: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Half-pixel-centre bilinear without antialiasing, in float32 (DESIGN §2 "Resize")."""
+    """Half-pixel-centre bilinear without antialiasing, in float32 (the model contract's resize)."""
     src = image.astype(np.float32)
 
     def taps(out_size: int, in_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,6 +170,8 @@ def score(args: argparse.Namespace) -> dict[str, object]:
         args.detector_threshold if args.detector_threshold is not None else float(dmeta.get("score_threshold", 0.5))
     )  # type: ignore[arg-type]
     objects = detect(detector, dmeta, target.rgb, threshold, slots)
+    # The importance threshold: the flag, else the model's metadata, else 0.5 (as the CLI decides it).
+    important_at = args.threshold if args.threshold is not None else float(imeta.get("importance_threshold", 0.5))  # type: ignore[arg-type]
 
     boxes = np.tile(np.asarray(hood, np.float32), (1, slots, 1))
     for slot, obj in enumerate(objects):
@@ -182,7 +188,7 @@ def score(args: argparse.Namespace) -> dict[str, object]:
         value = float(scores[0, slot])
         records.append({"box": obj["box"], "box_norm": obj["box_norm"], "label": obj["label"],
                         "label_id": obj["label_id"], "detector_score": obj["detector_score"],
-                        "importance": value, "important": value >= args.threshold})  # fmt: skip
+                        "importance": value, "important": value >= important_at})  # fmt: skip
     records.sort(key=lambda r: -float(r["importance"]))  # type: ignore[arg-type]
     return {
         "schema_version": 1,
@@ -194,10 +200,17 @@ def score(args: argparse.Namespace) -> dict[str, object]:
                 "path": str(importance_path),
                 "sha256": sha256_of(importance_path),
                 "trained": imeta.get("trained"),
+                "backend": "ort",
+                "precision": "fp32",
             },
-            "detector": {"path": str(detector_path), "sha256": sha256_of(detector_path)},
+            "detector": {
+                "path": str(detector_path),
+                "sha256": sha256_of(detector_path),
+                "backend": "ort",
+                "precision": "fp32",
+            },
         },  # fmt: skip
-        "threshold": args.threshold,
+        "threshold": important_at,
         "objects": records,
     }
 
@@ -209,7 +222,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--detector-model", default="models/detector.onnx")
     parser.add_argument("--frame", type=int, default=None, help="target frame K (default: the last)")
     parser.add_argument("--pad-short", action="store_true")
-    parser.add_argument("--threshold", type=float, default=0.5)
+    parser.add_argument(
+        "--threshold", type=float, default=None, help="default: the model's metadata importance_threshold, else 0.5"
+    )
     parser.add_argument("--detector-threshold", type=float, default=None)
     parser.add_argument("--pretty", action="store_true")
     return parser.parse_args(argv)

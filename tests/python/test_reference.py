@@ -72,6 +72,8 @@ def test_rust_cli_matches_the_reference(clip: str, extra: tuple[str, ...]) -> No
     assert set(got) - set(expected) == ({"timings_ms"} if extra else set())
     assert got["frame"] == expected["frame"]
     assert got["window"] == expected["window"]
+    assert got["models"] == expected["models"]
+    assert got["threshold"] == expected["threshold"]
     assert len(got["objects"]) == len(expected["objects"])
     # Match objects by box: near-equal importances may legitimately swap places in the sorted list.
     for i, want in enumerate(expected["objects"]):
@@ -91,3 +93,23 @@ def test_tiny_detector_finds_3_to_40_road_objects_on_every_fixture_clip(clip: st
     objects = run_reference(CLIPS / clip, "--pad-short")["objects"]
     assert 3 <= len(objects) <= 40
     assert all(o["label_id"] in (1, 2, 3, 4, 6, 7, 8, 10, 13) for o in objects)
+
+
+def test_the_threshold_comes_from_the_model_metadata_as_in_the_cli() -> None:
+    # The demo importance model's metadata says importance_threshold 0.55; the tiny one has none.
+    demo = REPO / "fixtures" / "models" / "synth"
+    clip = REPO / "fixtures" / "synth" / "parked" / "clip_00000.mp4"
+    models = ["--importance-model", str(demo / "importance.onnx"), "--detector-model", str(demo / "detector.onnx")]
+    expected = reference.score(reference.parse_args([str(clip), *models]))
+    assert expected["threshold"] == 0.55
+    assert run_reference(CLIPS / "textured.mp4")["threshold"] == 0.5
+    assert reference.score(reference.parse_args([str(clip), *models, "--threshold", "0.9"]))["threshold"] == 0.9
+    env = dict(os.environ)
+    env.setdefault("ORT_DYLIB_PATH", str(REPO / ".ort" / "lib" / "libonnxruntime.so"))
+    done = subprocess.run([str(BINARY), "score", str(clip), *models], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    got = json.loads(done.stdout)
+    assert (got["threshold"], got["models"]) == (expected["threshold"], expected["models"])
+    flags = sorted((o["box"][0], o["important"]) for o in got["objects"])  # type: ignore[index]
+    want = sorted((o["box"][0], o["important"]) for o in expected["objects"])  # type: ignore[index]
+    assert [f for _, f in flags] == [f for _, f in want]
