@@ -74,7 +74,7 @@ CLIP_SOURCES: dict[str, str] = {
     "noisy": f"testsrc2=size={SIZE}:rate=30,noise=alls=12:allf=t",
 }
 STAGES = ("decode", "detect", "preprocess", "importance")
-# The importance model's FLOPs per clip as issue 7 states them (checked against the graph here).
+# The paper-size importance model's FLOPs per clip as first measured (the count from the graph is checked against it).
 PAPER_GFLOP = 72.4
 GEMM_SIZE = 2048
 MODELS = ["--importance-model", str(IMPORTANCE), "--detector-model", str(DETECTOR)]
@@ -517,7 +517,8 @@ def bench_agreement(variant: Variant, paper_clip: Path) -> dict[str, object]:
         base = json.loads(run([str(BINARY), *fixed]).stdout)["objects"]
         other = json.loads(run([str(BINARY), *fixed, *variant.args]).stdout)["objects"]
     paper_worst = max(abs(a["importance"] - b["importance"]) for a, b in zip(base, other, strict=True))
-    return {"label": variant.label, "matched": matched, "total": total, "worst": worst, "paper_worst": paper_worst}
+    return {"label": variant.label, "matched": matched, "total": total, "worst": worst, "paper_worst": paper_worst,
+            "paper_clip": paper_clip.name}  # fmt: skip
 
 
 # --- the report ---------------------------------------------------------------------------------
@@ -588,7 +589,7 @@ def report(results: dict[str, object]) -> str:
         out.append(
             f"Importance model: {total / 1e9:.1f} GFLOP per clip counted from the ONNX graph (Conv "
             f"{flops['Conv'] / 1e9:.1f}, MatMul {flops['MatMul'] / 1e9:.2f}, Gemm {flops['Gemm'] / 1e9:.2f}; "
-            f"issue 7 says {PAPER_GFLOP}), fp32 floor {floor:.3f} s."
+            f"expected {PAPER_GFLOP}), fp32 floor {floor:.3f} s."
         )
         for key in ("d", "e", "a", "b"):
             row = by_key.get(key)
@@ -621,7 +622,7 @@ def report(results: dict[str, object]) -> str:
         share = sum(flops.values()) / (max(gemm.values()) * 1e9) / d.stages["importance"]
         checks.append(f"importance in the CLI = {share:.0%} of the fp32 floor (target ≥ 55%)")
     if checks:
-        out.append("Acceptance (issue 7): " + "; ".join(checks) + ".")
+        out.append("Performance targets of the CLI with ONNX Runtime: " + "; ".join(checks) + ".")
         out.append("")
     checks = []
     for suffix, goal, name in (("-ov32", 1.3, "OpenVINO fp32"), ("-ov16", 3.0, "OpenVINO bf16")):
@@ -637,7 +638,7 @@ def report(results: dict[str, object]) -> str:
                 ratio = base.per_clip_s / other.per_clip_s
                 checks.append(f"({key}) end to end ONNX Runtime ÷ {name} = {ratio:.2f} (target ≥ 1.5)")
     if checks:
-        out.append("Acceptance (issue 9): " + "; ".join(checks) + ".")
+        out.append("Performance targets of the OpenVINO backend: " + "; ".join(checks) + ".")
         out.append("")
     for agreement in results.get("agreement", []):  # type: ignore[union-attr]
         share = agreement["matched"] / max(agreement["total"], 1)
@@ -645,8 +646,8 @@ def report(results: dict[str, object]) -> str:
             f"{agreement['label']} against ONNX Runtime fp32: on the bundled demo models and {len(AGREEMENT_CLIPS)} "
             f"bundled clips, {agreement['matched']} of {agreement['total']} boxes ({share:.0%}) matched within "
             f"{AGREEMENT_PX:.0f} px (same label), largest importance difference over matched boxes "
-            f"{agreement['worst']:.2e}; paper-size importance model on 12 fixed boxes: largest difference "
-            f"{agreement['paper_worst']:.2e}."
+            f"{agreement['worst']:.2e}; paper-size importance model (random weights) on 12 fixed boxes of the first "
+            f"benchmark clip, {agreement['paper_clip']}: largest difference {agreement['paper_worst']:.2e}."
         )
     if results.get("agreement"):
         out.append("")
@@ -658,7 +659,7 @@ def report(results: dict[str, object]) -> str:
 
 DOC_HEADER = """# Benchmarks
 
-Written by `scripts/bench.py` (see README, "Performance"); regenerate rather than edit. (a) is
+Written by `scripts/bench.py` (see [Performance](performance.md)); regenerate rather than edit. (a) is
 `scripts/torch_pipeline.py`, the same models rebuilt in PyTorch from the ONNX files' metadata;
 (b) runs `scripts/reference.py`'s functions step by step with both sessions loaded once; (c) and (b2) are one
 process per clip, model loading included; (d) is the median interval between consecutive records of one
