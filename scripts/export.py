@@ -96,7 +96,7 @@ def export_importance(
     opset: int = OPSET,
     verify_seed: int = 1234,
 ) -> float:
-    """Export, attach metadata, verify against PyTorch at batch 1 and 2; returns max |delta score|."""
+    """Export, attach metadata, verify against PyTorch at batch 1, 2 and 3 (padded); returns max |delta score|."""
     if opset < MIN_OPSET:
         raise ExportError(f"opset {opset} < {MIN_OPSET}: RoIAlign aligned=True needs opset 16 or later")
     preset = model.preset
@@ -134,8 +134,11 @@ def export_importance(
     _write_with_metadata(data, metadata, out)
     session = _session(out)
     worst = 0.0
-    for batch in (1, 2):
+    for batch in (1, 2, 3):
         clip, boxes = importance_model.synthetic_inputs(preset, batch=batch, seed=verify_seed + batch)
+        if batch == 3:
+            # Padded as the CLI packs a clip with few detections: exercises the padding mask.
+            boxes[:, preset.proposals // 4 :] = torch.tensor(importance_model.HOOD_BOX)
         with torch.no_grad():
             expected = model(clip, boxes).numpy()
         (got,) = session.run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
@@ -257,9 +260,7 @@ def extra_provenance(pairs: list[str]) -> dict[str, object]:
 
 
 def build_importance(args: argparse.Namespace) -> tuple[importance_model.ImportanceModel, dict[str, object]]:
-    ablation = importance_model.Ablation(
-        interaction_graph=not args.no_graph, global_descriptor=not args.no_global, self_term=not args.no_self
-    )
+    ablation = importance_model.ablation_from_args(args)
     model = importance_model.build(args.preset, ablation)
     provenance: dict[str, object] = {}
     if args.checkpoint:
@@ -332,7 +333,8 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
         preset="tiny", checkpoint=None, random_init=FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
-        no_graph=False, no_global=False, no_self=False, opset=OPSET, provenance=[], importance_threshold=None,
+        no_graph=False, no_global=False, no_self=False, graph="paper", mask_padding=False, graph_residual=False,
+        opset=OPSET, provenance=[], importance_threshold=None,
         out=str(out_dir / "importance-tiny.onnx"),
     )  # fmt: skip
     cmd_importance(importance_args)
@@ -353,9 +355,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     source.add_argument("--checkpoint", help="a state_dict of this model saved by torch.save")
     source.add_argument("--random-init", type=int, metavar="SEED", help="deterministic untrained weights")
     imp.add_argument("--i3d-weights", help="backbone init from the PyTorch I3D port (e.g. rgb_imagenet.pt)")
-    imp.add_argument("--no-graph", action="store_true", help="ablation: no interaction graph / graph conv")
-    imp.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
-    imp.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
+    importance_model.add_variant_arguments(imp)
     imp.add_argument("--opset", type=int, default=OPSET)
     imp.add_argument("--importance-threshold", type=float, metavar="P",
                      help="the CLI's default --threshold for this model (e.g. chosen on validation data)")  # fmt: skip

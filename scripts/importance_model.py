@@ -9,6 +9,7 @@ PyTorch port of I3D, so its `rgb_imagenet.pt` loads into `backbone` without rena
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from collections.abc import Mapping
@@ -59,16 +60,80 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", frames=16, height=200, width=320, proposals=40, width_mult=1.0),
     "tiny": Preset("tiny", frames=16, height=64, width=96, proposals=40, width_mult=0.125),
+    # The tiny width at twice the input side: Mixed_5c is 4x6 instead of 2x3, so nodes know more of where a box is.
+    "small": Preset("small", frames=16, height=128, width=192, proposals=40, width_mult=0.125),
 }
+
+
+# The interaction-score forms of `--graph` (see InteractionGraph).
+GRAPHS = ("paper", "pairwise", "geometric")
+# Relative-geometry features of a box pair, for the "geometric" graph (see pair_geometry).
+GEOMETRY_FEATURES = 10
+# Added to the interaction scores of masked (padding) slots: exp() of it is 0 in float32, and a row
+# with every slot masked still has a finite, uniform softmax (-inf would give NaN).
+MASKED_SCORE = -1.0e4
+HOOD_MATCH_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
 class Ablation:
-    """The paper's ablations (Table II), as constructor switches."""
+    """The paper's ablations (Table II) and the interaction-graph variants, as constructor switches.
+
+    `graph`: "paper" is IS_ij = phi(Gamma(v_i) || Gamma'(v_j)) with phi, Gamma, Gamma' linear, as the
+    paper writes it (every row of its softmax is the same); "pairwise" is additive attention
+    phi^T tanh(Gamma v_i + Gamma' v_j), a score that depends jointly on both nodes; "geometric" adds
+    the relative geometry of the two boxes inside the tanh and aggregates it with the messages.
+    `mask_padding`: hood-box (padding) slots get no attention. `residual`: each graph-conv layer adds
+    to its input (V' = V + ReLU(E V W)) instead of replacing it.
+    """
 
     interaction_graph: bool = True
     global_descriptor: bool = True
     self_term: bool = True
+    graph: str = "paper"
+    mask_padding: bool = False
+    residual: bool = False
+
+    def __post_init__(self) -> None:
+        if self.graph not in GRAPHS:
+            raise ValueError(f"unknown graph {self.graph!r}; choose from {', '.join(GRAPHS)}")
+
+
+def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
+    """The model-variant options shared by train.py and export.py."""
+    parser.add_argument("--no-graph", action="store_true", help="ablation: no interaction graph / graph conv")
+    parser.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
+    parser.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
+    parser.add_argument("--graph", choices=GRAPHS, default="paper",
+                        help="interaction score: paper (the paper's linear phi), pairwise (additive attention), "
+                        "geometric (pairwise plus the two boxes' relative geometry)")  # fmt: skip
+    parser.add_argument("--mask-padding", action="store_true", help="hood-box padding slots get no attention")
+    parser.add_argument("--graph-residual", action="store_true", help="graph-conv layers add to their input")
+
+
+def ablation_from_args(args: argparse.Namespace) -> Ablation:
+    return Ablation(
+        interaction_graph=not args.no_graph,
+        global_descriptor=not args.no_global,
+        self_term=not args.no_self,
+        graph=args.graph,
+        mask_padding=args.mask_padding,
+        residual=args.graph_residual,
+    )
+
+
+def variant_flags(ablation: Ablation) -> list[str]:
+    """The command-line flags of add_variant_arguments that build `ablation` (its inverse)."""
+    switches = (("--no-graph", not ablation.interaction_graph), ("--no-global", not ablation.global_descriptor),
+                ("--no-self", not ablation.self_term))  # fmt: skip
+    flags = [flag for flag, on in switches if on]
+    if ablation.graph != "paper":
+        flags += ["--graph", ablation.graph]
+    if ablation.mask_padding:
+        flags.append("--mask-padding")
+    if ablation.residual:
+        flags.append("--graph-residual")
+    return flags
 
 
 def _scale(channels: int, mult: float) -> int:
@@ -191,40 +256,110 @@ class InceptionI3d(nn.Module):
         return x
 
 
-class InteractionGraph(nn.Module):
-    """E = row-softmax(IS) + I with IS_ij = phi(Gamma(v_i) || Gamma'(v_j))."""
+def padding_mask(boxes: torch.Tensor) -> torch.Tensor:
+    """[B, N] bool: the slot holds the hood box, i.e. it is padding (the CLI packs it so)."""
+    hood = torch.tensor(HOOD_BOX, dtype=boxes.dtype, device=boxes.device)
+    return ((boxes - hood).abs() < HOOD_MATCH_TOLERANCE).all(dim=2)
 
-    def __init__(self, channels: int, self_term: bool = True) -> None:
+
+def pair_geometry(boxes: torch.Tensor) -> torch.Tensor:
+    """[B, N, N, GEOMETRY_FEATURES]: where box j is seen from box i, in normalised image units.
+
+    Offsets of the centres and of the bottom edges (in a forward camera the bottom edge tells the
+    distance), log size ratios, the horizontal overlap relative to the narrower box (does j stand
+    in front of or behind i?), and both boxes' centre x and bottom y.
+    """
+    x1, y1, x2, y2 = boxes.unbind(dim=2)  # each [B, N]
+    w = (x2 - x1).clamp_min(1e-3)
+    h = (y2 - y1).clamp_min(1e-3)
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+
+    def rel(v: torch.Tensor) -> torch.Tensor:  # [B, N, N]: v_j - v_i
+        return v.unsqueeze(1) - v.unsqueeze(2)
+
+    def row(v: torch.Tensor) -> torch.Tensor:  # [B, N, N]: v_i
+        return v.unsqueeze(2).expand(-1, -1, v.shape[1])
+
+    def col(v: torch.Tensor) -> torch.Tensor:  # [B, N, N]: v_j
+        return v.unsqueeze(1).expand(-1, v.shape[1], -1)
+
+    overlap = (torch.minimum(row(x2), col(x2)) - torch.maximum(row(x1), col(x1))) / torch.minimum(row(w), col(w))
+    features = [rel(cx), rel(cy), rel(y2), rel(torch.log(w)), rel(torch.log(h)), overlap.clamp(-1.0, 1.0),
+                row(cx), row(y2), col(cx), col(y2)]  # fmt: skip
+    return torch.stack(features, dim=3)
+
+
+class InteractionGraph(nn.Module):
+    """E = row-softmax(IS) + I.
+
+    paper: IS_ij = phi(Gamma(v_i) || Gamma'(v_j)), all linear (so IS_ij = a(v_i) + b(v_j));
+    pairwise: IS_ij = phi^T tanh(Gamma v_i + Gamma' v_j) + c;
+    geometric: IS_ij = phi^T tanh(Gamma v_i + Gamma' v_j + G g_ij) + c, g_ij = pair_geometry.
+    With mask_padding, the hood-box slots j are left out of every row's softmax.
+    """
+
+    def __init__(self, channels: int, self_term: bool = True, graph: str = "paper", mask_padding: bool = False) -> None:
         super().__init__()
+        self.kind = graph
         self.gamma = nn.Linear(channels, channels)
         self.gamma_prime = nn.Linear(channels, channels)
-        self.phi = nn.Linear(2 * channels, 1)
+        if graph == "paper":
+            self.phi = nn.Linear(2 * channels, 1)
+        else:
+            self.phi = nn.Linear(channels, 1)
+        if graph == "geometric":
+            self.geometry = nn.Linear(GEOMETRY_FEATURES, channels, bias=False)
         self.self_term = self_term
+        self.mask_padding = mask_padding
 
-    def interaction_scores(self, nodes: torch.Tensor) -> torch.Tensor:
-        """IS, [B, N, N]. phi is linear, so phi(a || b) = phi_a . a + phi_b . b + bias."""
-        channels = self.gamma.out_features
-        phi_w = self.phi.weight[0]
-        left = self.gamma(nodes) @ phi_w[:channels]  # [B, N]: the Gamma(v_i) part
-        right = self.gamma_prime(nodes) @ phi_w[channels:]  # [B, N]: the Gamma'(v_j) part
-        return left.unsqueeze(2) + right.unsqueeze(1) + self.phi.bias
+    def interaction_scores(self, nodes: torch.Tensor, boxes: torch.Tensor | None = None) -> torch.Tensor:
+        """IS, [B, N, N], before masking."""
+        if self.kind == "paper":
+            # phi is linear, so phi(a || b) = phi_a . a + phi_b . b + bias.
+            channels = self.gamma.out_features
+            phi_w = self.phi.weight[0]
+            left = self.gamma(nodes) @ phi_w[:channels]  # [B, N]: the Gamma(v_i) part
+            right = self.gamma_prime(nodes) @ phi_w[channels:]  # [B, N]: the Gamma'(v_j) part
+            return left.unsqueeze(2) + right.unsqueeze(1) + self.phi.bias
+        hidden = self.gamma(nodes).unsqueeze(2) + self.gamma_prime(nodes).unsqueeze(1)  # [B, N, N, C]
+        if self.kind == "geometric":
+            if boxes is None:
+                raise ValueError("the geometric graph needs the boxes")
+            hidden = hidden + self.geometry(pair_geometry(boxes))
+        return self.phi(torch.tanh(hidden)).squeeze(3)
 
-    def forward(self, nodes: torch.Tensor) -> torch.Tensor:
-        edges = torch.softmax(self.interaction_scores(nodes), dim=2)
+    def attention(self, nodes: torch.Tensor, boxes: torch.Tensor | None = None) -> torch.Tensor:
+        """row-softmax(IS) [B, N, N], padding slots masked out when the switch is on."""
+        scores = self.interaction_scores(nodes, boxes)
+        if self.mask_padding:
+            if boxes is None:
+                raise ValueError("mask_padding needs the boxes")
+            scores = scores + padding_mask(boxes).unsqueeze(1).to(scores.dtype) * MASKED_SCORE
+        return torch.softmax(scores, dim=2)
+
+    def forward(self, nodes: torch.Tensor, boxes: torch.Tensor | None = None) -> torch.Tensor:
+        edges = self.attention(nodes, boxes)
         if self.self_term:
             edges = edges + torch.eye(nodes.shape[1], dtype=nodes.dtype, device=nodes.device)
         return edges
 
 
 class GraphConv(nn.Module):
-    """V' = ReLU(E V W), C' = C."""
+    """V' = ReLU(E V W) (C' = C); with `geometry`, V' = ReLU([E V, sum_j E_ij g_ij] W), so the
+    message also says where the attended boxes are; with `residual`, V' = V + that."""
 
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, geometry: bool = False, residual: bool = False) -> None:
         super().__init__()
-        self.weight = nn.Linear(channels, channels, bias=False)
+        extra = GEOMETRY_FEATURES if geometry else 0
+        self.weight = nn.Linear(channels + extra, channels, bias=False)
+        self.residual = residual
 
-    def forward(self, edges: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.weight(edges @ nodes))
+    def forward(self, edges: torch.Tensor, nodes: torch.Tensor, geometry: torch.Tensor | None = None) -> torch.Tensor:
+        messages = edges @ nodes
+        if geometry is not None:
+            messages = torch.cat([messages, geometry], dim=2)
+        update = F.relu(self.weight(messages))
+        return nodes + update if self.residual else update
 
 
 class ImportanceModel(nn.Module):
@@ -242,8 +377,9 @@ class ImportanceModel(nn.Module):
         span = preset.frames // 8  # Mixed_5c's temporal length
         self.temporal = nn.Conv3d(channels, channels, (span, 1, 1), stride=(span, 1, 1))
         if ablation.interaction_graph:
-            self.graph = InteractionGraph(channels, ablation.self_term)
-            self.gcn = nn.ModuleList([GraphConv(channels) for _ in range(3)])
+            self.graph = InteractionGraph(channels, ablation.self_term, ablation.graph, ablation.mask_padding)
+            geometric = ablation.graph == "geometric"
+            self.gcn = nn.ModuleList([GraphConv(channels, geometric, ablation.residual) for _ in range(3)])
         head_in = 2 * channels if ablation.global_descriptor else channels
         self.mlp = nn.Sequential(nn.Linear(head_in, channels), nn.ReLU(), nn.Linear(channels, 1))
 
@@ -263,9 +399,13 @@ class ImportanceModel(nn.Module):
         features = self.backbone(clip)  # [B, C, T/8, H/32, W/32]
         nodes = self.node_features(features, boxes)
         if self.ablation.interaction_graph:
-            edges = self.graph(nodes)
+            edges = self.graph(nodes, boxes)
+            # The geometry the messages carry: E aggregates g_ij as it aggregates v_j (fixed per clip).
+            geometry = None
+            if self.ablation.graph == "geometric":
+                geometry = (edges.unsqueeze(3) * pair_geometry(boxes)).sum(dim=2)  # [B, N, G]
             for layer in self.gcn:
-                nodes = layer(edges, nodes)
+                nodes = layer(edges, nodes, geometry)
         if self.ablation.global_descriptor:
             descriptor = features.mean(dim=(2, 3, 4))  # [B, C]
             tiled = descriptor.unsqueeze(1).expand(-1, nodes.shape[1], -1)

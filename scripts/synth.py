@@ -3,7 +3,12 @@
 
   synth.py --out-dir DIR --count N --seed S [--format mp4|frames] [--width 640] [--height 360]
            [--frames 30] [--fps 30] [--scenario mixed|random|crossing|lead_and_crossing|parked|
-           lead|light|oncoming] [--first-index 0]
+           lead|light|oncoming] [--first-index 0] [--without-lead]
+
+Paired scenes: `--scenario lead_and_crossing --seed S` and the same with `--without-lead` give
+clips that differ only in whether the lead car stands between the ego vehicle and the crossing
+pedestrians (its labels record `"lead_removed": true`); by the rules below the pedestrians are
+important exactly when the car is not there.
 
 Writes `DIR/clip_00000.mp4` ... (H.264 yuv420p through the ffmpeg CLI, bit-exact settings) or
 `DIR/clip_00000/frame_0000.png` ... (`--format frames`), and two JSON-lines files whose `clip`
@@ -64,7 +69,7 @@ import math
 import subprocess
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -775,14 +780,24 @@ class Clip:
     objects: list[dict[str, object]]
 
 
-def make_clip(seed: int, index: int, scenario: str, width: int, height: int, frames: int, fps: float = 30.0) -> Clip:
-    """Clip `index` of the data set of `seed`: its scene and the labels of its last frame."""
+def make_clip(
+    seed: int, index: int, scenario: str, width: int, height: int, frames: int, fps: float = 30.0,
+    without_lead: bool = False,
+) -> Clip:  # fmt: skip
+    """Clip `index` of the data set of `seed`: its scene and the labels of its last frame.
+
+    `without_lead`: the same scene (chosen exactly as without the switch) with its lead car taken
+    away, the other half of a pair that differs only in whether a lead car is there.
+    """
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     for _attempt in range(50):
         scene = build_scene(rng, scenario, width, height, frames, fps)
         visible = _visible_objects(scene)
         if _required_visible(scene, [i for i, _ in visible]):
             break
+    if without_lead:
+        scene = replace(scene, things=[t for t in scene.things if t.kind != "lead_car"], meta={"lead_removed": True})
+        visible = _visible_objects(scene)
     things = [scene.things[i] for i, _ in visible]
     important = apply_rules(things)
     objects: list[dict[str, object]] = []
@@ -831,13 +846,13 @@ def write_frames(frames: list[np.ndarray], out: Path) -> None:
 def generate(
     out_dir: Path, count: int, seed: int, scenario: str = "mixed", fmt: str = "mp4", width: int = 640,
     height: int = 360, frames: int = 30, fps: float = 30.0, first_index: int = 0,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, without_lead: bool = False,
 ) -> list[dict[str, object]]:  # fmt: skip
     """Write the clips, labels.jsonl and gt.jsonl; returns the label records."""
     out_dir.mkdir(parents=True, exist_ok=True)
     records = []
     for n, index in enumerate(range(first_index, first_index + count)):
-        clip = make_clip(seed, index, scenario, width, height, frames, fps)
+        clip = make_clip(seed, index, scenario, width, height, frames, fps, without_lead)
         pictures = render_clip(clip)
         name = f"clip_{index:05d}" + (".mp4" if fmt == "mp4" else "")
         if fmt == "mp4":
@@ -845,7 +860,8 @@ def generate(
         else:
             write_frames(pictures, out_dir / name)
         records.append({"clip": name, "scenario": clip.scene.scenario, "seed": seed, "index": index,
-                        "width": width, "height": height, "frames": frames, "objects": clip.objects})  # fmt: skip
+                        "width": width, "height": height, "frames": frames, "objects": clip.objects}
+                       | ({"lead_removed": True} if without_lead else {}))  # fmt: skip
         if progress:
             progress(n + 1, count)
     with open(out_dir / "labels.jsonl", "w") as labels, open(out_dir / "gt.jsonl", "w") as gt:
@@ -877,6 +893,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--scenario", choices=SCENARIOS, default="mixed")
     parser.add_argument("--first-index", type=int, default=0, help="index of the first clip (default 0)")
+    parser.add_argument("--without-lead", action="store_true",
+                        help="the same clips without their lead car (the other half of paired scenes)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.count < 1 or args.frames < 1 or args.width < 16 or args.height < 16:
         parser.error("--count and --frames must be >= 1, --width and --height >= 16")
@@ -886,7 +904,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     records = generate(Path(args.out_dir), args.count, args.seed, args.scenario, args.format, args.width,
-                       args.height, args.frames, args.fps, args.first_index, _progress)  # fmt: skip
+                       args.height, args.frames, args.fps, args.first_index, _progress, args.without_lead)  # fmt: skip
     objects = sum(len(r["objects"]) for r in records)  # type: ignore[arg-type, misc]
     important = sum(sum(bool(o["important"]) for o in r["objects"]) for r in records)  # type: ignore[attr-defined, misc]
     print(f"synth.py: {len(records)} clips, {objects} objects ({important} important) in {args.out_dir}",

@@ -238,6 +238,9 @@ class Sample:
     frame: int | None
     proposals: list[list[float]]
     important: list[list[float]]
+    # Every labelled object of the target frame (a perfect detector's boxes), when the data set has them.
+    objects: list[list[float]] | None = None
+    scenario: str | None = None
 
 
 def read_dataset(path: Path) -> list[Sample]:
@@ -252,12 +255,15 @@ def read_dataset(path: Path) -> list[Sample]:
                 proposals = [list(map(float, p["box"])) for p in record.get("proposals", [])]
                 important = [list(map(float, b)) for b in record.get("important", [])]
                 frame = record.get("frame")
+                objects = [list(map(float, b)) for b in record["objects"]] if "objects" in record else None
+                scenario = str(record["scenario"]) if "scenario" in record else None
             except (ValueError, KeyError, TypeError) as error:
                 raise SystemExit(f"train.py: {path}:{number}: bad record ({error})") from error
-            for box in proposals + important:
+            for box in proposals + important + (objects or []):
                 if len(box) != 4 or box[2] < box[0] or box[3] < box[1]:
                     raise SystemExit(f"train.py: {path}:{number}: bad box {box}")
-            samples.append(Sample(clip if clip.is_absolute() else path.parent / clip, frame, proposals, important))
+            clip = clip if clip.is_absolute() else path.parent / clip
+            samples.append(Sample(clip, frame, proposals, important, objects, scenario))
     if not samples:
         raise SystemExit(f"train.py: {path}: no records")
     return samples
@@ -310,6 +316,10 @@ class Packed:
     test: Slots
     proposals: np.ndarray  # [K, 4] pixels of the proposals in the test slots
     important: list[list[float]]
+    # The labelled objects as the proposals (perfect boxes), packed for testing, when known.
+    labelled: Slots | None = None
+    objects: np.ndarray | None = None  # [K, 4] pixels of the labelled boxes in those slots
+    scenario: str | None = None
 
 
 def pack_dataset(
@@ -324,6 +334,11 @@ def pack_dataset(
             test=pack_slots(sample.proposals, sample.important, frame_w, frame_h, slots, training=False),
             proposals=np.asarray(sample.proposals[:slots], np.float64).reshape(-1, 4),
             important=sample.important,
+            labelled=None
+            if sample.objects is None
+            else pack_slots(sample.objects, sample.important, frame_w, frame_h, slots, training=False),
+            objects=None if sample.objects is None else np.asarray(sample.objects[:slots], np.float64).reshape(-1, 4),
+            scenario=sample.scenario,
         )
 
     started = time.perf_counter()
@@ -336,10 +351,27 @@ def pack_dataset(
     return packed
 
 
-def batches(items: Sequence[Packed], size: int, training: bool) -> Iterator[tuple[torch.Tensor, ...]]:
+BOX_SOURCES = ("proposals", "labelled")
+
+
+def slots_of(item: Packed, training: bool, boxes: str = "proposals") -> Slots:
+    """The slots the model sees: training slots, or test slots with the data set's proposals or,
+    for boxes="labelled", with every labelled object as a proposal (a perfect detector)."""
+    if training:
+        return item.train
+    if boxes == "labelled":
+        if item.labelled is None:
+            raise SystemExit("train.py: the data set has no `objects` (labelled boxes): remake it (train.py dataset)")
+        return item.labelled
+    return item.test
+
+
+def batches(
+    items: Sequence[Packed], size: int, training: bool, boxes: str = "proposals"
+) -> Iterator[tuple[torch.Tensor, ...]]:
     for start in range(0, len(items), size):
         chunk = items[start : start + size]
-        slots = [p.train if training else p.test for p in chunk]
+        slots = [slots_of(p, training, boxes) for p in chunk]
         yield (
             torch.from_numpy(np.stack([p.clip for p in chunk]).astype(np.float32)),
             torch.from_numpy(np.stack([s.boxes for s in slots])),
@@ -369,9 +401,7 @@ def forward_logits(model: importance_model.ImportanceModel, clip: torch.Tensor, 
 
 
 def build_model(args: argparse.Namespace) -> importance_model.ImportanceModel:
-    ablation = importance_model.Ablation(
-        interaction_graph=not args.no_graph, global_descriptor=not args.no_global, self_term=not args.no_self
-    )
+    ablation = importance_model.ablation_from_args(args)
     torch.manual_seed(args.seed)
     model = importance_model.build(args.preset, ablation)
     if args.init_seed is not None:
@@ -409,25 +439,49 @@ class Trainer:
         return float(self.optimizer.param_groups[0]["lr"])
 
 
-def predict_logits(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> torch.Tensor:
+def predict_logits(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
+) -> torch.Tensor:
     """Test-time (proposals + hood) logits [len(items), N]; the scores are their sigmoid."""
     model.eval()
     out: list[torch.Tensor] = []
     with torch.no_grad():
-        for clip, boxes, _ in batches(items, batch_size, training=False):
-            out.append(forward_logits(model, clip, boxes))
+        for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
+            out.append(forward_logits(model, clip, boxes_in))
     return torch.cat(out)
 
 
-def validate(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, float]:
-    """Test-time AP (11-point and all-point) over the proposals, and the mean per-clip loss."""
-    logits = predict_logits(model, items, batch_size)
+def score_clips(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
+) -> tuple[list[tuple[np.ndarray, np.ndarray, Sequence[Box]]], torch.Tensor]:
+    """Per clip (predicted boxes in pixels, their scores, the important boxes) as eval ranks them,
+    and the logits [len(items), N]."""
+    logits = predict_logits(model, items, batch_size, boxes)
     scores = torch.sigmoid(logits).numpy()
-    clips = [(p.proposals, s[: len(p.proposals)], p.important) for p, s in zip(items, scores, strict=True)]
+    clips = []
+    for item, row in zip(items, scores, strict=True):
+        predicted = item.objects if boxes == "labelled" else item.proposals
+        assert predicted is not None  # slots_of has refused a data set without objects
+        clips.append((predicted, row[: len(predicted)], item.important))
+    return clips, logits
+
+
+def average_precision(clips: Sequence[tuple[np.ndarray, np.ndarray, Sequence[Box]]]) -> dict[str, float]:
     precision, recall = precision_recall(clips)
+    return {"ap11": ap11(precision, recall), "ap_all": ap_all(precision, recall)}
+
+
+def validate(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, float]:
+    """Test-time AP (11-point and all-point) over the proposals, and the mean per-clip loss; with
+    the labelled boxes as proposals too (`labelled_ap11`) when the data set has them."""
+    clips, logits = score_clips(model, items, batch_size)
     targets = torch.from_numpy(np.stack([p.test.targets for p in items]))
     loss = sum(float(hard_negative_loss(row, t)[0]) for row, t in zip(logits, targets, strict=True))
-    return {"ap11": ap11(precision, recall), "ap_all": ap_all(precision, recall), "loss": loss / max(len(items), 1)}
+    result = average_precision(clips) | {"loss": loss / max(len(items), 1)}
+    if all(p.labelled is not None for p in items):
+        labelled, _ = score_clips(model, items, batch_size, boxes="labelled")
+        result |= {f"labelled_{k}": v for k, v in average_precision(labelled).items()}
+    return result
 
 
 def train_fold(
@@ -460,6 +514,8 @@ def train_fold(
             handle.write(json.dumps(record) + "\n")
         val = (f"  val loss {record['val_loss']:.4f}  val AP11 {record['val_ap11']:.4f}  AP {record['val_ap_all']:.4f}"
                if val_items else "")  # fmt: skip
+        if "val_labelled_ap11" in record:
+            val += f"  labelled-box AP11 {record['val_labelled_ap11']:.4f}"
         log(f"{name} epoch {epoch}/{args.epochs}  loss {record['loss']:.4f}{val}  lr {trainer.lr:.3g}  "
             f"{record['seconds']} s")  # fmt: skip
         if val_items and float(record["val_ap11"]) > best:  # type: ignore[arg-type]
@@ -512,7 +568,9 @@ def dataset_line(record: dict, proposals: list[dict[str, object]], labels: Path,
     the important boxes."""
     clip = os.path.relpath(labels.parent / record["clip"], out.parent)
     important = [o["box"] for o in record["objects"] if o["important"]]
-    return json.dumps({"clip": clip, "proposals": proposals, "important": important})
+    objects = [o["box"] for o in record["objects"]]
+    return json.dumps({"clip": clip, "scenario": record.get("scenario"), "proposals": proposals,
+                       "important": important, "objects": objects})  # fmt: skip
 
 
 def write_dataset(lines: list[str], out: Path) -> int:
@@ -611,6 +669,80 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def attention_statistics(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str
+) -> dict[str, float] | None:
+    """Where the graph's attention (row-softmax of IS, without I) goes, over the rows of real
+    (non-padding) slots: the mean and largest share on hood-box padding slots, and how much rows of
+    one clip differ (max |A_ij - A_kj| over real rows i, k), as mean and max over clips."""
+    if not model.ablation.interaction_graph:
+        return None
+    model.eval()
+    pad_mass: list[float] = []
+    spread: list[float] = []
+    with torch.no_grad():
+        for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
+            nodes = model.node_features(model.backbone(clip), boxes_in)
+            attention = model.graph.attention(nodes, boxes_in)
+            padding = importance_model.padding_mask(boxes_in)
+            for a, pad in zip(attention, padding, strict=True):
+                real = a[~pad]  # rows of real slots
+                if len(real) == 0:
+                    continue
+                pad_mass += real[:, pad].sum(dim=1).tolist()
+                spread.append(float((real.max(dim=0).values - real.min(dim=0).values).max()))
+    if not pad_mass:
+        return None
+    return {"padding_mass_mean": float(np.mean(pad_mass)), "padding_mass_max": float(np.max(pad_mass)),
+            "row_spread_mean": float(np.mean(spread)), "row_spread_max": float(np.max(spread))}  # fmt: skip
+
+
+def test_report(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, object]:
+    """AP11/AP per box source (the data set's proposals; the labelled boxes when known), over all
+    clips and per scenario family, and the attention statistics."""
+    sources = [b for b in BOX_SOURCES if b == "proposals" or all(p.labelled is not None for p in items)]
+    report: dict[str, object] = {"clips": len(items)}
+    for source in sources:
+        clips, _ = score_clips(model, items, batch_size, boxes=source)
+        families: dict[str, list[int]] = {}
+        for i, item in enumerate(items):
+            families.setdefault(item.scenario or "unknown", []).append(i)
+        report[source] = {
+            "all": average_precision(clips),
+            "by_scenario": {
+                name: average_precision([clips[i] for i in idx]) | {"clips": len(idx),
+                                                                    "important": sum(len(clips[i][2]) for i in idx)}
+                for name, idx in sorted(families.items())
+            },
+        }  # fmt: skip
+        stats = attention_statistics(model, items, batch_size, source)
+        if stats:
+            report[f"{source}_attention"] = stats
+    return report
+
+
+def cmd_test(args: argparse.Namespace) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    preset = importance_model.PRESETS[args.preset]
+    model = importance_model.build(args.preset, importance_model.ablation_from_args(args))
+    try:
+        importance_model.load_checkpoint(model, args.checkpoint)
+    except importance_model.CheckpointError as error:
+        message = f"train.py: {args.checkpoint}: {error} (are the variant flags those of the training?)"
+        raise SystemExit(message) from error
+    cache_dir = Path(args.cache_dir) if args.cache_dir else None
+    items = pack_dataset(read_dataset(Path(args.data)), preset, cache_dir, args.workers, "test")
+    variant = importance_model.variant_flags(model.ablation)
+    report = {"checkpoint": args.checkpoint, "data": args.data, "variant": variant}
+    report |= test_report(model, items, args.batch_size)
+    text = json.dumps(report, indent=2) + "\n"
+    if args.out:
+        Path(args.out).write_text(text)
+    sys.stdout.write(text)
+    return 0
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -642,14 +774,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                        help="start from importance_model.random_init(SEED) instead of PyTorch's default init "
                        "(seeded by --seed); its gradients are far larger, see the module docstring")  # fmt: skip
     train.add_argument("--i3d-weights", help="backbone init from the PyTorch I3D port (rgb_imagenet.pt)")
-    train.add_argument("--no-graph", action="store_true", help="ablation: no interaction graph / graph conv")
-    train.add_argument("--no-global", action="store_true", help="ablation: no global descriptor")
-    train.add_argument("--no-self", action="store_true", help="ablation: no self term I in E")
+    importance_model.add_variant_arguments(train)
     train.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     train.add_argument("--workers", type=int, default=2, help="clips decoded in parallel")
     train.add_argument("--cache-dir", default=".cache/train/frames", help="preprocessed clips ('' for none)")
     train.add_argument("--seed", type=int, default=0, help="torch seed and batch order")
     train.set_defaults(func=cmd_train)
+
+    test = sub.add_parser("test", help="AP of a checkpoint on a data set, per box source and scenario family")
+    test.add_argument("--data", required=True, help="data set (JSON lines, see above)")
+    test.add_argument("--checkpoint", required=True, help="a state_dict saved by train.py")
+    test.add_argument("--preset", choices=sorted(importance_model.PRESETS), default="tiny")
+    importance_model.add_variant_arguments(test)
+    test.add_argument("--batch-size", type=int, default=8)
+    test.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    test.add_argument("--workers", type=int, default=2, help="clips decoded in parallel")
+    test.add_argument("--cache-dir", default=".cache/train/frames", help="preprocessed clips ('' for none)")
+    test.add_argument("--out", help="also write the report (JSON) here")
+    test.set_defaults(func=cmd_test)
     return parser.parse_args(argv)
 
 

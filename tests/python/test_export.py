@@ -218,3 +218,24 @@ def test_near_ties_at_the_detection_cap_may_swap() -> None:
     assert export._match_detections(ours, theirs, cap=2) is None
     clear_loss = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.4])
     assert "has no match" in export._match_detections(ours, clear_loss, cap=2)
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [["--graph", "pairwise"], ["--graph", "geometric", "--mask-padding"],
+     ["--mask-padding", "--graph-residual"]],
+)  # fmt: skip
+def test_every_graph_variant_exports_verifies_and_records_itself(tmp_path, flags: list[str]) -> None:
+    out = tmp_path / "variant.onnx"
+    assert export.main(["importance", "--preset", "tiny", "--random-init", "2", *flags, "--out", str(out)]) == 0
+    meta = check_importance_contract(out, im.PRESETS["tiny"])
+    assert im.variant_flags(im.Ablation(**meta["ablation"])) == flags
+    # Verification covered a padded batch; recheck here that ONNX Runtime and PyTorch agree on one.
+    model = im.build("tiny", im.Ablation(**meta["ablation"]))
+    im.random_init(model, 2)
+    clip, boxes = im.synthetic_inputs(model.preset, batch=2, seed=77)
+    boxes[:, 7:] = torch.tensor(im.HOOD_BOX)
+    with torch.no_grad():
+        expected = model(clip, boxes).numpy()
+    (got,) = session(out).run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
+    assert float(np.abs(got - expected).max()) <= export.IMPORTANCE_TOLERANCE

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
+import math
+
 import pytest
 import torch
 
@@ -180,3 +183,91 @@ def test_full_checkpoint_round_trip_and_strictness(tmp_path, tiny: im.Importance
     torch.save(state, path)
     with pytest.raises(im.CheckpointError, match="missing keys: mlp.0.weight"):
         im.load_checkpoint(im.build("tiny"), str(path))
+
+
+def graph_model(graph: str, mask_padding: bool = False, residual: bool = False) -> im.ImportanceModel:
+    model = im.build("tiny", im.Ablation(graph=graph, mask_padding=mask_padding, residual=residual))
+    im.random_init(model, 4)
+    return model
+
+
+def padded_boxes(real: int, seed: int = 8) -> torch.Tensor:
+    """[1, 40, 4] random boxes in the first `real` slots, the hood box after them (as the CLI packs)."""
+    _, boxes = im.synthetic_inputs(im.PRESETS["tiny"], batch=1, seed=seed)
+    boxes[:, real:] = torch.tensor(im.HOOD_BOX)
+    return boxes
+
+
+def attention_rows_spread(model: im.ImportanceModel, boxes: torch.Tensor) -> float:
+    """max over j of (max_i - min_i) of (E - I)_ij: 0 when every row is the same."""
+    nodes = torch.rand((1, 40, model.channels), generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        rows = model.graph(nodes, boxes)[0] - torch.eye(40)
+    return float((rows.max(dim=0).values - rows.min(dim=0).values).max())
+
+
+@pytest.mark.parametrize("graph", ["pairwise", "geometric"])
+def test_pairwise_graphs_give_each_node_its_own_attention_row(graph: str) -> None:
+    assert attention_rows_spread(graph_model(graph), padded_boxes(40)) > 1e-3
+
+
+def test_the_paper_graph_gives_every_node_the_same_attention_row() -> None:
+    # The same measurement as above: on the paper's graph it is 0 (IS_ij = a(v_i) + b(v_j)).
+    assert attention_rows_spread(graph_model("paper"), padded_boxes(40)) < 1e-6
+
+
+@pytest.mark.parametrize("graph", im.GRAPHS)
+def test_masked_padding_slots_get_no_attention(graph: str) -> None:
+    boxes = padded_boxes(6)
+    nodes = torch.rand((1, 40, 128), generator=torch.Generator().manual_seed(5))
+    masked = graph_model(graph, mask_padding=True)
+    unmasked = graph_model(graph, mask_padding=False)
+    with torch.no_grad():
+        on = masked.graph.attention(nodes, boxes)[0]
+        off = unmasked.graph.attention(nodes, boxes)[0]
+    assert float(on[:, 6:].abs().max()) < 1e-12
+    assert torch.allclose(on.sum(dim=1), torch.ones(40), atol=1e-5)
+    assert float(off[:6, 6:].sum(dim=1).min()) > 0.1  # without the switch the padding takes attention
+
+
+def test_a_clip_with_only_padding_has_finite_scores_under_the_mask() -> None:
+    clip, _ = im.synthetic_inputs(im.PRESETS["tiny"], batch=1, seed=9)
+    with torch.no_grad():
+        scores = graph_model("geometric", mask_padding=True)(clip, padded_boxes(0))
+    assert bool(torch.isfinite(scores).all())
+
+
+def test_padding_mask_finds_exactly_the_hood_slots() -> None:
+    boxes = padded_boxes(3)
+    boxes[0, 1] = torch.tensor([0.07, 0.91, 0.97, 0.99])  # a detection next to the hood box is real
+    assert im.padding_mask(boxes)[0].tolist() == [False] * 3 + [True] * 37
+
+
+def test_pair_geometry_hand_computed() -> None:
+    # i: a box at the left; j: a wider box below it, overlapping half of i horizontally.
+    boxes = torch.tensor([[[0.1, 0.2, 0.3, 0.4], [0.2, 0.5, 0.6, 0.9]]])
+    g = im.pair_geometry(boxes)[0, 0, 1].tolist()
+    expected = [0.4 - 0.2, 0.7 - 0.3, 0.9 - 0.4, math.log(0.4 / 0.2), math.log(0.4 / 0.2), 0.1 / 0.2,
+                0.2, 0.4, 0.4, 0.9]  # fmt: skip
+    assert g == pytest.approx(expected, abs=1e-6)
+    assert im.pair_geometry(boxes)[0, 1, 1, :6].tolist() == pytest.approx([0, 0, 0, 0, 0, 1], abs=1e-6)
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_graph_conv_residual_form(residual: bool) -> None:
+    layer = im.GraphConv(4, residual=residual)
+    with torch.no_grad():
+        layer.weight.weight.copy_(-torch.eye(4))  # ReLU(-x) = 0 for x >= 0: the update vanishes
+    nodes = torch.rand((1, 3, 4))
+    out = layer(torch.eye(3).unsqueeze(0), nodes)
+    assert torch.equal(out, nodes if residual else torch.zeros_like(nodes))
+
+
+def test_variant_flags_round_trip() -> None:
+    parser = argparse.ArgumentParser()
+    im.add_variant_arguments(parser)
+    for ablation in (im.Ablation(), im.Ablation(interaction_graph=False), im.Ablation(self_term=False),
+                     im.Ablation(graph="geometric", mask_padding=True, residual=True)):  # fmt: skip
+        assert im.ablation_from_args(parser.parse_args(im.variant_flags(ablation))) == ablation
+    with pytest.raises(ValueError, match="unknown graph"):
+        im.Ablation(graph="dense")

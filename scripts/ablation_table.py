@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""Markdown tables of an ablation run (scripts/ablation.sh): RUNS/VARIANT/foldK.test.json, the
+reports of `train.py test`, and RUNS/VARIANT/foldK.summary.json, those of `train.py train`.
+
+  ablation_table.py --runs .cache/ablation/tiny [--variants "paper pairwise ..."] [--json OUT.jsonl]
+
+Table 1: per variant, 11-point AP on the test clips with the labelled boxes as proposals (a perfect
+detector) and with the detector's boxes, mean ± sd over the folds found, each fold's figure, the
+best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the mean
+over folds. Table 3: the graph's attention on padding slots and how much its rows differ.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+NAMES = {
+    "paper": "paper graph (E = softmax(IS) + I)",
+    "pairwise": "pairwise graph (additive attention)",
+    "geometric": "geometric graph (pairwise + box geometry)",
+    "no-graph": "without the interaction graph",
+    "no-global": "without the global descriptor",
+    "no-self": "without the self term (E = softmax(IS))",
+}
+
+
+def mean_sd(values: list[float]) -> str:
+    if not values:
+        return "–"
+    if len(values) == 1:
+        return f"{values[0]:.3f}"
+    return f"{statistics.mean(values):.3f} ± {statistics.stdev(values):.3f}"
+
+
+def load(runs: Path, variant: str) -> list[dict[str, object]]:
+    """One row per fold with a test report: the report, the fold, its training summary."""
+    rows = []
+    for report_path in sorted((runs / variant).glob("fold*.test.json")):
+        fold = report_path.name.split(".")[0]
+        text = report_path.read_text()
+        if not text.strip():
+            continue
+        summary_path = runs / variant / f"{fold}.summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        rows.append({"variant": variant, "fold": fold, "report": json.loads(text), "summary": summary})
+    return rows
+
+
+def fold_summary(row: dict[str, object]) -> dict[str, object]:
+    summary = row["summary"]
+    assert isinstance(summary, dict)
+    folds = summary.get("folds") or [{}]
+    return folds[0]
+
+
+def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]]]:
+    lines: list[str] = []
+    raw: list[dict[str, object]] = []
+    families: list[str] = []
+    per_variant = {v: load(runs, v) for v in variants}
+    lines += ["| variant | folds | AP11 perfect boxes | AP11 detector boxes | perfect, per fold | best val AP11 | "
+              "train min/fold |", "|---|---:|---:|---:|---|---:|---:|"]  # fmt: skip
+    for variant, rows in per_variant.items():
+        if not rows:
+            continue
+        perfect = [float(r["report"]["labelled"]["all"]["ap11"]) for r in rows]  # type: ignore[index]
+        detected = [float(r["report"]["proposals"]["all"]["ap11"]) for r in rows]  # type: ignore[index]
+        val = [float(fold_summary(r).get("best_val_ap11", float("nan"))) for r in rows]  # type: ignore[arg-type]
+        minutes = [float(fold_summary(r).get("seconds", 0.0)) / 60 for r in rows]  # type: ignore[arg-type]
+        lines.append(f"| {NAMES.get(variant, variant)} | {len(rows)} | {mean_sd(perfect)} | {mean_sd(detected)} | "
+                     + " / ".join(f"{a:.3f}" for a in perfect) + f" | {mean_sd(val)} | "
+                     f"{statistics.mean(minutes):.1f} |")  # fmt: skip
+        for row in rows:
+            report = row["report"]
+            assert isinstance(report, dict)
+            for name in report["labelled"]["by_scenario"]:
+                if name not in families:
+                    families.append(name)
+            raw.append({"variant": variant, "fold": row["fold"], "perfect_ap11": report["labelled"]["all"]["ap11"],
+                        "detector_ap11": report["proposals"]["all"]["ap11"],
+                        "perfect_by_scenario": {k: v["ap11"] for k, v in report["labelled"]["by_scenario"].items()},
+                        "attention": report.get("labelled_attention")})  # fmt: skip
+    families.sort()
+    lines += ["", "| variant (perfect boxes) | " + " | ".join(families) + " |",
+              "|---|" + "---:|" * len(families)]  # fmt: skip
+    for variant in variants:
+        rows = [r for r in raw if r["variant"] == variant]
+        if not rows:
+            continue
+        cells = []
+        for family in families:
+            values = [float(r["perfect_by_scenario"][family]) for r in rows if family in r["perfect_by_scenario"]]  # type: ignore[operator, index]
+            cells.append(f"{statistics.mean(values):.3f}" if values else "–")
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    graph_rows = [r for r in raw if r["attention"]]
+    if graph_rows:
+        lines += ["", "| variant (perfect boxes) | attention on padding, mean | max | spread of the rows (mean) |",
+                  "|---|---:|---:|---:|"]  # fmt: skip
+        for variant in variants:
+            stats = [r["attention"] for r in graph_rows if r["variant"] == variant]
+            if stats:
+                pad = statistics.mean(float(s["padding_mass_mean"]) for s in stats)  # type: ignore[index]
+                top = max(float(s["padding_mass_max"]) for s in stats)  # type: ignore[index]
+                spread = statistics.mean(float(s["row_spread_mean"]) for s in stats)  # type: ignore[index]
+                lines.append(f"| {variant} | {pad:.3f} | {top:.3f} | {spread:.3g} |")
+    return "\n".join(lines) + "\n", raw
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", required=True)
+    parser.add_argument("--variants", default=" ".join(NAMES))
+    parser.add_argument("--json", help="also write one JSON line per variant and fold here")
+    args = parser.parse_args(argv)
+    text, raw = tables(Path(args.runs), args.variants.split())
+    if not raw:
+        print(f"ablation_table.py: {args.runs}: no test reports (foldK.test.json)", file=sys.stderr)
+        return 1
+    sys.stdout.write(text)
+    if args.json:
+        Path(args.json).write_text("".join(json.dumps(r) + "\n" for r in raw))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
