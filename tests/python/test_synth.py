@@ -149,3 +149,15 @@ def test_hood_is_the_same_in_every_frame_and_clip() -> None:
             hoods.append(hood)
     # Up to the clip's global exposure (and its rounding), the hood never changes.
     assert all(np.abs(hood - hoods[0]).max() <= 1.0 for hood in hoods)
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_paired_scenes_differ_only_in_the_lead_car(index: int) -> None:
+    with_lead = synth.make_clip(31, index, "lead_and_crossing", 320, 180, 8)
+    without = synth.make_clip(31, index, "lead_and_crossing", 320, 180, 8, without_lead=True)
+    assert [t for t in with_lead.scene.things if t.kind != "lead_car"] == without.scene.things
+    assert sum(t.kind == "lead_car" for t in with_lead.scene.things) == 1
+    crossing = [o for o in without.objects if o["kind"] == "crossing_pedestrian"]
+    assert crossing and all(o["important"] for o in crossing)
+    assert not any(o["important"] for o in with_lead.objects if o["kind"] == "crossing_pedestrian")
+    assert [o["important"] for o in with_lead.objects if o["kind"] == "lead_car"] == [True]

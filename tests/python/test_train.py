@@ -259,3 +259,40 @@ def test_a_detector_checkpoint_of_another_arch_is_refused(tmp_path: Path, capsys
     message = capsys.readouterr().err
     assert message.startswith("export.py: detector: missing keys: ") and message.count("\n") == 1
     assert not out.exists()
+
+
+def test_dataset_lines_carry_the_labelled_boxes_and_the_family(tmp_path: Path, tiny_set: Path) -> None:
+    labels = tiny_set.parent / "clips/labels.jsonl"
+    records = [json.loads(line) for line in labels.read_text().splitlines()]
+    for record, sample in zip(records, train.read_dataset(tiny_set), strict=True):
+        assert sample.objects == [o["box"] for o in record["objects"]]
+        assert sample.scenario == record["scenario"]
+
+
+def test_test_command_reports_both_box_sources_per_family(tmp_path: Path, tiny_set: Path, capsys) -> None:
+    model = im.build("tiny", im.Ablation(graph="geometric", mask_padding=True))
+    checkpoint = tmp_path / "model.pt"
+    torch.save(model.state_dict(), checkpoint)
+    args = ["test", "--data", str(tiny_set), "--checkpoint", str(checkpoint), "--graph", "geometric",
+            "--mask-padding", "--cache-dir", str(tmp_path / "cache"), "--threads", "1",
+            "--out", str(tmp_path / "r.json")]  # fmt: skip
+    assert train.main(args) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report == json.loads(capsys.readouterr().out)
+    samples = train.read_dataset(tiny_set)
+    families = {s.scenario for s in samples}
+    for source in ("proposals", "labelled"):
+        assert set(report[source]["by_scenario"]) == families
+        assert sum(f["clips"] for f in report[source]["by_scenario"].values()) == len(samples)
+    # The masked graph puts no attention on the hood-box padding slots.
+    assert report["labelled_attention"]["padding_mass_max"] < 1e-6
+    # The variant flags must be those of the checkpoint.
+    with pytest.raises(SystemExit, match="variant flags"):
+        train.main([*args[:5], "--cache-dir", str(tmp_path / "cache")])
+
+
+def test_labelled_box_ap_is_the_ap_of_a_perfect_ranking_when_scores_follow_the_truth() -> None:
+    important = [[0.0, 0.0, 10.0, 10.0]]
+    objects = np.asarray([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 30.0, 30.0]])
+    assert train.average_precision([(objects, np.asarray([0.9, 0.1]), important)])["ap11"] == 1.0
+    assert train.average_precision([(objects, np.asarray([0.1, 0.9]), important)])["ap11"] < 1.0
