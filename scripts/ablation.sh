@@ -55,7 +55,7 @@ while (($#)); do
 done
 
 py=.venv/bin/python
-bin=target/release/importance-cli
+bin=${IMPORTANCE_CLI:-target/release/importance-cli} # a binary built elsewhere may be named
 train_clips=.cache/train/synth$train_count # seed 1000: the demo model's training clips
 test_clips=$root/test
 runs=$root/$preset
