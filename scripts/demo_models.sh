@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # Make the bundled demo models (fixtures/models/synth/, which models/ points at) from training runs:
 #
-#   scripts/demo_models.sh --detector-checkpoint DIR/detector.pt --run DIR --fold K [--out-dir fixtures/models/synth]
+#   scripts/demo_models.sh --run DIR --fold K [--detector-checkpoint DIR/detector.pt] [--out-dir fixtures/models/synth]
 #
 # - the detector: `export.py detector --arch small` of the checkpoint (scripts/train_detector.py),
-#   at the score threshold 0.5;
-# - the importance model: `export.py importance --preset tiny` of DIR/foldK.best.pt (scripts/train.py,
+#   at the score threshold 0.5 (without --detector-checkpoint, the detector in --out-dir stays);
+# - the importance model: `export.py importance` of DIR/foldK.best.pt (scripts/train.py,
 #   fold K of 3 on the 600 training clips of scripts/ablation.sh), with `importance_threshold` set
 #   to the threshold that maximises F1 on fold K's own validation clips (scored by `batch` with the
 #   detector above): the test clips and the bundled fixture clips play no part in any choice.
-# The variant flags (--no-graph, ...) of the run are read from its summary.
+# The preset and the variant flags (--graph ..., --no-graph, ...) of the run are read from its summary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -26,25 +26,38 @@ while (($#)); do
     *) echo "demo_models: unknown option $1" >&2; exit 2 ;;
   esac
 done
-[[ -n $detector_checkpoint && -n $run && -n $fold ]] || { echo "demo_models: need --detector-checkpoint, --run and --fold" >&2; exit 2; }
+[[ -n $run && -n $fold ]] || { echo "demo_models: need --run and --fold" >&2; exit 2; }
+[[ -n $detector_checkpoint || -f $out_dir/detector.onnx ]] ||
+  { echo "demo_models: $out_dir/detector.onnx is missing: pass --detector-checkpoint" >&2; exit 2; }
 
 py=.venv/bin/python
-bin=target/release/importance-cli
+bin=${IMPORTANCE_CLI:-target/release/importance-cli}
 clips=.cache/train/synth600
 data="synth.py --count 600 --seed 1000 (640x360, 30 frames)"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 mkdir -p "$out_dir"
 
-$py scripts/export.py detector --arch small --weights "$detector_checkpoint" --score-threshold 0.5 \
-  --provenance "data=synth.py --scenario random --seed 0 frames (scripts/train_detector.py)" \
-  --out "$out_dir/detector.onnx"
+# Without --detector-checkpoint the detector already in --out-dir is kept.
+[[ -z $detector_checkpoint ]] ||
+  $py scripts/export.py detector --arch small --weights "$detector_checkpoint" --score-threshold 0.5 \
+    --provenance "data=synth.py --scenario random --seed 0 frames (scripts/train_detector.py)" \
+    --out "$out_dir/detector.onnx"
 
-# The run's ablation flags, from the command in its summary.
-flags=$($py -c 'import json, sys; cmd = json.load(open(sys.argv[1]))["command"].split()
-print(" ".join(f for f in cmd if f in ("--no-graph", "--no-global", "--no-self")))' "$run/fold$fold.summary.json")
+# The run's preset and variant flags (--graph ..., --no-graph, ...), from the arguments in its summary.
+read -r preset flags < <($py - "$run/fold$fold.summary.json" <<'EOF'
+import argparse, json, sys
+sys.path.insert(0, "scripts")
+import importance_model
+args = argparse.Namespace(**json.load(open(sys.argv[1]))["args"])
+args.graph = getattr(args, "graph", "paper")  # runs from before the graph variants
+args.mask_padding = getattr(args, "mask_padding", False)
+args.graph_residual = getattr(args, "graph_residual", False)
+print(args.preset, " ".join(importance_model.variant_flags(importance_model.ablation_from_args(args))))
+EOF
+)
 # shellcheck disable=SC2086 # $flags: zero or more flags
-$py scripts/export.py importance --preset tiny --checkpoint "$run/fold$fold.best.pt" $flags \
+$py scripts/export.py importance --preset "$preset" --checkpoint "$run/fold$fold.best.pt" $flags \
   --provenance "data=$data" --out "$tmp/importance.onnx"
 
 # Fold K validates on the K-th third of the clips, in file order (train.py's fold_indices).
@@ -69,6 +82,6 @@ threshold=${best#* }
 echo "demo_models: importance threshold $threshold (F1 ${best% *} on fold $fold's validation clips)" >&2
 
 # shellcheck disable=SC2086
-$py scripts/export.py importance --preset tiny --checkpoint "$run/fold$fold.best.pt" $flags \
+$py scripts/export.py importance --preset "$preset" --checkpoint "$run/fold$fold.best.pt" $flags \
   --provenance "data=$data" --importance-threshold "$threshold" --out "$out_dir/importance.onnx"
 echo "demo_models: wrote $out_dir/detector.onnx and $out_dir/importance.onnx" >&2
