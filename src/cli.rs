@@ -2,7 +2,15 @@
 
 use std::path::PathBuf;
 
+use std::io::{self, IsTerminal};
+
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use importance_cli::commands::batch::{BatchCommand, Output, Shard};
+use importance_cli::commands::bench::BenchOptions;
+use importance_cli::commands::eval::{ClipKey, EvalOptions};
+use importance_cli::commands::score::ScoreOptions;
+use importance_cli::commands::stream::{Outputs, StreamCommand};
+use importance_cli::pipeline::sliding::StreamOptions;
 use importance_cli::video::Target;
 use importance_cli::{BackendKind, BoxSource, Precision, Settings};
 
@@ -111,11 +119,36 @@ pub struct StreamArgs {
 }
 
 impl StreamArgs {
-    pub fn options(&self) -> importance_cli::stream::StreamOptions {
-        importance_cli::stream::StreamOptions {
+    pub fn options(&self) -> StreamOptions {
+        StreamOptions {
             stride: self.stride,
             start_s: self.start,
             end_s: self.end,
+        }
+    }
+
+    pub fn command(&self) -> StreamCommand {
+        StreamCommand {
+            settings: self.model.settings(),
+            clip: self.clip.clone(),
+            options: self.options(),
+            outputs: Outputs {
+                jsonl: self.out.clone(),
+                draw_dir: self.draw_dir.clone(),
+                render: self.render.clone(),
+                progress: io::stderr().is_terminal(),
+            },
+        }
+    }
+}
+
+impl BenchSessionsArgs {
+    pub fn options(&self) -> BenchOptions {
+        BenchOptions {
+            settings: self.model.settings(),
+            clip: self.clip.clone(),
+            target: self.window.target(),
+            repeat: self.repeat,
         }
     }
 }
@@ -240,6 +273,16 @@ impl ScoreArgs {
 
     pub fn target(&self) -> Target {
         self.window.target()
+    }
+
+    pub fn options(&self) -> ScoreOptions {
+        ScoreOptions {
+            settings: self.settings(),
+            clip: self.clip.clone(),
+            target: self.target(),
+            pretty: self.pretty,
+            draw: self.draw.clone(),
+        }
     }
 }
 
@@ -438,7 +481,7 @@ pub struct EvalArgs {
 
     /// How clips of predictions, ground truth and splits are matched: their path or file stem.
     #[arg(long, value_name = "path|stem", default_value = "path")]
-    pub key: importance_cli::eval::ClipKey,
+    pub key: ClipKey,
 
     /// Importance at or above which a prediction counts for precision, recall and F1.
     #[arg(long, value_name = "P", default_value_t = 0.5, value_parser = probability)]
@@ -450,8 +493,8 @@ pub struct EvalArgs {
 }
 
 impl EvalArgs {
-    pub fn options(&self) -> importance_cli::eval::EvalOptions {
-        importance_cli::eval::EvalOptions {
+    pub fn options(&self) -> EvalOptions {
+        EvalOptions {
             pred: self.pred.clone(),
             gt: self.gt.clone(),
             splits: self.split.clone(),
@@ -485,7 +528,7 @@ pub struct BatchArgs {
 
     /// Take only shard K of N (0-based), chosen by a stable hash of each clip's path.
     #[arg(long, value_name = "K/N")]
-    pub shard: Option<importance_cli::batch::Shard>,
+    pub shard: Option<Shard>,
 
     /// Stop at the first clip that fails (exit 1).
     #[arg(long)]
@@ -503,13 +546,25 @@ pub struct BatchArgs {
 }
 
 impl BatchArgs {
-    pub fn output(&self) -> importance_cli::batch::Output {
-        use importance_cli::batch::Output;
+    pub fn output(&self) -> Output {
         match (&self.out, &self.out_dir) {
             (Some(file), _) => Output::Lines(file.clone()),
             // clap's group guarantees one of the two.
             (None, Some(dir)) => Output::Dir(dir.clone()),
             (None, None) => Output::Lines(PathBuf::from("results.jsonl")),
+        }
+    }
+
+    pub fn command(&self) -> BatchCommand {
+        BatchCommand {
+            inputs: self.inputs.clone(),
+            shard: self.shard,
+            settings: self.model.settings(),
+            output: self.output(),
+            jobs: self.jobs(),
+            target: self.window.target(),
+            fail_fast: self.fail_fast,
+            quiet: self.quiet,
         }
     }
 

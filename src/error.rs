@@ -5,8 +5,6 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::video::VideoError;
-
 /// The documented exit codes (README "Exit codes").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExitCode {
@@ -27,6 +25,12 @@ impl ExitCode {
     pub fn code(self) -> i32 {
         self as i32
     }
+}
+
+/// An error that a command ends with: it knows the exit code it maps to. The binary prints it
+/// (with its chain of causes) as one line and exits with that code.
+pub trait Failure: std::error::Error + Send + Sync + 'static {
+    fn exit_code(&self) -> ExitCode;
 }
 
 /// What went wrong with a model file.
@@ -68,6 +72,50 @@ pub enum ModelError {
     Inference(String),
 }
 
+/// What went wrong with a clip (stage `decode`).
+#[derive(Debug, thiserror::Error)]
+pub enum VideoError {
+    #[error("{}: no such file or directory", .0.display())]
+    NotFound(PathBuf),
+    #[error("{}: {reason}", path.display())]
+    Unreadable { path: PathBuf, reason: String },
+    #[error("{}: not a video or frame directory ({reason})", path.display())]
+    NotAVideo { path: PathBuf, reason: String },
+    #[error("{}: corrupt or truncated video ({reason})", path.display())]
+    Corrupt { path: PathBuf, reason: String },
+    #[error("{}: only {found} frames, need {needed} (use --pad-short to repeat the first frame)", path.display())]
+    TooShort {
+        path: PathBuf,
+        found: u64,
+        needed: usize,
+    },
+    #[error("{}: --frame {requested} is past the last frame (the clip has {total} frames)", path.display())]
+    FrameOutOfRange {
+        path: PathBuf,
+        requested: u64,
+        total: u64,
+    },
+    /// `stream`: the clip ends before the first full window.
+    #[error("{}: only {found} frames, need {needed} for one window", path.display())]
+    TooShortForStream {
+        path: PathBuf,
+        found: u64,
+        needed: usize,
+    },
+    /// `stream`: no target frame (k = T−1 + j·S) has its timestamp in the `--start/--end` range.
+    #[error("{}: no target frame {range} (the last frame read, {last_index}, is at {last_s:.3} s)", path.display())]
+    NoTargetInRange {
+        path: PathBuf,
+        /// E.g. `between 5 s and 6 s`.
+        range: String,
+        last_index: u64,
+        last_s: f64,
+    },
+    /// A caller bug rather than bad input: a window of 0 frames has no target frame.
+    #[error("{}: a window of 0 frames was requested", path.display())]
+    EmptyWindow { path: PathBuf },
+}
+
 /// Errors of the library; each knows its stage, its file and its exit code.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -94,12 +142,15 @@ pub enum Error {
     OpenVino { path: PathBuf, reason: String },
     /// A backend this binary was built without (a cargo feature that was off).
     #[error(
-        "{}: this importance-cli was built without {}; rebuild it with `cargo build --release \
-         --features {}` (and get the libraries with scripts/fetch_{}.sh), or use --backend ort",
-        backend.name(), backend.title(), backend.name(), backend.name()
+        "{backend}: this importance-cli was built without {title}; rebuild it with `cargo build \
+         --release --features {backend}` (and get the libraries with scripts/fetch_{backend}.sh), \
+         or use --backend ort"
     )]
     NotBuilt {
-        backend: crate::backend::BackendKind,
+        /// As on the command line (`openvino`), which is also the cargo feature's name.
+        backend: &'static str,
+        /// As people call it (`OpenVINO`).
+        title: &'static str,
     },
     /// A setting that is not valid (for callers that build a `Settings` by hand).
     #[error("settings: {0}")]
@@ -132,7 +183,7 @@ impl Error {
             Error::Model { stage, .. } => stage,
             Error::Runtime { .. } => "onnxruntime",
             Error::OpenVino { .. } => "openvino",
-            Error::NotBuilt { backend } => backend.name(),
+            Error::NotBuilt { backend, .. } => backend,
             Error::Settings(_) => "settings",
             Error::Internal(_) => "internal",
         }
@@ -163,6 +214,12 @@ impl Error {
             path: path.to_path_buf(),
             reason: reason.into(),
         }
+    }
+}
+
+impl Failure for Error {
+    fn exit_code(&self) -> ExitCode {
+        Error::exit_code(self)
     }
 }
 

@@ -1,31 +1,29 @@
 //! importance-cli: object importance estimation for on-road driving clips.
 //!
-//! Pipeline stages, one module each: `video` (decode, frame selection), `detect`,
-//! `proposals` (filter, sort, normalise, pad), `preprocess` (resize, scale, pack),
-//! `importance`, `model` (loading, metadata, contract checks), `output` (JSON schema);
-//! `pipeline` ties them together for one clip and needs no command-line parsing. `backend` is the
-//! interface the runtimes implement: `ort_backend` (ONNX Runtime) and, with the cargo feature
-//! `openvino`, `openvino_backend`.
+//! Folders by layer, every import pointing down (docs/architecture.md; `tests/layout.rs` fails
+//! on any import cycle):
+//!
+//! - [`commands`]: one module per subcommand (`score`, `batch`, `stream`, `eval`), each with an
+//!   `execute` the binary calls;
+//! - [`pipeline`]: one clip scored end to end ([`Scorer`]): detect, proposals, preprocess,
+//!   importance, and the sliding window of `stream`;
+//! - [`report`]: what comes out: the JSON record, pictures, rendered video;
+//! - [`video`]: decoding a clip into RGB frames;
+//! - [`model`]: model files, their metadata and the contract checks;
+//! - [`runtime`]: the Session/Backend interface and the runtimes behind it (ONNX Runtime;
+//!   OpenVINO with the cargo feature `openvino`);
+//! - [`error`]: the typed errors and the exit codes they map to.
+//!
+//! The library needs no command-line parsing: a caller builds [`Settings`] and scores clips.
 
-pub mod backend;
-pub mod batch;
-pub mod detect;
-pub mod draw;
+pub mod commands;
 pub mod error;
-pub mod eval;
-pub mod importance;
 pub mod model;
-#[cfg(feature = "openvino")]
-pub mod openvino_backend;
-pub mod ort_backend;
-pub mod output;
 pub mod pipeline;
-pub mod preprocess;
-pub mod proposals;
-pub mod render;
-pub mod stream;
+pub mod report;
+pub mod runtime;
 pub mod video;
 
-pub use backend::{BackendKind, Precision};
 pub use error::{Error, ExitCode, ModelError};
 pub use pipeline::{BoxSource, Prepared, Preparer, Scorer, SessionTimes, Settings};
+pub use runtime::session::{BackendKind, Precision};

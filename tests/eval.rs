@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use importance_cli::eval::{evaluate, ClipKey, EvalOptions};
+use importance_cli::commands::eval::{evaluate, ClipKey, EvalOptions};
 
 /// xorshift64*: deterministic cases without a dependency.
 struct Rng(u64);

@@ -1,15 +1,14 @@
-//! Model files: loading them through a [`Backend`], the `importance-cli` metadata and the
-//! contract checks (DESIGN §2). Both are shared by every backend; the rest of the crate knows
-//! models only through the types here.
+//! The model contract (v1): the `importance-cli` metadata an importance model and a detector
+//! carry, and the checks of their inputs and outputs against it (docs/architecture.md, "The
+//! model contract"). The checks work on a plain [`Signature`], so they are tested without any
+//! runtime.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 
 use serde_json::Value;
-use sha2::{Digest, Sha256};
 
-use crate::backend::{Backend, BackendKind, Precision, Session};
-use crate::error::{Error, ModelError, Result};
+use crate::error::ModelError;
+use crate::runtime::session::{Elem, Signature, TensorSpec};
 
 /// The one contract version this build reads.
 pub const CONTRACT_VERSION: u64 = 1;
@@ -22,7 +21,7 @@ pub const DETECTOR_CONTRACT: &str =
     "a detector model (contract v1: input `image` float32 [3,h,w], \
     outputs `boxes` float32 [K,4], `labels` int64 [K], `scores` float32 [K])";
 
-/// Paper defaults (DESIGN §1), used for models without metadata.
+/// Paper defaults (docs/architecture.md, "The pipeline"), used for models without metadata.
 pub const PAPER_HOOD_BOX: [f32; 4] = [0.07, 0.91, 0.97, 1.0];
 pub const PAPER_ROAD_CLASSES: [i64; 9] = [1, 2, 3, 4, 6, 7, 8, 10, 13];
 pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
@@ -31,271 +30,6 @@ pub const DEFAULT_DETECTOR_THRESHOLD: f32 = 0.5;
 pub const DEFAULT_IMPORTANCE_THRESHOLD: f64 = 0.5;
 /// Largest `frames`, `height`, `width` or `proposals` a model may ask for.
 pub const MAX_DIM: u64 = 4096;
-
-// ---------------------------------------------------------------------------------------------
-// Loading
-
-/// Read, hash and load the model at `path` into `backend`, and read its metadata; `flag` names
-/// the option that chooses it, for the "not found" message; `fixed_shapes` as in
-/// [`Backend::load`].
-fn load(
-    backend: &dyn Backend,
-    path: &Path,
-    flag: &'static str,
-    contract: &'static str,
-    fixed_shapes: bool,
-) -> Result<(Box<dyn Session>, ModelFile, Option<String>)> {
-    let err = |source| Error::model("model", path, source);
-    let bytes = match std::fs::read(path) {
-        Ok(bytes) => bytes,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(err(ModelError::NotFound { flag }))
-        }
-        Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
-    };
-    // Hashing a paper-size model takes about as long as a fifth of building its session,
-    // which runs mostly on one core: do it on the other.
-    let (session, sha256) = std::thread::scope(|scope| {
-        let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
-        let session = backend.load(&bytes, fixed_shapes, contract);
-        (session, hash.join())
-    });
-    let session = session.map_err(err)?;
-    let sha256 =
-        sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
-    // Read from the file itself rather than from the runtime, so that every backend sees the
-    // same metadata; the runtime has already accepted the file, so this rarely fails.
-    let metadata = onnx_metadata(&bytes, METADATA_KEY).map_err(|reason| {
-        err(ModelError::NotOnnx {
-            reason: format!("cannot read its metadata_props: {reason}"),
-            contract,
-        })
-    })?;
-    let file = ModelFile {
-        path: path.to_path_buf(),
-        sha256,
-        backend: backend.kind(),
-        precision: session.precision(),
-    };
-    Ok((session, file, metadata))
-}
-
-/// Load an importance model and check it against the contract and its own metadata.
-pub fn load_importance(backend: &dyn Backend, path: &Path) -> Result<ImportanceModel> {
-    let (session, file, metadata) =
-        load(backend, path, "importance-model", IMPORTANCE_CONTRACT, true)?;
-    let err = |source| Error::model("model", path, source);
-    let io = session.signature();
-    let meta = match metadata {
-        Some(json) => match parse_metadata(&json).map_err(err)? {
-            Metadata::Importance(meta) => meta,
-            Metadata::Detector(_) => {
-                return Err(err(ModelError::WrongKind {
-                    found: "is a detector model (metadata kind \"detector\")".into(),
-                    contract: IMPORTANCE_CONTRACT,
-                }))
-            }
-        },
-        None => ImportanceMeta::from_shapes(&io).map_err(err)?,
-    };
-    check_importance(&meta, &io).map_err(err)?;
-    Ok(ImportanceModel {
-        session,
-        file,
-        meta,
-    })
-}
-
-/// Load a detector and check it against the contract.
-pub fn load_detector(backend: &dyn Backend, path: &Path) -> Result<DetectorModel> {
-    // Its tensors change shape with every image and every set of detections.
-    let (session, file, metadata) =
-        load(backend, path, "detector-model", DETECTOR_CONTRACT, false)?;
-    let err = |source| Error::model("model", path, source);
-    let io = session.signature();
-    let meta = match metadata {
-        Some(json) => match parse_metadata(&json).map_err(err)? {
-            Metadata::Detector(meta) => meta,
-            Metadata::Importance(_) => {
-                return Err(err(ModelError::WrongKind {
-                    found: "is an importance model (metadata kind \"importance\")".into(),
-                    contract: DETECTOR_CONTRACT,
-                }))
-            }
-        },
-        None => DetectorMeta::defaults(),
-    };
-    check_detector(&io).map_err(err)?;
-    Ok(DetectorModel {
-        session,
-        file,
-        meta,
-    })
-}
-
-/// Runtime messages can span lines; ours are one line.
-pub(crate) fn one_line(s: &str) -> String {
-    s.split_whitespace().collect::<Vec<_>>().join(" ")
-}
-
-// ---------------------------------------------------------------------------------------------
-// The ONNX protobuf, as far as the metadata needs it
-
-/// `metadata_props[key]` of an ONNX `ModelProto` (the last entry with that key, as ONNX Runtime
-/// reads it), straight from the protobuf: `ModelProto` field 14 holds `StringStringEntryProto`s
-/// (field 1 the key, field 2 the value). Every other top-level field, the graph included, is
-/// skipped unread. An error means the bytes are not a `ModelProto` with a graph.
-pub fn onnx_metadata(bytes: &[u8], key: &str) -> Result<Option<String>, String> {
-    const GRAPH: u64 = 7;
-    const METADATA_PROPS: u64 = 14;
-    let mut reader = Proto { bytes, at: 0 };
-    let mut found = None;
-    let mut has_graph = false;
-    while !reader.done() {
-        let (field, wire) = reader.key()?;
-        match (field, wire) {
-            (METADATA_PROPS, Wire::Len) => {
-                let entry = reader.len_delimited()?;
-                let (k, v) = string_pair(entry)?;
-                if k == key.as_bytes() {
-                    let text = String::from_utf8(v.to_vec())
-                        .map_err(|_| format!("the value of `{key}` is not UTF-8"))?;
-                    found = Some(text);
-                }
-            }
-            (GRAPH, Wire::Len) => {
-                reader.len_delimited()?;
-                has_graph = true;
-            }
-            _ => reader.skip(wire)?,
-        }
-    }
-    if !has_graph {
-        return Err("no graph".into());
-    }
-    Ok(found)
-}
-
-/// Key (field 1) and value (field 2) of a `StringStringEntryProto`; absent ones are empty.
-fn string_pair(bytes: &[u8]) -> Result<(&[u8], &[u8]), String> {
-    let mut reader = Proto { bytes, at: 0 };
-    let (mut key, mut value): (&[u8], &[u8]) = (&[], &[]);
-    while !reader.done() {
-        match reader.key()? {
-            (1, Wire::Len) => key = reader.len_delimited()?,
-            (2, Wire::Len) => value = reader.len_delimited()?,
-            (_, wire) => reader.skip(wire)?,
-        }
-    }
-    Ok((key, value))
-}
-
-/// Protobuf wire types (groups, long deprecated, are not accepted).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Wire {
-    Varint,
-    Fixed64,
-    Len,
-    Fixed32,
-}
-
-/// A cursor over protobuf bytes; every read is bounds-checked.
-struct Proto<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Proto<'a> {
-    fn done(&self) -> bool {
-        self.at >= self.bytes.len()
-    }
-
-    fn varint(&mut self) -> Result<u64, String> {
-        let mut value = 0u64;
-        for shift in (0..64).step_by(7) {
-            let byte = *self
-                .bytes
-                .get(self.at)
-                .ok_or_else(|| format!("truncated at byte {}", self.at))?;
-            self.at += 1;
-            value |= u64::from(byte & 0x7f) << shift;
-            if byte & 0x80 == 0 {
-                return Ok(value);
-            }
-        }
-        Err(format!("a varint longer than 10 bytes at byte {}", self.at))
-    }
-
-    fn key(&mut self) -> Result<(u64, Wire), String> {
-        let at = self.at;
-        let key = self.varint()?;
-        let wire = match key & 7 {
-            0 => Wire::Varint,
-            1 => Wire::Fixed64,
-            2 => Wire::Len,
-            5 => Wire::Fixed32,
-            other => return Err(format!("wire type {other} at byte {at}")),
-        };
-        let field = key >> 3;
-        if field == 0 {
-            return Err(format!("field number 0 at byte {at}"));
-        }
-        Ok((field, wire))
-    }
-
-    fn take(&mut self, n: u64) -> Result<&'a [u8], String> {
-        let end = usize::try_from(n)
-            .ok()
-            .and_then(|n| self.at.checked_add(n))
-            .filter(|&end| end <= self.bytes.len())
-            .ok_or_else(|| format!("a field of {n} bytes runs past the end at byte {}", self.at))?;
-        let slice = &self.bytes[self.at..end];
-        self.at = end;
-        Ok(slice)
-    }
-
-    fn len_delimited(&mut self) -> Result<&'a [u8], String> {
-        let n = self.varint()?;
-        self.take(n)
-    }
-
-    fn skip(&mut self, wire: Wire) -> Result<(), String> {
-        match wire {
-            Wire::Varint => self.varint().map(drop),
-            Wire::Fixed64 => self.take(8).map(drop),
-            Wire::Fixed32 => self.take(4).map(drop),
-            Wire::Len => self.len_delimited().map(drop),
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// Loaded models
-
-/// A model file as the output reports it, and what runs it.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ModelFile {
-    pub path: PathBuf,
-    /// Hex SHA-256 of the file's bytes.
-    pub sha256: String,
-    pub backend: BackendKind,
-    /// What the backend compiled the model for (a runtime may not honour a request).
-    pub precision: Precision,
-}
-
-/// A checked importance model; scored by [`crate::importance::score`].
-pub struct ImportanceModel {
-    pub(crate) session: Box<dyn Session>,
-    pub file: ModelFile,
-    pub meta: ImportanceMeta,
-}
-
-/// A checked detector; run by [`crate::detect::detect`].
-pub struct DetectorModel {
-    pub(crate) session: Box<dyn Session>,
-    pub file: ModelFile,
-    pub meta: DetectorMeta,
-}
 
 // ---------------------------------------------------------------------------------------------
 // Metadata
@@ -499,62 +233,6 @@ fn parse_labels(v: &Value) -> Option<BTreeMap<i64, String>> {
 // ---------------------------------------------------------------------------------------------
 // Contract checks, on a plain description of the model's inputs and outputs so they can be tested
 // without ONNX Runtime.
-
-/// Element type of a model input or output.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Elem {
-    F32,
-    I64,
-    Other(String),
-}
-
-/// One input or output: name, element type, dims (`-1` where dynamic).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TensorSpec {
-    pub name: String,
-    pub elem: Elem,
-    pub dims: Vec<i64>,
-}
-
-impl TensorSpec {
-    pub fn new(name: &str, elem: Elem, dims: &[i64]) -> TensorSpec {
-        TensorSpec {
-            name: name.into(),
-            elem,
-            dims: dims.to_vec(),
-        }
-    }
-}
-
-/// A model's inputs and outputs.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct Signature {
-    pub inputs: Vec<TensorSpec>,
-    pub outputs: Vec<TensorSpec>,
-}
-
-impl Signature {
-    fn input(&self, name: &str) -> Option<&TensorSpec> {
-        self.inputs.iter().find(|t| t.name == name)
-    }
-
-    fn output(&self, name: &str) -> Option<&TensorSpec> {
-        self.outputs.iter().find(|t| t.name == name)
-    }
-
-    fn input_names(&self) -> String {
-        let names: Vec<_> = self
-            .inputs
-            .iter()
-            .map(|t| format!("`{}`", t.name))
-            .collect();
-        if names.is_empty() {
-            "none".into()
-        } else {
-            names.join(", ")
-        }
-    }
-}
 
 fn contract_err(reason: String, contract: &'static str) -> ModelError {
     ModelError::Contract { reason, contract }
@@ -993,57 +671,5 @@ mod tests {
         let mut sig = detector_sig();
         sig.inputs[0].dims = vec![1, 3, -1, -1];
         assert!(check_detector(&sig).is_err());
-    }
-
-    #[test]
-    fn reads_metadata_props_from_the_protobuf() {
-        // A hand-made ModelProto: ir_version 8, a graph (skipped unread), two metadata entries
-        // with the same key (the last wins, as in ONNX Runtime) and one with another key.
-        fn entry(key: &str, value: &str) -> Vec<u8> {
-            let mut e = vec![0x0a, key.len() as u8];
-            e.extend(key.as_bytes());
-            e.extend([0x12, value.len() as u8]);
-            e.extend(value.as_bytes());
-            let mut field = vec![0x72, e.len() as u8]; // field 14, length-delimited
-            field.extend(e);
-            field
-        }
-        let mut model = vec![0x08, 0x08]; // ir_version = 8
-        model.extend([0x3a, 0x03, 0x01, 0x02, 0x03]); // graph: 3 opaque bytes
-        model.extend(entry(METADATA_KEY, "{\"old\":1}"));
-        model.extend(entry("other", "x"));
-        model.extend(entry(METADATA_KEY, "{\"new\":2}"));
-        assert_eq!(
-            onnx_metadata(&model, METADATA_KEY).unwrap().as_deref(),
-            Some("{\"new\":2}")
-        );
-        assert_eq!(onnx_metadata(&model, "missing").unwrap(), None);
-        // Not a model: text, a truncated field, no graph.
-        assert!(onnx_metadata(b"this is not a protobuf\n", METADATA_KEY).is_err());
-        assert!(onnx_metadata(&model[..model.len() - 3], METADATA_KEY).is_err());
-        assert!(onnx_metadata(&[0x08, 0x08], METADATA_KEY).is_err());
-        assert!(onnx_metadata(
-            &[0x3a, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01],
-            METADATA_KEY
-        )
-        .is_err());
-    }
-
-    #[test]
-    fn fixture_models_carry_their_metadata() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        for (file, kind) in [
-            ("fixtures/models/importance-tiny.onnx", "importance"),
-            ("fixtures/models/detector-tiny.onnx", "detector"),
-        ] {
-            let bytes = std::fs::read(root.join(file)).unwrap();
-            let json = onnx_metadata(&bytes, METADATA_KEY).unwrap().expect(file);
-            let parsed = parse_metadata(&json).unwrap();
-            match (kind, parsed) {
-                ("importance", Metadata::Importance(m)) => assert_eq!(m.trained, Some(false)),
-                ("detector", Metadata::Detector(m)) => assert!(m.from_metadata),
-                (kind, other) => panic!("{file}: expected {kind}, got {other:?}"),
-            }
-        }
     }
 }

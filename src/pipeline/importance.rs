@@ -2,9 +2,9 @@
 
 use ndarray::{Array3, Array5};
 
-use crate::backend::TensorData;
 use crate::error::{Error, ModelError, Result};
 use crate::model::{ImportanceModel, IMPORTANCE_CONTRACT};
+use crate::runtime::session::TensorData;
 
 /// Score every slot (padded ones included); the caller drops the hood slots.
 pub fn score(

@@ -1,5 +1,5 @@
 //! Frames to the importance model's `clip` input: bilinear resize to H×W, scale to [-1,1],
-//! pack as `[1, 3, T, H, W]` (DESIGN §2 "Resize").
+//! pack as `[1, 3, T, H, W]` (docs/architecture.md, "Resize").
 //!
 //! The resize is written out here rather than taken from the `image` crate because that crate's
 //! Triangle filter antialiases when it shrinks, and the contract is plain half-pixel-centre

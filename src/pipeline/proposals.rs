@@ -1,13 +1,13 @@
 //! From detections (or a `--proposals` file) to the model's N box slots: filter, sort, normalise,
-//! pad with the hood box (DESIGN §2 "Slot order").
+//! pad with the hood box (docs/architecture.md, "Slot order").
 
 use std::path::Path;
 
 use ndarray::Array3;
 use serde_json::Value;
 
-use crate::detect::Labels;
 use crate::error::{Error, Result};
+use crate::pipeline::labels::Labels;
 
 /// One candidate object, in pixels of the target frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -26,7 +26,7 @@ pub struct Placed {
     pub proposal: Proposal,
     /// `proposal.box_px` clamped to `[0,W]×[0,H]`.
     pub box_px: [f32; 4],
-    /// `box_px` divided by the frame's width and height: in [0,1].
+    /// `box_px` divided by the frame's width and height: in \[0,1\].
     pub box_norm: [f32; 4],
 }
 

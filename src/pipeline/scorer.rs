@@ -1,27 +1,30 @@
-//! Score one clip end to end (DESIGN §1), without any knowledge of the command line.
+//! Score one clip end to end (docs/architecture.md, "The pipeline"), without any knowledge of
+//! the command line.
 //!
 //! [`Scorer::new`] does everything that does not depend on the clip once — finds and loads the
-//! runtime (ONNX Runtime or OpenVINO, see [`crate::backend`]), loads and checks the models, reads a
-//! proposals file — so a caller that scores many clips reuses the sessions.
+//! runtime (ONNX Runtime or OpenVINO, see [`crate::runtime`]), loads and checks the models, reads
+//! a proposals file — so a caller that scores many clips reuses the sessions.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::backend::{self, BackendKind, BackendOptions, Precision};
-use crate::detect::{self, Labels};
+use ndarray::Array5;
+
 use crate::error::{Error, Result};
-use crate::importance;
 use crate::model::{
     self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
 };
-use crate::output::{
+use crate::pipeline::detect;
+use crate::pipeline::importance;
+use crate::pipeline::labels::Labels;
+use crate::pipeline::preprocess;
+use crate::pipeline::proposals::{self, Proposal};
+use crate::report::json::{
     elapsed_ms, sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report,
     Timings, WindowInfo, SCHEMA_VERSION,
 };
-use crate::preprocess;
-use crate::proposals::{self, Proposal};
-use ndarray::Array5;
-
+use crate::runtime::session::{Backend, BackendKind, Precision};
+use crate::runtime::{self, BackendOptions};
 use crate::video::{self, Frame, Target, Window};
 
 /// Where the boxes come from.
@@ -39,10 +42,10 @@ pub enum BoxSource {
 pub struct Settings {
     pub importance_model: PathBuf,
     pub boxes: BoxSource,
-    /// Importance threshold for `important`, in [0,1]; `None`: the importance model's metadata
+    /// Importance threshold for `important`, in \[0,1\]; `None`: the importance model's metadata
     /// `importance_threshold`, else [`DEFAULT_IMPORTANCE_THRESHOLD`].
     pub threshold: Option<f64>,
-    /// Overrides the detector's metadata `score_threshold`, in [0,1].
+    /// Overrides the detector's metadata `score_threshold`, in \[0,1\].
     pub detector_threshold: Option<f32>,
     /// Repeat the first frame of a clip shorter than T instead of refusing it.
     pub pad_short: bool,
@@ -52,10 +55,11 @@ pub struct Settings {
     pub backend: BackendKind,
     /// bf16 only with OpenVINO.
     pub precision: Precision,
-    /// `--ort-lib`; `None` searches the usual places (see [`crate::ort_backend::find_runtime`]).
+    /// `--ort-lib`; `None` searches the usual places (see
+    /// [`crate::runtime::ort_backend::find_runtime`]).
     pub ort_lib: Option<PathBuf>,
     /// `--openvino-lib`; `None` searches the usual places (see
-    /// [`crate::backend::BackendOptions::openvino_lib`]).
+    /// [`crate::runtime::BackendOptions::openvino_lib`]).
     pub openvino_lib: Option<PathBuf>,
     /// Put each clip's [`Timings`] into its report.
     pub timings: bool,
@@ -83,7 +87,7 @@ pub struct Scorer {
     notes: Vec<String>,
     warnings: Vec<String>,
     // Last, so that it is dropped after the sessions it made (fields drop in order).
-    _backend: Box<dyn backend::Backend>,
+    _backend: Box<dyn Backend>,
 }
 
 fn probability(name: &str, p: f64) -> Result<()> {
@@ -102,7 +106,7 @@ impl Scorer {
         if let Some(p) = settings.detector_threshold {
             probability("detector threshold", f64::from(p))?;
         }
-        let opened = backend::open(&BackendOptions {
+        let opened = runtime::open(&BackendOptions {
             kind: settings.backend,
             precision: settings.precision,
             threads: settings.threads,

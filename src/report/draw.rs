@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::output::Object;
+use crate::report::json::Object;
 use crate::video::Frame;
 
 /// Colour stops of the importance ramp, from 0 to 1 in equal steps: blue, cyan, yellow, red.

@@ -4,7 +4,8 @@ use std::io::{self, Write};
 
 use serde::Serialize;
 
-use crate::backend::{BackendKind, Precision};
+use crate::error::Error;
+use crate::runtime::session::{BackendKind, Precision};
 
 pub const SCHEMA_VERSION: u32 = 1;
 
@@ -153,7 +154,7 @@ pub struct ErrorInfo {
 }
 
 impl ErrorRecord {
-    pub fn new(clip: impl Into<String>, err: &crate::Error) -> Self {
+    pub fn new(clip: impl Into<String>, err: &Error) -> Self {
         ErrorRecord {
             schema_version: SCHEMA_VERSION,
             clip: clip.into(),
@@ -261,7 +262,7 @@ mod tests {
 
     #[test]
     fn error_record_shape() {
-        let err = crate::Error::Video(crate::video::VideoError::NotFound("c.mp4".into()));
+        let err = Error::Video(crate::error::VideoError::NotFound("c.mp4".into()));
         let json = serde_json::to_string(&ErrorRecord::new("c.mp4", &err)).unwrap();
         assert_eq!(
             json,

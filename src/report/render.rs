@@ -19,7 +19,7 @@ use ffmpeg::software::scaling::{Context as Scaler, Flags as ScalerFlags};
 use ffmpeg::util::format::Pixel;
 use ffmpeg::util::frame::Video as VideoFrame;
 
-use crate::draw::{temp_path, WriteError};
+use crate::report::draw::{temp_path, WriteError};
 use crate::video::Frame;
 
 /// Time base of the encoder and of the frames' timestamps (the MPEG 90 kHz clock).

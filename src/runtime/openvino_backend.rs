@@ -13,12 +13,12 @@ use openvino::{
     RwPropertyKey, Shape,
 };
 
-use crate::backend::{
-    cpu_has_native_bf16, Backend, BackendKind, LibrarySearch, Precision, Session, Tensor,
-    TensorData,
-};
 use crate::error::{Error, ModelError, Result};
-use crate::model::{one_line, Elem, Signature, TensorSpec};
+use crate::runtime::search::LibrarySearch;
+use crate::runtime::session::{
+    one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
+    TensorSpec,
+};
 
 /// Where `scripts/fetch_openvino.sh` puts the libraries, fixed at compile time so that a binary
 /// built in a checkout finds that checkout's libraries wherever it is run from.
@@ -93,8 +93,22 @@ fn c_library_in(path: &Path) -> Option<PathBuf> {
         .max()
 }
 
+/// Whether this CPU computes bf16 natively; without it a runtime may fall back to fp32 or
+/// emulate bf16 slowly. Every CPU with AMX also has AVX512-BF16, which is the one to ask for
+/// (detecting AMX is not yet stable in Rust).
+pub fn cpu_has_native_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// OpenVINO with the CPU plugin, for one precision and thread count.
-pub struct OpenVino {
+pub struct OpenVinoRuntime {
     lib: PathBuf,
     precision: Precision,
     threads: Option<usize>,
@@ -103,11 +117,15 @@ pub struct OpenVino {
     warnings: Vec<String>,
 }
 
-impl OpenVino {
+impl OpenVinoRuntime {
     /// Load the C library at `lib` (once per process; later calls reuse the first library) and
     /// check that the CPU plugin beside it loads, so that a broken installation is reported
     /// here and not as a problem of the first model.
-    pub fn load(lib: &Path, precision: Precision, threads: Option<usize>) -> Result<OpenVino> {
+    pub fn load(
+        lib: &Path,
+        precision: Precision,
+        threads: Option<usize>,
+    ) -> Result<OpenVinoRuntime> {
         let lib_err = |reason: String| Error::OpenVino {
             path: lib.to_path_buf(),
             reason,
@@ -142,7 +160,7 @@ impl OpenVino {
                  OpenVINO may run fp32 instead or emulate bf16 slowly"
             ));
         }
-        Ok(OpenVino {
+        Ok(OpenVinoRuntime {
             lib: lib.to_path_buf(),
             precision,
             threads,
@@ -184,7 +202,7 @@ impl OpenVino {
     }
 }
 
-impl Backend for OpenVino {
+impl Backend for OpenVinoRuntime {
     fn kind(&self) -> BackendKind {
         BackendKind::OpenVino
     }

@@ -12,9 +12,12 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{Session as OrtSession, SessionInputValue};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
-use crate::backend::{Backend, BackendKind, LibrarySearch, Precision, Session, Tensor, TensorData};
 use crate::error::{Error, ModelError, Result};
-use crate::model::{one_line, Elem, Signature, TensorSpec};
+use crate::runtime::search::LibrarySearch;
+use crate::runtime::session::{
+    one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
+    TensorSpec,
+};
 
 /// Where `scripts/fetch_ort.sh` puts the library, fixed at compile time so that a binary built in
 /// a checkout finds that checkout's library wherever it is run from.
@@ -66,16 +69,16 @@ fn find_runtime_in(
 static ENVIRONMENT: Mutex<Option<Environment>> = Mutex::new(None);
 
 /// The loaded ONNX Runtime: one environment, shared by every session of the process.
-pub struct Runtime {
+pub struct OrtRuntime {
     env: Environment,
     lib: PathBuf,
     threads: Option<usize>,
 }
 
-impl Runtime {
+impl OrtRuntime {
     /// Load the library at `lib` (once per process; later calls reuse the first library) and
     /// create the environment. `threads` limits each session's intra-op thread pool.
-    pub fn load(lib: &Path, threads: Option<usize>) -> Result<Runtime> {
+    pub fn load(lib: &Path, threads: Option<usize>) -> Result<OrtRuntime> {
         let runtime_err = |reason: String| Error::Runtime {
             path: lib.to_path_buf(),
             reason,
@@ -101,7 +104,7 @@ impl Runtime {
                 env
             }
         };
-        Ok(Runtime {
+        Ok(OrtRuntime {
             env,
             lib: lib.to_path_buf(),
             threads,
@@ -113,7 +116,7 @@ impl Runtime {
     }
 }
 
-impl Backend for Runtime {
+impl Backend for OrtRuntime {
     fn kind(&self) -> BackendKind {
         BackendKind::Ort
     }

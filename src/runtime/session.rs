@@ -1,19 +1,12 @@
-//! The inference backends behind one interface: the pipeline hands a [`Session`] named `f32`
-//! tensors and gets named tensors back, without knowing which runtime runs the model.
-//!
-//! [`crate::model`] builds sessions through a [`Backend`] from a model file's bytes and checks them
-//! against the contract (DESIGN §2) the same way for every backend. ONNX Runtime
-//! ([`crate::ort_backend`]) is always built; OpenVINO ([`crate::openvino_backend`]) only with the
-//! cargo feature `openvino`.
-
-use std::ffi::OsString;
-use std::path::{Path, PathBuf};
+//! What every runtime offers, in one file below the runtimes themselves: a [`Backend`] turns model
+//! bytes into [`Session`]s, a session takes named `f32` tensors and gives named [`Tensor`]s back,
+//! and a [`Signature`] describes a model's inputs and outputs for the contract checks. The
+//! pipeline knows no more than this about whichever runtime runs the model.
 
 use ndarray::ArrayViewD;
 use serde::Serialize;
 
-use crate::error::{Error, ModelError, Result};
-use crate::model::Signature;
+use crate::error::ModelError;
 
 /// Which runtime runs the models (`--backend`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -63,19 +56,6 @@ impl Precision {
             Precision::Bf16 => "bf16",
         }
     }
-}
-
-/// Everything needed to open a backend.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct BackendOptions {
-    pub kind: BackendKind,
-    pub precision: Precision,
-    /// Intra-op threads per session; `None` lets the runtime choose.
-    pub threads: Option<usize>,
-    /// `--ort-lib`: the ONNX Runtime shared library.
-    pub ort_lib: Option<PathBuf>,
-    /// `--openvino-lib`: the folder of the OpenVINO libraries (or its `libopenvino_c.so`).
-    pub openvino_lib: Option<PathBuf>,
 }
 
 /// An output tensor, copied out of the runtime.
@@ -147,117 +127,64 @@ pub trait Backend: Sync {
     }
 }
 
-/// Open the backend that `options` choose (loading its library, once per process).
-pub fn open(options: &BackendOptions) -> Result<Box<dyn Backend>> {
-    if options.threads == Some(0) {
-        return Err(Error::Settings("threads must be at least 1".into()));
-    }
-    match options.kind {
-        BackendKind::Ort => {
-            if options.precision != Precision::Fp32 {
-                return Err(Error::Settings(format!(
-                    "--precision {} needs --backend openvino (ONNX Runtime runs these models in fp32 only)",
-                    options.precision.name()
-                )));
-            }
-            let lib = crate::ort_backend::find_runtime(options.ort_lib.as_deref())?;
-            Ok(Box::new(crate::ort_backend::Runtime::load(
-                &lib,
-                options.threads,
-            )?))
+/// Runtime messages can span lines; ours are one line.
+pub(crate) fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Element type of a model input or output.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Elem {
+    F32,
+    I64,
+    Other(String),
+}
+
+/// One input or output: name, element type, dims (`-1` where dynamic).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TensorSpec {
+    pub name: String,
+    pub elem: Elem,
+    pub dims: Vec<i64>,
+}
+
+impl TensorSpec {
+    pub fn new(name: &str, elem: Elem, dims: &[i64]) -> TensorSpec {
+        TensorSpec {
+            name: name.into(),
+            elem,
+            dims: dims.to_vec(),
         }
-        BackendKind::OpenVino => open_openvino(options),
-    }
-}
-
-#[cfg(feature = "openvino")]
-fn open_openvino(options: &BackendOptions) -> Result<Box<dyn Backend>> {
-    let lib = crate::openvino_backend::find_library(options.openvino_lib.as_deref())?;
-    Ok(Box::new(crate::openvino_backend::OpenVino::load(
-        &lib,
-        options.precision,
-        options.threads,
-    )?))
-}
-
-#[cfg(not(feature = "openvino"))]
-fn open_openvino(_: &BackendOptions) -> Result<Box<dyn Backend>> {
-    Err(Error::NotBuilt {
-        backend: BackendKind::OpenVino,
-    })
-}
-
-/// Whether this CPU computes bf16 natively; without it a runtime may fall back to fp32 or
-/// emulate bf16 slowly. Every CPU with AMX also has AVX512-BF16, which is the one to ask for
-/// (detecting AMX is not yet stable in Rust).
-pub fn cpu_has_native_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
-/// Where a runtime's shared library is looked for, in this order: the command-line flag, the
-/// environment variable, the project-local folder of the checkout the binary was built in, then
-/// beside the executable. A path the user named (flag or variable) that holds no library is an
-/// error rather than a reason to look further, so that a typo is never silently bypassed.
-pub(crate) struct LibrarySearch<'a> {
-    /// The flag's name and value (`--ort-lib`).
-    pub flag: (&'static str, Option<&'a Path>),
-    /// The variable's name and value (`ORT_DYLIB_PATH`).
-    pub env: (&'static str, Option<OsString>),
-    pub project: &'a Path,
-    pub exe_dir: Option<&'a Path>,
-    /// The library's file name, looked for beside the executable.
-    pub file_name: &'static str,
-    /// How to get the library, appended to every message.
-    pub how_to_get: &'static str,
+/// A model's inputs and outputs.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Signature {
+    pub inputs: Vec<TensorSpec>,
+    pub outputs: Vec<TensorSpec>,
 }
 
-impl LibrarySearch<'_> {
-    /// The first library found; `resolve` turns a candidate path into the library it names (or
-    /// None), `fail` makes the backend's error from a path and a reason.
-    pub(crate) fn find(
-        self,
-        resolve: impl Fn(&Path) -> Option<PathBuf>,
-        fail: impl Fn(PathBuf, String) -> Error,
-    ) -> Result<PathBuf> {
-        let named = |path: &Path, source: &str| {
-            resolve(path).ok_or_else(|| {
-                fail(
-                    path.to_path_buf(),
-                    format!(
-                        "no {} there (from {source}); {}",
-                        self.file_name, self.how_to_get
-                    ),
-                )
-            })
-        };
-        if let (name, Some(path)) = self.flag {
-            return named(path, name);
+impl Signature {
+    pub(crate) fn input(&self, name: &str) -> Option<&TensorSpec> {
+        self.inputs.iter().find(|t| t.name == name)
+    }
+
+    pub(crate) fn output(&self, name: &str) -> Option<&TensorSpec> {
+        self.outputs.iter().find(|t| t.name == name)
+    }
+
+    pub(crate) fn input_names(&self) -> String {
+        let names: Vec<_> = self
+            .inputs
+            .iter()
+            .map(|t| format!("`{}`", t.name))
+            .collect();
+        if names.is_empty() {
+            "none".into()
+        } else {
+            names.join(", ")
         }
-        if let (name, Some(env)) = (self.env.0, self.env.1.filter(|v| !v.is_empty())) {
-            return named(Path::new(&env), name);
-        }
-        let beside = self.exe_dir.map(|dir| dir.join(self.file_name));
-        if let Some(found) = resolve(self.project).or_else(|| beside.as_deref().and_then(&resolve))
-        {
-            return Ok(found);
-        }
-        Err(fail(
-            PathBuf::from(self.file_name),
-            format!(
-                "not found (looked at {}, {}, {}, and beside the executable); {}",
-                self.flag.0,
-                self.env.0,
-                self.project.display(),
-                self.how_to_get
-            ),
-        ))
     }
 }
 
@@ -276,28 +203,5 @@ mod tests {
         assert_eq!(serde_json::to_string(&Precision::Bf16).unwrap(), "\"bf16\"");
         assert_eq!(BackendKind::Ort.name(), "ort");
         assert_eq!(Precision::Fp32.name(), "fp32");
-    }
-
-    #[test]
-    fn bf16_needs_openvino() {
-        let options = BackendOptions {
-            precision: Precision::Bf16,
-            ..BackendOptions::default()
-        };
-        let err = open(&options).err().expect("bf16 with ort is refused");
-        assert_eq!(err.exit_code().code(), 2);
-        assert!(err.to_string().contains("--backend openvino"), "{err}");
-    }
-
-    #[cfg(not(feature = "openvino"))]
-    #[test]
-    fn openvino_without_the_feature_says_so() {
-        let options = BackendOptions {
-            kind: BackendKind::OpenVino,
-            ..BackendOptions::default()
-        };
-        let err = open(&options).err().expect("not built");
-        assert_eq!(err.exit_code().code(), 4);
-        assert!(err.to_string().contains("built without OpenVINO"), "{err}");
     }
 }

@@ -1,0 +1,278 @@
+//! Reading `eval`'s files: ground truth, prediction records and split lists, every line checked
+//! and every error naming its file and line.
+
+use std::collections::HashMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::commands::eval::error::EvalError;
+use crate::commands::eval::metric::{BoxPx, Prediction};
+use crate::commands::eval::options::{ClipKey, EvalOptions};
+use crate::commands::eval::report::SCHEMA_VERSION;
+
+pub(super) struct GtClip {
+    pub(super) boxes: Vec<BoxPx>,
+}
+
+pub(super) struct GroundTruth {
+    pub(super) path: PathBuf,
+    pub(super) clips: Vec<GtClip>,
+    /// Key → (index in `clips`, line).
+    pub(super) index: HashMap<String, (usize, usize)>,
+}
+
+#[derive(Deserialize)]
+pub(super) struct GtLine {
+    clip: String,
+    important: Vec<[f64; 4]>,
+}
+
+#[derive(Deserialize)]
+pub(super) struct PredLine {
+    #[serde(default)]
+    schema_version: Option<serde_json::Value>,
+    clip: String,
+    #[serde(default)]
+    objects: Option<Vec<PredObject>>,
+    #[serde(default)]
+    error: Option<serde_json::Value>,
+}
+
+#[derive(Deserialize)]
+pub(super) struct PredObject {
+    #[serde(rename = "box")]
+    bbox: [f64; 4],
+    importance: f64,
+}
+
+pub(super) struct Predictions {
+    pub(super) predictions: Vec<Prediction>,
+    /// Per ground-truth clip: the line of its prediction record.
+    pub(super) seen: Vec<Option<usize>>,
+    pub(super) num_failed: usize,
+}
+
+/// The non-blank lines of a file, trimmed, with their 1-based numbers; an error if there are
+/// none.
+pub(super) fn read_lines(
+    path: &Path,
+    what: &'static str,
+) -> Result<Vec<(usize, String)>, EvalError> {
+    let bytes = fs::read(path).map_err(|error| EvalError::Read {
+        path: path.to_owned(),
+        error,
+    })?;
+    let mut lines = Vec::new();
+    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let text = std::str::from_utf8(raw).map_err(|_| EvalError::Malformed {
+            path: path.to_owned(),
+            line: i + 1,
+            reason: "not UTF-8".to_owned(),
+        })?;
+        let text = if i == 0 {
+            text.trim_start_matches('\u{feff}')
+        } else {
+            text
+        };
+        let text = text.trim();
+        if !text.is_empty() {
+            lines.push((i + 1, text.to_owned()));
+        }
+    }
+    if lines.is_empty() {
+        return Err(EvalError::Empty {
+            path: path.to_owned(),
+            what,
+        });
+    }
+    Ok(lines)
+}
+
+pub(super) fn parse_line<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    line: usize,
+    text: &str,
+) -> Result<T, EvalError> {
+    serde_json::from_str(text).map_err(|e| {
+        // JSON has no NaN or Infinity; Python's json module writes them anyway.
+        let non_finite = ["NaN", "Infinity"].iter().any(|w| text.contains(w));
+        if non_finite && e.is_syntax() {
+            return EvalError::NonFinite {
+                path: path.to_owned(),
+                line,
+                what: "NaN or Infinity (not valid JSON)".to_owned(),
+            };
+        }
+        // serde_json counts lines within the one line we gave it; keep only the column.
+        let message = e.to_string();
+        let reason = match message.rsplit_once(" at line ") {
+            Some((head, _)) if e.line() > 0 => format!("{head} (column {})", e.column()),
+            _ => message,
+        };
+        EvalError::Malformed {
+            path: path.to_owned(),
+            line,
+            reason,
+        }
+    })
+}
+
+pub(super) fn check_box(
+    path: &Path,
+    line: usize,
+    what: String,
+    bbox: BoxPx,
+) -> Result<BoxPx, EvalError> {
+    if bbox.iter().any(|v| !v.is_finite()) {
+        return Err(EvalError::NonFinite {
+            path: path.to_owned(),
+            line,
+            what,
+        });
+    }
+    if bbox[2] < bbox[0] || bbox[3] < bbox[1] {
+        return Err(EvalError::BadBox {
+            path: path.to_owned(),
+            line,
+            what,
+            bbox,
+        });
+    }
+    Ok(bbox)
+}
+
+pub(super) fn read_gt(path: &Path, key: ClipKey) -> Result<GroundTruth, EvalError> {
+    let mut gt = GroundTruth {
+        path: path.to_owned(),
+        clips: Vec::new(),
+        index: HashMap::new(),
+    };
+    for (line, text) in read_lines(path, "ground-truth clips")? {
+        let record: GtLine = parse_line(path, line, &text)?;
+        let boxes = record
+            .important
+            .into_iter()
+            .enumerate()
+            .map(|(i, b)| check_box(path, line, format!("important[{i}]"), b))
+            .collect::<Result<Vec<_>, _>>()?;
+        let clip_key = key.key(&record.clip);
+        if let Some(&(_, first)) = gt.index.get(&clip_key) {
+            return Err(EvalError::DuplicateClip {
+                path: path.to_owned(),
+                line,
+                clip: record.clip,
+                first,
+                key,
+            });
+        }
+        gt.index.insert(clip_key, (gt.clips.len(), line));
+        gt.clips.push(GtClip { boxes });
+    }
+    Ok(gt)
+}
+
+pub(super) fn read_predictions(
+    path: &Path,
+    gt: &GroundTruth,
+    opts: &EvalOptions,
+) -> Result<Predictions, EvalError> {
+    let mut out = Predictions {
+        predictions: Vec::new(),
+        seen: vec![None; gt.clips.len()],
+        num_failed: 0,
+    };
+    for (line, text) in read_lines(path, "prediction records")? {
+        let record: PredLine = parse_line(path, line, &text)?;
+        let malformed = |reason: String| EvalError::Malformed {
+            path: path.to_owned(),
+            line,
+            reason,
+        };
+        if let Some(version) = &record.schema_version {
+            if version.as_u64() != Some(u64::from(SCHEMA_VERSION)) {
+                return Err(malformed(format!(
+                    "schema_version {version} is not supported (expected {SCHEMA_VERSION})"
+                )));
+            }
+        }
+        let Some(&(clip, _)) = gt.index.get(&opts.key.key(&record.clip)) else {
+            return Err(EvalError::UnknownClip {
+                path: path.to_owned(),
+                line,
+                clip: record.clip,
+                gt: gt.path.clone(),
+                key: opts.key,
+            });
+        };
+        if let Some(first) = out.seen[clip] {
+            return Err(EvalError::DuplicateClip {
+                path: path.to_owned(),
+                line,
+                clip: record.clip,
+                first,
+                key: opts.key,
+            });
+        }
+        out.seen[clip] = Some(line);
+        if record.error.is_some() {
+            out.num_failed += 1;
+            continue;
+        }
+        let Some(objects) = record.objects else {
+            return Err(malformed(
+                "neither `objects` nor `error` (expected a `score`/`batch` record)".to_owned(),
+            ));
+        };
+        for (i, object) in objects.into_iter().enumerate() {
+            let bbox = check_box(path, line, format!("objects[{i}].box"), object.bbox)?;
+            if !object.importance.is_finite() {
+                return Err(EvalError::NonFinite {
+                    path: path.to_owned(),
+                    line,
+                    what: format!("objects[{i}].importance"),
+                });
+            }
+            out.predictions.push(Prediction {
+                clip,
+                bbox,
+                score: object.importance,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Which ground-truth clips a split file lists.
+pub(super) fn read_split(
+    path: &Path,
+    gt: &GroundTruth,
+    opts: &EvalOptions,
+) -> Result<Vec<bool>, EvalError> {
+    let mut members = vec![false; gt.clips.len()];
+    let mut first_line: HashMap<usize, usize> = HashMap::new();
+    for (line, clip) in read_lines(path, "clips")? {
+        let Some(&(index, _)) = gt.index.get(&opts.key.key(&clip)) else {
+            return Err(EvalError::UnknownClip {
+                path: path.to_owned(),
+                line,
+                clip,
+                gt: gt.path.clone(),
+                key: opts.key,
+            });
+        };
+        if let Some(&first) = first_line.get(&index) {
+            return Err(EvalError::DuplicateClip {
+                path: path.to_owned(),
+                line,
+                clip,
+                first,
+                key: opts.key,
+            });
+        }
+        first_line.insert(index, line);
+        members[index] = true;
+    }
+    Ok(members)
+}

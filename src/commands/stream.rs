@@ -1,0 +1,247 @@
+//! `importance-cli stream`: the sliding window of [`crate::pipeline::sliding`] along one video,
+//! each record written as soon as it is scored, with its picture and its video frame where
+//! asked for.
+
+use std::fs::File;
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
+
+use crate::commands::console::{message, tell};
+use crate::error::{Error, ExitCode, Failure};
+use crate::pipeline::sliding::{StreamOptions, StreamScorer};
+use crate::pipeline::{Scorer, Settings};
+use crate::report::draw::{self, WriteError};
+use crate::report::json;
+use crate::report::render::Renderer;
+
+/// What `stream` was asked to do; the binary fills it from its flags.
+#[derive(Debug, Clone)]
+pub struct StreamCommand {
+    pub settings: Settings,
+    pub clip: PathBuf,
+    pub options: StreamOptions,
+    pub outputs: Outputs,
+}
+
+/// `stream` from end to end: load the models, then [`run`].
+pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
+    let mut scorer = Scorer::new(&command.settings)?;
+    tell(&scorer);
+    if command.settings.pad_short {
+        message("note: --pad-short has no effect with stream");
+    }
+    run(
+        &mut scorer,
+        &command.clip,
+        &command.options,
+        &command.outputs,
+    )?;
+    Ok(ExitCode::Success)
+}
+
+/// Where `stream` puts its results.
+#[derive(Debug, Clone, Default)]
+pub struct Outputs {
+    /// JSON lines into this file (created, or truncated); `None`: stdout.
+    pub jsonl: Option<PathBuf>,
+    /// One annotated PNG per target frame, `DIR/000045.png` (the frame index, six digits).
+    pub draw_dir: Option<PathBuf>,
+    /// The annotated target frames as an H.264 video at the input rate / stride.
+    pub render: Option<PathBuf>,
+    /// A progress bar on stderr (the caller decides; only when stderr is a terminal).
+    pub progress: bool,
+}
+
+/// What a finished `stream` did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Summary {
+    /// JSON lines written (= PNGs = video frames, where asked for).
+    pub records: u64,
+    /// Frames read from the video.
+    pub frames_read: u64,
+}
+
+/// Why `stream` stopped: scoring (exit code of the [`Error`]), a picture or video that could not
+/// be written (1) or the JSON lines' destination (1; a closed stdout is for the caller to
+/// treat as a normal end).
+#[derive(Debug, thiserror::Error)]
+pub enum StreamError {
+    #[error(transparent)]
+    Score(Error),
+    #[error(transparent)]
+    Write(WriteError),
+    #[error("output: {path}")]
+    Output {
+        path: String,
+        #[source]
+        cause: io::Error,
+    },
+}
+
+impl StreamError {
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            StreamError::Score(e) => e.exit_code(),
+            StreamError::Write(_) | StreamError::Output { .. } => ExitCode::Failure,
+        }
+    }
+}
+
+impl Failure for StreamError {
+    fn exit_code(&self) -> ExitCode {
+        StreamError::exit_code(self)
+    }
+}
+
+impl From<Error> for StreamError {
+    fn from(e: Error) -> Self {
+        StreamError::Score(e)
+    }
+}
+
+impl From<WriteError> for StreamError {
+    fn from(e: WriteError) -> Self {
+        StreamError::Write(e)
+    }
+}
+
+/// `stream` from end to end: score `clip` window by window and write each record (and its
+/// picture, and its video frame) as soon as it is scored.
+///
+/// Each JSON line is written whole and flushed, so a reader sees whole records while it runs
+/// and after a failure. A video that is shorter than one window or has no target frame in the
+/// range writes nothing (a `jsonl` file created for it is removed) and fails with exit code 3.
+pub fn run(
+    scorer: &mut Scorer,
+    clip: &Path,
+    options: &StreamOptions,
+    outputs: &Outputs,
+) -> std::result::Result<Summary, StreamError> {
+    let mut streamer = StreamScorer::new(scorer, clip, options)?;
+    if let Some(dir) = &outputs.draw_dir {
+        std::fs::create_dir_all(dir).map_err(|e| WriteError::new("draw", dir, e))?;
+    }
+    let mut lines = Lines::open(outputs.jsonl.as_deref())?;
+    let bar = progress_bar(outputs.progress, streamer.frames_expected());
+    let mut renderer: Option<Renderer> = None;
+
+    let mut body = || -> std::result::Result<(), StreamError> {
+        while let Some(scored) = streamer.next_scored()? {
+            bar.set_position(streamer.position());
+            bar.set_message(format!("{} scored", streamer.emitted()));
+            let json = json::to_json(&scored.report, false)
+                .map_err(|e| Error::Internal(format!("output: json: {e}")))?;
+            bar.suspend(|| lines.write(&json))?;
+            if outputs.draw_dir.is_none() && outputs.render.is_none() {
+                continue;
+            }
+            let picture = draw::annotate(&scored.frame, &scored.report.objects);
+            if let Some(dir) = &outputs.draw_dir {
+                draw::write_png(&picture, &dir.join(format!("{:06}.png", picture.index)))?;
+            }
+            if let Some(path) = &outputs.render {
+                let video = match &mut renderer {
+                    Some(video) => video,
+                    slot => slot.insert(Renderer::create(
+                        path,
+                        picture.width,
+                        picture.height,
+                        streamer.target_fps(),
+                    )?),
+                };
+                video.push(&picture)?;
+            }
+        }
+        Ok(())
+    };
+    let result = body();
+    bar.finish_and_clear();
+    let records = streamer.emitted();
+    if let Err(e) = result {
+        if records == 0 {
+            lines.discard();
+        }
+        return Err(e);
+    }
+    if let Some(video) = renderer {
+        video.finish()?;
+    }
+    Ok(Summary {
+        records,
+        frames_read: streamer.position(),
+    })
+}
+
+/// The JSON lines' destination.
+struct Lines {
+    /// `None`: stdout.
+    file: Option<(PathBuf, File)>,
+}
+
+impl Lines {
+    fn open(path: Option<&Path>) -> std::result::Result<Lines, StreamError> {
+        let file = match path {
+            Some(path) => Some((
+                path.to_path_buf(),
+                File::create(path).map_err(|cause| StreamError::Output {
+                    path: path.display().to_string(),
+                    cause,
+                })?,
+            )),
+            None => None,
+        };
+        Ok(Lines { file })
+    }
+
+    fn write(&mut self, line: &str) -> std::result::Result<(), StreamError> {
+        let (name, written) = match &mut self.file {
+            Some((path, file)) => (
+                path.display().to_string(),
+                file.write_all(line.as_bytes()).and_then(|()| file.flush()),
+            ),
+            None => {
+                let mut out = io::stdout().lock();
+                (
+                    "<stdout>".to_string(),
+                    out.write_all(line.as_bytes()).and_then(|()| out.flush()),
+                )
+            }
+        };
+        written.map_err(|cause| StreamError::Output { path: name, cause })
+    }
+
+    /// Remove a file that got no line.
+    fn discard(self) {
+        if let Some((path, file)) = self.file {
+            drop(file);
+            let _ = std::fs::remove_file(path);
+        }
+    }
+}
+
+/// Frames read, of about how many, frames/s and ETA; hidden unless `show`.
+fn progress_bar(show: bool, frames: Option<u64>) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let (bar, template) = match frames {
+        Some(n) => (
+            ProgressBar::new(n),
+            "{elapsed_precise} [{wide_bar}] {pos}/{len} frames, {fps} frames/s, ETA {eta} ({msg})",
+        ),
+        None => (
+            ProgressBar::no_length(),
+            "{elapsed_precise} {spinner} {pos} frames, {fps} frames/s ({msg})",
+        ),
+    };
+    bar.set_draw_target(ProgressDrawTarget::stderr());
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        let fps = |state: &ProgressState, w: &mut dyn std::fmt::Write| {
+            let _ = write!(w, "{:.0}", state.per_sec());
+        };
+        bar.set_style(style.progress_chars("=> ").with_key("fps", fps));
+    }
+    bar
+}

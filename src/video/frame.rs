@@ -1,0 +1,128 @@
+//! What decoding hands out: RGB [`Frame`]s, the [`Window`] of the last T of them, which frame
+//! it ends at ([`Target`]), and how it was decoded ([`DecodeTrace`]).
+
+/// Frame rate assumed for frame directories: `timestamp_s = index / FRAME_DIR_FPS`.
+pub const FRAME_DIR_FPS: f64 = 30.0;
+
+/// One decoded frame, RGB8, row-major `height × width × 3`.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// 0-based index of the frame in display order within the clip.
+    pub index: u64,
+    /// Presentation time in seconds, relative to the start of the stream. Where a frame has no
+    /// usable timestamp it is derived from the frame rate. Frame directories are assumed to be
+    /// [`FRAME_DIR_FPS`] (30) frames per second: `index / 30.0`.
+    pub timestamp_s: f64,
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+}
+
+/// Which frame the window ends at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// The last frame of the clip (the paper's online setting).
+    Last,
+    /// Frame K (0-based, display order).
+    Frame(u64),
+}
+
+/// The frames fed to the importance model; the last one is the target frame.
+#[derive(Debug, Clone)]
+pub struct Window {
+    /// Exactly `frames` entries after padding; `frames.last()` is the target frame.
+    pub frames: Vec<Frame>,
+    /// Index of the first real (decoded) frame in the window.
+    pub first_index: u64,
+    /// True when the clip was shorter than T and the first frame was repeated.
+    pub padded: bool,
+}
+
+/// How [`read_window`] got its frames (for tests and benchmarks).
+#[doc(hidden)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DecodeTrace {
+    /// Decoding restarted at a keyframe before the window instead of at the first frame.
+    pub seeked: bool,
+    /// Pictures that came out of the decoder (frames read from a frame directory).
+    pub decoded: u64,
+}
+
+/// Reads back the frame index drawn into the `index.*` fixture clips and frame directory by
+/// `scripts/make_clips.sh`: 8 bits, LSB first, in 40×40 blocks along the top (white = 1), with
+/// the inverted bits in the row of blocks below. `None` when the pattern is not legible.
+#[doc(hidden)]
+pub fn decode_index_pattern(frame: &Frame) -> Option<u64> {
+    const BLOCK: u32 = 40;
+    const BITS: u32 = 8;
+    if frame.width < BLOCK * BITS
+        || frame.height < 2 * BLOCK
+        || frame.rgb.len() < frame.width as usize * frame.height as usize * 3
+    {
+        return None;
+    }
+    // Mean over the central 20×20 pixels of a block, all channels: robust to compression noise.
+    let mean = |bx: u32, by: u32| -> f64 {
+        let mut sum = 0u64;
+        for y in by * BLOCK + 10..by * BLOCK + 30 {
+            let row = (y * frame.width * 3) as usize;
+            let from = row + ((bx * BLOCK + 10) * 3) as usize;
+            let to = row + ((bx * BLOCK + 30) * 3) as usize;
+            sum += frame.rgb[from..to]
+                .iter()
+                .map(|&v| u64::from(v))
+                .sum::<u64>();
+        }
+        sum as f64 / (20.0 * 20.0 * 3.0)
+    };
+    let mut index = 0u64;
+    for bit in 0..BITS {
+        let (value, inverse) = (mean(bit, 0), mean(bit, 1));
+        if (value - inverse).abs() < 100.0 {
+            return None;
+        }
+        if value > inverse {
+            index |= 1 << bit;
+        }
+    }
+    Some(index)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn index_pattern_round_trips() {
+        let (w, h) = (320u32, 180u32);
+        for index in [0u64, 1, 37, 200, 255] {
+            let mut rgb = vec![90u8; (w * h * 3) as usize];
+            for bit in 0..8u32 {
+                let on = (index >> bit) & 1 == 1;
+                for y in 0..80u32 {
+                    let white = (y < 40) == on;
+                    for x in bit * 40..bit * 40 + 40 {
+                        let i = ((y * w + x) * 3) as usize;
+                        rgb[i..i + 3].fill(if white { 235 } else { 16 });
+                    }
+                }
+            }
+            let frame = Frame {
+                index,
+                timestamp_s: 0.0,
+                width: w,
+                height: h,
+                rgb,
+            };
+            assert_eq!(decode_index_pattern(&frame), Some(index));
+        }
+        let flat = Frame {
+            index: 0,
+            timestamp_s: 0.0,
+            width: w,
+            height: h,
+            rgb: vec![128; (w * h * 3) as usize],
+        };
+        assert_eq!(decode_index_pattern(&flat), None);
+    }
+}
