@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-/// The documented exit codes (README "Exit codes").
+/// The documented exit codes (docs/cli.md, "Exit codes").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExitCode {
     Success = 0,

@@ -567,6 +567,45 @@ fn the_binary_has_no_import_cycle() {
     check(&src(), "main.rs").unwrap_or_else(|problem| panic!("{problem}"));
 }
 
+/// docs/architecture.md has a line for every file of `src/` (its "Every module" tables), and
+/// names no file that is gone.
+#[test]
+fn every_source_file_has_its_line_in_the_architecture_page() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let page = fs::read_to_string(root.join("docs/architecture.md")).unwrap();
+    let listed: BTreeSet<&str> = page
+        .lines()
+        .filter_map(|l| l.strip_prefix("| `src/"))
+        .filter_map(|l| l.split('`').next())
+        .collect();
+    let mut files = BTreeSet::new();
+    let mut todo = vec![src()];
+    while let Some(dir) = todo.pop() {
+        for entry in fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                todo.push(path);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                let rel = path
+                    .strip_prefix(src())
+                    .unwrap()
+                    .to_string_lossy()
+                    .into_owned();
+                files.insert(rel);
+            }
+        }
+    }
+    let missing: Vec<&String> = files
+        .iter()
+        .filter(|f| !listed.contains(f.as_str()))
+        .collect();
+    let gone: Vec<&&str> = listed.iter().filter(|l| !files.contains(**l)).collect();
+    assert!(
+        missing.is_empty() && gone.is_empty(),
+        "docs/architecture.md, \"Every module\": add a line for {missing:?}; remove {gone:?}"
+    );
+}
+
 /// The checker itself: a planted cycle in a small crate is found at both granularities, and
 /// the same crate without it passes.
 #[test]

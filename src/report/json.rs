@@ -1,4 +1,4 @@
-//! The JSON result, schema v1 (README "Output"). Field order here is the order on the wire.
+//! The JSON result, schema v1 (docs/cli.md, "Output"). Field order here is the order on the wire.
 
 use std::io::{self, Write};
 

@@ -1,5 +1,5 @@
 //! ONNX Runtime as a [`Backend`]: finding and loading the shared library, one environment per
-//! process, and sessions with the options the benchmark showed paying (README "Performance").
+//! process, and sessions with the options the benchmark showed paying (docs/performance.md).
 
 use std::borrow::Cow;
 use std::ffi::OsString;

@@ -14,7 +14,7 @@
 //! writing through [`sink`], [`progress`] (the bar and failure lines), [`error`].
 //!
 //! Resume key: a successful record carries `"source": {"size", "mtime_ns"}` of the clip
-//! (README "Batch scoring"); a clip is skipped when a successful record with the same `clip`
+//! (docs/batch.md); a clip is skipped when a successful record with the same `clip`
 //! path, size and mtime exists. Error records are always retried.
 
 pub mod error;
