@@ -6,8 +6,9 @@ reports of `train.py test`, and RUNS/VARIANT/foldK.summary.json, those of `train
 
 Table 1: per variant, 11-point AP on the test clips with the labelled boxes as proposals (a perfect
 detector) and with the detector's boxes, mean ± sd over the folds found, each fold's figure, the
-best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the mean
-over folds. Table 3: the graph's attention on padding slots and how much its rows differ.
+best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the
+mean over folds; a family with no important objects (parked, oncoming) has no AP and is left
+out. Table 3: the graph's attention on padding slots and how much its rows differ.
 """
 
 from __future__ import annotations
@@ -77,12 +78,14 @@ def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]
         for row in rows:
             report = row["report"]
             assert isinstance(report, dict)
-            for name in report["labelled"]["by_scenario"]:
-                if name not in families:
+            for name, figures in report["labelled"]["by_scenario"].items():
+                if figures.get("important", 1) > 0 and name not in families:
                     families.append(name)
             raw.append({"variant": variant, "fold": row["fold"], "perfect_ap11": report["labelled"]["all"]["ap11"],
                         "detector_ap11": report["proposals"]["all"]["ap11"],
-                        "perfect_by_scenario": {k: v["ap11"] for k, v in report["labelled"]["by_scenario"].items()},
+                        # A family without important objects has no AP (it would read 0): left out.
+                        "perfect_by_scenario": {k: v["ap11"] for k, v in report["labelled"]["by_scenario"].items()
+                                                if v.get("important", 1) > 0},
                         "attention": report.get("labelled_attention")})  # fmt: skip
     families.sort()
     lines += ["", "| variant (perfect boxes) | " + " | ".join(families) + " |",
