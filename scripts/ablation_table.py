@@ -8,7 +8,8 @@ Table 1: per variant, 11-point AP on the test clips with the labelled boxes as p
 detector) and with the detector's boxes, mean ± sd over the folds found, each fold's figure, the
 best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the
 mean over folds; a family with no important objects (parked, oncoming) has no AP and is left
-out. Table 3: the graph's attention on padding slots and how much its rows differ.
+out. Table 3: the graph's attention on padding slots and how much its rows differ. Table 4: the
+training curves of fold 0.
 """
 
 from __future__ import annotations
@@ -110,7 +111,31 @@ def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]
                 top = max(float(s["padding_mass_max"]) for s in stats)  # type: ignore[index]
                 spread = statistics.mean(float(s["row_spread_mean"]) for s in stats)  # type: ignore[index]
                 lines.append(f"| {variant} | {pad:.3f} | {top:.3f} | {spread:.3g} |")
+    lines += curves(runs, variants)
     return "\n".join(lines) + "\n", raw
+
+
+CURVE_EPOCHS = (1, 5, 10, 15, 20, 30, 40)
+
+
+def curves(runs: Path, variants: list[str]) -> list[str]:
+    """Training curves of fold 0: training loss and validation AP11 (labelled boxes) by epoch."""
+    logs = {v: runs / v / "fold0.log.jsonl" for v in variants if (runs / v / "fold0.log.jsonl").exists()}
+    if not logs:
+        return []
+    records = {v: [json.loads(line) for line in p.read_text().splitlines() if line.strip()] for v, p in logs.items()}
+    last = max(len(r) for r in records.values())
+    epochs = [e for e in CURVE_EPOCHS if e <= last]
+    out = ["", "| fold 0: training loss / validation AP11 (labelled boxes), by epoch | "
+           + " | ".join(str(e) for e in epochs) + " |", "|---|" + "---:|" * len(epochs)]  # fmt: skip
+    for variant, rows in records.items():
+        cells = []
+        for epoch in epochs:
+            row = next((r for r in rows if r.get("epoch") == epoch), None)
+            ap = row.get("val_labelled_ap11", row.get("val_ap11")) if row else None
+            cells.append(f"{row['loss']:.2f} / {ap:.2f}" if row and ap is not None else "–")
+        out.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
