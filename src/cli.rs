@@ -4,12 +4,15 @@ use std::path::PathBuf;
 
 use std::io::{self, IsTerminal};
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
+use clap_complete::Shell;
 use importance_cli::commands::batch::{BatchCommand, Output, Shard};
 use importance_cli::commands::bench::BenchOptions;
 use importance_cli::commands::eval::{ClipKey, EvalOptions};
 use importance_cli::commands::score::ScoreOptions;
 use importance_cli::commands::stream::{Outputs, StreamCommand};
+use importance_cli::commands::version;
+use importance_cli::locate;
 use importance_cli::pipeline::sliding::StreamOptions;
 use importance_cli::video::Target;
 use importance_cli::{BackendKind, BoxSource, Precision, Settings};
@@ -19,8 +22,14 @@ use importance_cli::{BackendKind, BoxSource, Precision, Settings};
     name = "importance-cli",
     version,
     about = "Score which objects in the last frame of a driving clip matter to the driver",
-    after_help = "Exit codes: 0 success, 1 other failure, 2 usage, 3 bad input (clip or proposals), \
-                  4 model problem (incl. ONNX Runtime or OpenVINO not found, or not built in)."
+    after_help = "Files not given on the command line (the ONNX Runtime and OpenVINO libraries, \
+                  the default models) are looked for in this order: the flag; the variable \
+                  (ORT_DYLIB_PATH, OPENVINO_LIB_DIR, IMPORTANCE_CLI_MODELS); the install prefix \
+                  of the executable (PREFIX/lib, PREFIX/share/importance-cli/models); the \
+                  checkout it was built in. `importance-cli --version` says what it finds.\n\n\
+                  Exit codes: 0 success, 1 other failure, 2 usage, 3 bad input (clip or \
+                  proposals), 4 model problem (incl. ONNX Runtime or OpenVINO not found, or not \
+                  built in)."
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -44,6 +53,45 @@ pub enum Command {
     /// clip's prepared inputs and print the milliseconds as JSON.
     #[command(hide = true)]
     BenchSessions(BenchSessionsArgs),
+    /// Print a shell completion script (e.g. `importance-cli completions bash >
+    /// ~/.local/share/bash-completion/completions/importance-cli`).
+    Completions(CompletionsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CompletionsArgs {
+    /// The shell: bash, zsh or fish (also elvish, powershell).
+    #[arg(value_enum)]
+    pub shell: Shell,
+}
+
+/// Parse the command line. `--version` (not `-V`) also says which ONNX Runtime it finds,
+/// whether OpenVINO is built in and where the default models are: that text is made only
+/// when asked for, since finding the library costs a `dlopen`.
+pub fn parse() -> Cli {
+    let mut command = Cli::command();
+    if std::env::args_os().nth(1).is_some_and(|a| a == "--version") {
+        command = command.long_version(version::report());
+    }
+    let matches = command.get_matches();
+    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+}
+
+/// The completion script for `shell`, without the hidden subcommands (clap_complete would
+/// offer them).
+pub fn completions(shell: Shell) -> Vec<u8> {
+    let full = Cli::command();
+    let mut shown =
+        clap::Command::new(full.get_name().to_string()).version(env!("CARGO_PKG_VERSION"));
+    if let Some(about) = full.get_about() {
+        shown = shown.about(about.clone());
+    }
+    for sub in full.get_subcommands().filter(|s| !s.is_hide_set()) {
+        shown = shown.subcommand(sub.clone());
+    }
+    let mut script = Vec::new();
+    clap_complete::generate(shell, &mut shown, "importance-cli", &mut script);
+    script
 }
 
 #[derive(Debug, Args)]
@@ -169,13 +217,16 @@ fn seconds(s: &str) -> Result<f64, String> {
 /// subcommand that scores clips so that they are defined once.
 #[derive(Debug, Args)]
 pub struct ModelArgs {
-    /// Importance model (ONNX, contract v1).
-    #[arg(long, value_name = "FILE", default_value = "models/importance.onnx")]
-    pub importance_model: PathBuf,
+    /// Importance model (ONNX, contract v1) [default: importance.onnx in $IMPORTANCE_CLI_MODELS,
+    /// else in PREFIX/share/importance-cli/models of an installed binary, else in the models/ of
+    /// the checkout this binary was built in; see --version].
+    #[arg(long, value_name = "FILE")]
+    pub importance_model: Option<PathBuf>,
 
-    /// Detector model (ONNX, contract v1); not needed with --proposals.
-    #[arg(long, value_name = "FILE", default_value = "models/detector.onnx")]
-    pub detector_model: PathBuf,
+    /// Detector model (ONNX, contract v1); not needed with --proposals [default: detector.onnx
+    /// in the folder of the default importance model].
+    #[arg(long, value_name = "FILE")]
+    pub detector_model: Option<PathBuf>,
 
     /// Use the boxes in this JSON file instead of running the detector: an array of
     /// {"box": [x1,y1,x2,y2] in pixels, "label": name or id, "score": number};
@@ -211,14 +262,14 @@ pub struct ModelArgs {
     #[arg(long, value_name = "P", value_enum, default_value_t = PrecisionArg::Fp32)]
     pub precision: PrecisionArg,
 
-    /// ONNX Runtime shared library [default: $ORT_DYLIB_PATH, then .ort/lib of the checkout
-    /// this binary was built in, then beside the executable].
+    /// ONNX Runtime shared library [default: $ORT_DYLIB_PATH, then PREFIX/lib of an installed
+    /// binary, then beside the executable, then .ort/lib of the checkout it was built in].
     #[arg(long, value_name = "PATH")]
     pub ort_lib: Option<PathBuf>,
 
     /// The folder of the OpenVINO libraries (libopenvino_c.so and its plugins), or that file
-    /// [default: $OPENVINO_LIB_DIR, then .openvino/lib of the checkout this binary was built in,
-    /// then beside the executable].
+    /// [default: $OPENVINO_LIB_DIR, then PREFIX/lib of an installed binary, then beside the
+    /// executable, then .openvino/lib of the checkout it was built in].
     #[arg(long, value_name = "PATH")]
     pub openvino_lib: Option<PathBuf>,
 
@@ -288,11 +339,19 @@ impl ScoreArgs {
 
 impl ModelArgs {
     pub fn settings(&self) -> Settings {
+        let defaults = locate::default_models();
         Settings {
-            importance_model: self.importance_model.clone(),
+            importance_model: self
+                .importance_model
+                .clone()
+                .unwrap_or_else(|| defaults.importance()),
             boxes: match &self.proposals {
                 Some(path) => BoxSource::Proposals(path.clone()),
-                None => BoxSource::Detector(self.detector_model.clone()),
+                None => BoxSource::Detector(
+                    self.detector_model
+                        .clone()
+                        .unwrap_or_else(|| defaults.detector()),
+                ),
             },
             threshold: self.threshold,
             detector_threshold: self.detector_threshold.map(|p| p as f32),
@@ -376,8 +435,9 @@ mod tests {
     fn defaults() {
         let a = parse(&["clip.mp4"]).unwrap();
         let s = a.settings();
-        assert_eq!(s.importance_model, PathBuf::from("models/importance.onnx"));
-        assert_eq!(s.boxes, BoxSource::Detector("models/detector.onnx".into()));
+        let models = locate::default_models();
+        assert_eq!(s.importance_model, models.importance());
+        assert_eq!(s.boxes, BoxSource::Detector(models.detector()));
         // No threshold here: the importance model's metadata or 0.5 decides (pipeline).
         assert_eq!((s.threshold, s.detector_threshold), (None, None));
         assert_eq!(a.target(), Target::Last);

@@ -5,22 +5,25 @@ mod cli;
 use std::io;
 use std::process::ExitCode;
 
-use clap::Parser;
 use importance_cli::commands::{batch, bench, console, eval, score, stream};
 use importance_cli::error::Failure;
 
-use crate::cli::{Cli, Command};
+use crate::cli::Command;
 
 fn main() -> ExitCode {
     limit_malloc_arenas();
     // Usage errors: clap prints them and exits 2 (0 for --help and --version).
-    let cli = Cli::parse();
+    let cli = cli::parse();
     let code = match cli.command {
         Command::Score(args) => finish(score::execute(&args.options())),
         Command::Eval(args) => finish(eval::execute(&args.options(), args.plot.as_deref())),
         Command::Batch(args) => finish(batch::execute(&args.command())),
         Command::Stream(args) => finish(stream::execute(&args.command())),
         Command::BenchSessions(args) => finish(bench::execute(&args.options())),
+        Command::Completions(args) => finish(
+            console::print_stdout(&String::from_utf8_lossy(&cli::completions(args.shell)))
+                .map(|()| importance_cli::ExitCode::Success),
+        ),
     };
     ExitCode::from(code)
 }

@@ -2,6 +2,7 @@
 
 use std::io::{self, Write};
 
+use crate::error::{ExitCode, Failure};
 use crate::pipeline::Scorer;
 
 /// The output could not be made or written.
@@ -11,6 +12,12 @@ pub enum OutputError {
     Json(#[source] serde_json::Error),
     #[error("output: <stdout>")]
     Stdout(#[source] io::Error),
+}
+
+impl Failure for OutputError {
+    fn exit_code(&self) -> ExitCode {
+        ExitCode::Failure
+    }
 }
 
 /// Data goes to stdout in one write, so a failure never leaves half a document.

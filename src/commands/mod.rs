@@ -9,3 +9,4 @@ pub mod console;
 pub mod eval;
 pub mod score;
 pub mod stream;
+pub mod version;

@@ -39,7 +39,7 @@ pub fn open(options: &BackendOptions) -> Result<Box<dyn Backend>> {
                     options.precision.name()
                 )));
             }
-            let lib = crate::runtime::ort_backend::find_runtime(options.ort_lib.as_deref())?;
+            let (lib, _) = crate::runtime::ort_backend::find_runtime(options.ort_lib.as_deref())?;
             Ok(Box::new(crate::runtime::ort_backend::OrtRuntime::load(
                 &lib,
                 options.threads,
@@ -51,7 +51,7 @@ pub fn open(options: &BackendOptions) -> Result<Box<dyn Backend>> {
 
 #[cfg(feature = "openvino")]
 fn open_openvino(options: &BackendOptions) -> Result<Box<dyn Backend>> {
-    let lib = crate::runtime::openvino_backend::find_library(options.openvino_lib.as_deref())?;
+    let (lib, _) = crate::runtime::openvino_backend::find_library(options.openvino_lib.as_deref())?;
     Ok(Box::new(
         crate::runtime::openvino_backend::OpenVinoRuntime::load(
             &lib,

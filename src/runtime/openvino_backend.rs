@@ -14,34 +14,34 @@ use openvino::{
 };
 
 use crate::error::{Error, ModelError, Result};
+use crate::locate::{self, Source};
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
     one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
     TensorSpec,
 };
 
-/// Where `scripts/fetch_openvino.sh` puts the libraries, fixed at compile time so that a binary
-/// built in a checkout finds that checkout's libraries wherever it is run from.
-pub const PROJECT_OPENVINO_LIB: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/.openvino/lib");
+/// Where `scripts/fetch_openvino.sh` puts the libraries in the checkout, fixed at compile time
+/// so that a binary built in a checkout finds that checkout's libraries wherever it is run from.
+pub const CHECKOUT_OPENVINO_LIB: &str = ".openvino/lib";
 const C_LIB_NAME: &str = "libopenvino_c.so";
-const HOW_TO_GET: &str = "get them with scripts/fetch_openvino.sh (or scripts/setup.sh), or point \
-    --openvino-lib or OPENVINO_LIB_DIR at the folder of libopenvino_c.so; or use --backend ort";
+const HOW_TO_GET: &str = "get them with scripts/fetch_openvino.sh (or scripts/setup.sh; \
+    scripts/install.sh puts them in PREFIX/lib), or point --openvino-lib or OPENVINO_LIB_DIR at \
+    the folder of libopenvino_c.so; or use --backend ort";
 const TITLE: &str = "OpenVINO";
 
 // ---------------------------------------------------------------------------------------------
 // Finding and loading OpenVINO
 
-/// Find OpenVINO's C library: `--openvino-lib`, then `OPENVINO_LIB_DIR`, then the project-local
-/// `.openvino/lib`, then beside the executable. As for ONNX Runtime, a path the user named that
-/// holds no library is an error rather than a reason to look further.
-pub fn find_library(flag: Option<&Path>) -> Result<PathBuf> {
-    let exe_dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf));
+/// Find OpenVINO's C library, in the order of [`crate::locate`]: `--openvino-lib`, then
+/// `OPENVINO_LIB_DIR`, then `PREFIX/lib` of an installed binary, `libopenvino_c.so` beside the
+/// executable, then the checkout's `.openvino/lib`.
+pub fn find_library(flag: Option<&Path>) -> Result<(PathBuf, Source)> {
+    let exe_dir = locate::exe_dir();
     find_library_in(
         flag,
         std::env::var_os("OPENVINO_LIB_DIR"),
-        Path::new(PROJECT_OPENVINO_LIB),
+        &locate::checkout(CHECKOUT_OPENVINO_LIB),
         exe_dir.as_deref(),
     )
 }
@@ -49,14 +49,18 @@ pub fn find_library(flag: Option<&Path>) -> Result<PathBuf> {
 fn find_library_in(
     flag: Option<&Path>,
     env: Option<OsString>,
-    project: &Path,
+    checkout: &Path,
     exe_dir: Option<&Path>,
-) -> Result<PathBuf> {
+) -> Result<(PathBuf, Source)> {
     let search = LibrarySearch {
         flag: ("--openvino-lib", flag),
         env: ("OPENVINO_LIB_DIR", env),
-        project,
-        exe_dir,
+        fallbacks: locate::library_candidates(
+            exe_dir,
+            locate::LIB_DIR,
+            C_LIB_NAME,
+            checkout.to_path_buf(),
+        ),
         file_name: C_LIB_NAME,
         how_to_get: HOW_TO_GET,
     };
@@ -383,45 +387,52 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let folder = |name: &str, file: &str| {
             let p = dir.path().join(name);
-            std::fs::create_dir(&p).unwrap();
+            std::fs::create_dir_all(&p).unwrap();
             std::fs::write(p.join(file), b"").unwrap();
             p
         };
         let flag = folder("flag", C_LIB_NAME);
         let env = folder("env", C_LIB_NAME);
         // The wheel's folder: only the versioned name.
-        let project = folder("project", "libopenvino_c.so.2641");
-        let exe_dir = folder("bin", C_LIB_NAME);
+        let checkout = folder("checkout", "libopenvino_c.so.2641");
+        let installed = folder("prefix/lib", "libopenvino_c.so.2641");
+        let exe_dir = folder("prefix/bin", C_LIB_NAME);
         let missing = dir.path().join("missing");
         let env_os = || Some(env.clone().into_os_string());
 
-        let found = |f: Option<&Path>, e: Option<OsString>, p: &Path| {
-            find_library_in(f, e, p, Some(&exe_dir))
+        let found = |f: Option<&Path>, e: Option<OsString>, c: &Path| {
+            find_library_in(f, e, c, Some(&exe_dir)).map(|(lib, _)| lib)
         };
         assert_eq!(
-            found(Some(&flag), env_os(), &project).unwrap(),
+            found(Some(&flag), env_os(), &checkout).unwrap(),
             flag.join(C_LIB_NAME)
         );
         // A file named directly is taken as it is.
         let file = flag.join(C_LIB_NAME);
-        assert_eq!(found(Some(&file), None, &project).unwrap(), file);
+        assert_eq!(found(Some(&file), None, &checkout).unwrap(), file);
         assert_eq!(
-            found(None, env_os(), &project).unwrap(),
+            found(None, env_os(), &checkout).unwrap(),
             env.join(C_LIB_NAME)
         );
         assert_eq!(
-            found(None, None, &project).unwrap(),
-            project.join("libopenvino_c.so.2641")
+            found(None, None, &checkout).unwrap(),
+            installed.join("libopenvino_c.so.2641")
         );
+        std::fs::remove_file(installed.join("libopenvino_c.so.2641")).unwrap();
         assert_eq!(
-            found(None, Some("".into()), &missing).unwrap(),
+            found(None, Some("".into()), &checkout).unwrap(),
             exe_dir.join(C_LIB_NAME)
+        );
+        std::fs::remove_file(exe_dir.join(C_LIB_NAME)).unwrap();
+        assert_eq!(
+            find_library_in(None, None, &checkout, Some(&exe_dir)).unwrap(),
+            (checkout.join("libopenvino_c.so.2641"), Source::Checkout)
         );
         // A named path without the library is an error, not a reason to look further.
         for err in [
-            found(Some(&missing), env_os(), &project).unwrap_err(),
-            found(None, Some(missing.clone().into_os_string()), &project).unwrap_err(),
-            found(Some(dir.path()), None, &project).unwrap_err(),
+            found(Some(&missing), env_os(), &checkout).unwrap_err(),
+            found(None, Some(missing.clone().into_os_string()), &checkout).unwrap_err(),
+            found(Some(dir.path()), None, &checkout).unwrap_err(),
         ] {
             assert_eq!(err.exit_code().code(), 4);
             let msg = err.to_string();

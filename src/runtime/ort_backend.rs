@@ -13,34 +13,33 @@ use ort::session::{Session as OrtSession, SessionInputValue};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
 use crate::error::{Error, ModelError, Result};
+use crate::locate::{self, Source};
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
     one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
     TensorSpec,
 };
 
-/// Where `scripts/fetch_ort.sh` puts the library, fixed at compile time so that a binary built in
-/// a checkout finds that checkout's library wherever it is run from.
-pub const PROJECT_ORT_LIB: &str =
-    concat!(env!("CARGO_MANIFEST_DIR"), "/.ort/lib/libonnxruntime.so");
+/// Where `scripts/fetch_ort.sh` puts the library in the checkout, fixed at compile time so that
+/// a binary built in a checkout finds that checkout's library wherever it is run from.
+pub const CHECKOUT_ORT_LIB: &str = ".ort/lib/libonnxruntime.so";
 const ORT_LIB_NAME: &str = "libonnxruntime.so";
-const HOW_TO_GET_ORT: &str = "get it with scripts/fetch_ort.sh (or scripts/setup.sh), \
-    or point --ort-lib or ORT_DYLIB_PATH at libonnxruntime.so";
+const HOW_TO_GET_ORT: &str = "get it with scripts/fetch_ort.sh (or scripts/setup.sh; \
+    scripts/install.sh puts it in PREFIX/lib), or point --ort-lib or ORT_DYLIB_PATH at \
+    libonnxruntime.so";
 
 // ---------------------------------------------------------------------------------------------
 // Finding and loading ONNX Runtime
 
-/// Find the ONNX Runtime library: `--ort-lib`, then `ORT_DYLIB_PATH`, then the project-local
-/// `.ort/lib`, then beside the executable. A path the user named that does not exist is an
-/// error rather than a reason to look further, so that a typo is never silently bypassed.
-pub fn find_runtime(flag: Option<&Path>) -> Result<PathBuf> {
-    let exe_dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf));
+/// Find the ONNX Runtime library, in the order of [`crate::locate`]: `--ort-lib`, then
+/// `ORT_DYLIB_PATH`, then `PREFIX/lib/libonnxruntime.so` of an installed binary,
+/// `libonnxruntime.so` beside the executable, then the checkout's `.ort/lib`.
+pub fn find_runtime(flag: Option<&Path>) -> Result<(PathBuf, Source)> {
+    let exe_dir = locate::exe_dir();
     find_runtime_in(
         flag,
         std::env::var_os("ORT_DYLIB_PATH"),
-        Path::new(PROJECT_ORT_LIB),
+        &locate::checkout(CHECKOUT_ORT_LIB),
         exe_dir.as_deref(),
     )
 }
@@ -48,14 +47,19 @@ pub fn find_runtime(flag: Option<&Path>) -> Result<PathBuf> {
 fn find_runtime_in(
     flag: Option<&Path>,
     env: Option<OsString>,
-    project: &Path,
+    checkout: &Path,
     exe_dir: Option<&Path>,
-) -> Result<PathBuf> {
+) -> Result<(PathBuf, Source)> {
+    let installed = format!("{}/{ORT_LIB_NAME}", locate::LIB_DIR);
     let search = LibrarySearch {
         flag: ("--ort-lib", flag),
         env: ("ORT_DYLIB_PATH", env),
-        project,
-        exe_dir,
+        fallbacks: locate::library_candidates(
+            exe_dir,
+            &installed,
+            ORT_LIB_NAME,
+            checkout.to_path_buf(),
+        ),
         file_name: ORT_LIB_NAME,
         how_to_get: HOW_TO_GET_ORT,
     };
@@ -63,6 +67,46 @@ fn find_runtime_in(
         |path| path.is_file().then(|| path.to_path_buf()),
         |path, reason| Error::Runtime { path, reason },
     )
+}
+
+/// The version of the ONNX Runtime library at `lib` (`1.32.0`), asked of the library itself
+/// (`OrtGetApiBase()->GetVersionString()`) without creating an environment, for `--version`.
+pub fn library_version(lib: &Path) -> std::result::Result<String, String> {
+    use std::ffi::{CStr, CString};
+    use std::os::unix::ffi::OsStrExt;
+
+    let path = CString::new(lib.as_os_str().as_bytes()).map_err(|_| "a NUL in the path")?;
+    // SAFETY: dlopen gets a NUL-terminated path; the handle is checked before use and never
+    // closed, so the function pointers taken from it stay valid for the life of the process.
+    // `OrtGetApiBase` is ONNX Runtime's C entry point, declared with the signature ort-sys gives
+    // it; it returns a pointer to a static struct (checked for null) whose `GetVersionString`
+    // returns a static NUL-terminated string.
+    unsafe {
+        let handle = libc::dlopen(path.as_ptr(), libc::RTLD_NOW | libc::RTLD_LOCAL);
+        if handle.is_null() {
+            let reason = libc::dlerror();
+            return Err(if reason.is_null() {
+                "cannot load it".into()
+            } else {
+                CStr::from_ptr(reason).to_string_lossy().into_owned()
+            });
+        }
+        let symbol = libc::dlsym(handle, c"OrtGetApiBase".as_ptr());
+        if symbol.is_null() {
+            return Err("not an ONNX Runtime library (no OrtGetApiBase)".into());
+        }
+        let get_base: unsafe extern "C" fn() -> *const ort::sys::OrtApiBase =
+            std::mem::transmute(symbol);
+        let base = get_base();
+        if base.is_null() {
+            return Err("OrtGetApiBase returned nothing".into());
+        }
+        let version = ((*base).GetVersionString)();
+        if version.is_null() {
+            return Err("no version string".into());
+        }
+        Ok(CStr::from_ptr(version).to_string_lossy().into_owned())
+    }
 }
 
 /// Process-wide: ONNX Runtime allows one environment per process, and the library is loaded once.
@@ -250,38 +294,66 @@ mod tests {
     #[test]
     fn runtime_lookup_order() {
         let dir = tempfile::tempdir().unwrap();
-        let lib = |name: &str| {
-            let p = dir.path().join(name);
+        let lib = |rel: &str| {
+            let p = dir.path().join(rel);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
             std::fs::write(&p, b"").unwrap();
             p
         };
-        let (flag, env, project) = (lib("flag.so"), lib("env.so"), lib("project.so"));
-        let exe_dir = dir.path().join("bin");
-        std::fs::create_dir(&exe_dir).unwrap();
-        std::fs::write(exe_dir.join(ORT_LIB_NAME), b"").unwrap();
+        let (flag, env, checkout) = (lib("flag.so"), lib("env.so"), lib("checkout.so"));
+        let installed = lib("prefix/lib/libonnxruntime.so");
+        let beside = lib("prefix/bin/libonnxruntime.so");
+        let exe_dir = dir.path().join("prefix/bin");
         let missing = dir.path().join("missing.so");
         let env_os = || Some(env.clone().into_os_string());
 
-        let found = |f: Option<&Path>, e: Option<OsString>, p: &Path| {
-            find_runtime_in(f, e, p, Some(&exe_dir))
+        let found = |f: Option<&Path>, e: Option<OsString>, c: &Path| {
+            find_runtime_in(f, e, c, Some(&exe_dir))
         };
-        assert_eq!(found(Some(&flag), env_os(), &project).unwrap(), flag);
-        assert_eq!(found(None, env_os(), &project).unwrap(), env);
-        assert_eq!(found(None, None, &project).unwrap(), project);
-        assert_eq!(found(None, Some("".into()), &project).unwrap(), project);
+        let ok = |r: Result<(PathBuf, Source)>| r.unwrap();
         assert_eq!(
-            found(None, None, &missing).unwrap(),
-            exe_dir.join(ORT_LIB_NAME)
+            ok(found(Some(&flag), env_os(), &checkout)),
+            (flag.clone(), Source::Flag("--ort-lib"))
+        );
+        assert_eq!(
+            ok(found(None, env_os(), &checkout)),
+            (env.clone(), Source::Env("ORT_DYLIB_PATH"))
+        );
+        assert_eq!(
+            ok(found(None, None, &checkout)),
+            (installed.clone(), Source::Installed)
+        );
+        assert_eq!(ok(found(None, Some("".into()), &checkout)).0, installed);
+        std::fs::remove_file(&installed).unwrap();
+        assert_eq!(
+            ok(found(None, None, &checkout)),
+            (beside.clone(), Source::BesideExe)
+        );
+        std::fs::remove_file(&beside).unwrap();
+        assert_eq!(
+            ok(found(None, None, &checkout)),
+            (checkout.clone(), Source::Checkout)
         );
         // A named path that does not exist is an error, not a reason to look further.
         for err in [
-            found(Some(&missing), env_os(), &project).unwrap_err(),
-            found(None, Some(missing.clone().into_os_string()), &project).unwrap_err(),
+            found(Some(&missing), env_os(), &checkout).unwrap_err(),
+            found(None, Some(missing.clone().into_os_string()), &checkout).unwrap_err(),
         ] {
             assert_eq!(err.exit_code().code(), 4);
             assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
         }
         let err = find_runtime_in(None, None, &missing, None).unwrap_err();
         assert!(err.to_string().contains("scripts/fetch_ort.sh"), "{err}");
+        assert!(err.to_string().contains("missing.so"), "{err}");
+    }
+
+    #[test]
+    fn the_version_is_asked_of_the_library() {
+        let checkout = locate::checkout(CHECKOUT_ORT_LIB);
+        let version = library_version(&checkout).expect("the checkout's ONNX Runtime (setup.sh)");
+        assert!(version.starts_with("1."), "{version}");
+        let not_ort = tempfile::NamedTempFile::new().unwrap();
+        assert!(library_version(not_ort.path()).is_err());
+        assert!(library_version(Path::new("/nonexistent/libonnxruntime.so")).is_err());
     }
 }

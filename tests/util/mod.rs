@@ -40,6 +40,10 @@ pub fn score(clip: &str) -> Cli {
 pub struct Cli {
     args: Vec<OsString>,
     env: Vec<(OsString, Option<OsString>)>,
+    /// Another importance-cli than the one cargo built (an installed one).
+    program: Option<PathBuf>,
+    /// Where it runs; the repository root unless set.
+    cwd: Option<PathBuf>,
 }
 
 impl Cli {
@@ -71,9 +75,26 @@ impl Cli {
         self
     }
 
+    /// Run `program` instead of the binary cargo built.
+    pub fn program(mut self, program: impl Into<PathBuf>) -> Cli {
+        self.program = Some(program.into());
+        self
+    }
+
+    /// Run in `dir` instead of the repository root.
+    pub fn current_dir(mut self, dir: impl Into<PathBuf>) -> Cli {
+        self.cwd = Some(dir.into());
+        self
+    }
+
     pub fn command(&self) -> std::process::Command {
-        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_importance-cli"));
-        cmd.current_dir(root()).args(&self.args);
+        let program = self
+            .program
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_importance-cli")));
+        let mut cmd = std::process::Command::new(program);
+        cmd.current_dir(self.cwd.as_deref().unwrap_or(root()))
+            .args(&self.args);
         for (k, v) in &self.env {
             match v {
                 Some(v) => cmd.env(k, v),
