@@ -48,7 +48,7 @@ mkdir -p "$out_dir"
 read -r preset flags < <($py - "$run/fold$fold.summary.json" <<'EOF'
 import argparse, json, sys
 sys.path.insert(0, "scripts")
-import importance_model
+from importance import model as importance_model
 args = argparse.Namespace(**json.load(open(sys.argv[1]))["args"])
 args.graph = getattr(args, "graph", "paper")  # runs from before the graph variants
 args.mask_padding = getattr(args, "mask_padding", False)

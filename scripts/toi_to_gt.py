@@ -25,114 +25,14 @@ Exit codes: 0 success, 2 usage, 3 bad input (a malformed line names file:line).
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import shutil
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
+
+from importance.toi import FIELDS, BadInput, convert
 
 EXIT_USAGE = 2
 EXIT_BAD_INPUT = 3
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
-FIELDS = "frame track_id x1 y1 x2 y2 important"
-
-Box = tuple[float, float, float, float]
-
-
-class BadInput(Exception):
-    """Bad input: exit 3 with this message."""
-
-
-@dataclass(frozen=True)
-class TOIObject:
-    frame: int
-    track_id: int
-    box: Box
-    important: bool
-
-
-def parse_line(text: str, where: str) -> TOIObject:
-    """One annotation line; `where` (file:line) prefixes any error."""
-    fields = text.split()
-    if len(fields) != 7:
-        raise BadInput(f"{where}: expected 7 fields ({FIELDS}), got {len(fields)}")
-    try:
-        frame, track_id = int(fields[0]), int(fields[1])
-    except ValueError:
-        raise BadInput(f"{where}: frame and track_id must be integers, got {fields[0]!r} {fields[1]!r}") from None
-    if frame < 0:
-        raise BadInput(f"{where}: negative frame {frame}")
-    try:
-        x1, y1, x2, y2 = (float(v) for v in fields[2:6])
-    except ValueError:
-        raise BadInput(f"{where}: x1 y1 x2 y2 must be numbers, got {' '.join(fields[2:6])}") from None
-    if not all(math.isfinite(v) for v in (x1, y1, x2, y2)):
-        raise BadInput(f"{where}: box {fields[2:6]} has a non-finite number")
-    if x2 < x1 or y2 < y1:
-        raise BadInput(f"{where}: box [{x1}, {y1}, {x2}, {y2}] has x2 < x1 or y2 < y1")
-    if fields[6] not in ("0", "1"):
-        raise BadInput(f"{where}: important must be 0 or 1, got {fields[6]!r}")
-    return TOIObject(frame, track_id, (x1, y1, x2, y2), fields[6] == "1")
-
-
-def read_annotations(path: Path) -> dict[int, list[TOIObject]]:
-    """The objects of each annotated frame, frames ascending, objects in file order."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise BadInput(f"{path}: cannot read: {e}") from None
-    frames: dict[int, list[TOIObject]] = {}
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        obj = parse_line(line, f"{path}:{number}")
-        frames.setdefault(obj.frame, []).append(obj)
-    if not frames:
-        raise BadInput(f"{path}: no annotations")
-    return dict(sorted(frames.items()))
-
-
-def index_images(directory: Path) -> dict[int, Path]:
-    """Frame number → image, for files named by a number (`000042.png`)."""
-    images: dict[int, Path] = {}
-    for entry in sorted(directory.iterdir()):
-        if entry.suffix.lower() in IMAGE_SUFFIXES and entry.stem.isdigit() and entry.is_file():
-            images.setdefault(int(entry.stem), entry)
-    return images
-
-
-def find_drive_images(images_dir: Path, drive: str, single_drive: bool) -> dict[int, Path]:
-    candidates = [images_dir / drive / "image_02" / "data", images_dir / drive]
-    if single_drive:
-        candidates.append(images_dir)
-    for candidate in candidates:
-        if candidate.is_dir():
-            images = index_images(candidate)
-            if images:
-                return images
-    looked = ", ".join(str(c) for c in candidates)
-    raise BadInput(f"no images for drive {drive!r} (looked in {looked})")
-
-
-def layout_clip(window: Sequence[Path], clip_dir: Path, frames: Sequence[int], copy: bool) -> None:
-    """Fill `clip_dir` with the window's images, named by frame number so that sort = time."""
-    clip_dir.mkdir(parents=True, exist_ok=True)
-    for frame, source in zip(frames, window, strict=True):
-        target = clip_dir / f"{frame:06d}{source.suffix.lower()}"
-        if target.is_symlink() or target.exists():
-            target.unlink()
-        if copy:
-            shutil.copyfile(source, target)
-        else:
-            target.symlink_to(source.resolve())
-
-
-def gt_line(clip: str, objects: Sequence[TOIObject]) -> str:
-    boxes = [list(o.box) for o in objects if o.important]
-    return json.dumps({"clip": clip, "important": boxes}, separators=(",", ":"))
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -160,38 +60,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     if duplicates:
         parser.error(f"annotation files with the same drive name (file stem): {', '.join(duplicates)}")
     return args
-
-
-def clip_name(prefix: str | None, drive: str, frame: int) -> str:
-    name = PurePosixPath(drive, f"{frame:06d}")
-    return str(PurePosixPath(prefix) / name) if prefix else str(name)
-
-
-def convert(args: argparse.Namespace) -> tuple[list[str], dict[str, int]]:
-    """The ground-truth lines, and counts for the summary."""
-    prefix = args.prefix if args.prefix is not None else (str(args.clips_dir) if args.clips_dir else None)
-    before = args.frames - 1
-    lines: list[str] = []
-    counts = {"drives": 0, "boxes": 0, "too_early": 0, "missing": 0}
-    for path in args.annotations:
-        drive = path.stem
-        frames = read_annotations(path)
-        images = find_drive_images(args.images_dir, drive, len(args.annotations) == 1) if args.images_dir else None
-        counts["drives"] += 1
-        for frame, objects in frames.items():
-            if images is not None:
-                if frame < before:
-                    counts["too_early"] += 1
-                    continue
-                window_frames = list(range(frame - before, frame + 1))
-                if any(f not in images for f in window_frames):
-                    counts["missing"] += 1
-                    continue
-                clip_dir = args.clips_dir / drive / f"{frame:06d}"
-                layout_clip([images[f] for f in window_frames], clip_dir, window_frames, args.copy)
-            lines.append(gt_line(clip_name(prefix, drive, frame), objects))
-            counts["boxes"] += sum(o.important for o in objects)
-    return lines, counts
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import directional
+from importance import directional
 
 
 def test_summary_counts_lowered_pedestrians_and_a_car_that_outranks_them() -> None:

@@ -11,9 +11,10 @@ import onnxruntime as ort
 import pytest
 import torch
 
-import detector_model
 import export
-import importance_model as im
+from importance import detector as detector_model
+from importance import model as im
+from importance import onnx_export
 
 REPO = Path(__file__).resolve().parents[2]
 FIXTURE_MODELS = REPO / "fixtures" / "models"
@@ -55,11 +56,11 @@ def test_tiny_preset_exports_and_verifies(tmp_path) -> None:
     model = im.build("tiny")
     im.random_init(model, 3)
     out = tmp_path / "tiny.onnx"
-    worst = export.export_importance(model, out, {"trained": False})
-    assert worst <= export.IMPORTANCE_TOLERANCE
+    worst = onnx_export.export_importance(model, out, {"trained": False})
+    assert worst <= onnx_export.IMPORTANCE_TOLERANCE
     assert out.stat().st_size <= 5 * 1024 * 1024
     meta = check_importance_contract(out, model.preset)
-    assert meta["trained"] is False and meta["opset"] == export.OPSET
+    assert meta["trained"] is False and meta["opset"] == onnx_export.OPSET
 
 
 def test_paper_preset_exports_and_verifies(paper_importance) -> None:
@@ -72,17 +73,17 @@ def test_paper_preset_exports_and_verifies(paper_importance) -> None:
 
 
 def test_opset_below_16_is_refused(tmp_path) -> None:
-    with pytest.raises(export.ExportError, match="opset 15"):
-        export.export_importance(im.build("tiny"), tmp_path / "x.onnx", {}, opset=15)
+    with pytest.raises(onnx_export.ExportError, match="opset 15"):
+        onnx_export.export_importance(im.build("tiny"), tmp_path / "x.onnx", {}, opset=15)
     assert not (tmp_path / "x.onnx").exists()
 
 
 def test_a_mismatch_fails_the_export(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(export, "IMPORTANCE_TOLERANCE", -1.0)
+    monkeypatch.setattr(onnx_export, "IMPORTANCE_TOLERANCE", -1.0)
     model = im.build("tiny")
     im.random_init(model, 3)
-    with pytest.raises(export.ExportError, match="differs from PyTorch"):
-        export.export_importance(model, tmp_path / "y.onnx", {})
+    with pytest.raises(onnx_export.ExportError, match="differs from PyTorch"):
+        onnx_export.export_importance(model, tmp_path / "y.onnx", {})
     assert not (tmp_path / "y.onnx").exists()
 
 
@@ -95,7 +96,7 @@ def test_checkpoint_export_is_marked_trained(tmp_path) -> None:
     args = ["importance", "--preset", "tiny", "--checkpoint", str(checkpoint), "--out", str(out)]
     assert export.main(args) == 0
     meta = metadata_of(out)
-    assert meta["trained"] is True and meta["checkpoint_sha256"] == export.sha256_of(checkpoint)
+    assert meta["trained"] is True and meta["checkpoint_sha256"] == onnx_export.sha256_of(checkpoint)
     assert "training_command" not in meta
 
 
@@ -131,7 +132,7 @@ def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:
 def test_tiny_detector_exports_under_the_contract(tmp_path) -> None:
     out = tmp_path / "det.onnx"
     model = detector_model.build_tiny(seed=1)
-    assert export.export_detector(model, out, {"arch": "tiny"}, score_threshold=0.9) > 0
+    assert onnx_export.export_detector(model, out, {"arch": "tiny"}, score_threshold=0.9) > 0
     meta = metadata_of(out)
     assert meta["kind"] == "detector" and meta["contract"] == 1
     assert meta["keep"] == [1, 2, 3, 4, 6, 7, 8, 10, 13]
@@ -198,26 +199,26 @@ def detections(boxes: list[list[float]], labels: list[int], scores: list[float])
 def test_detection_sets_match_regardless_of_order() -> None:
     ours = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 1], [0.9, 0.8])
     theirs = detections([[5.2, 5, 20, 20.3], [0, 0, 10, 10]], [1, 3], [0.8, 0.9])
-    assert export._match_detections(ours, theirs, cap=100) is None
+    assert onnx_export._match_detections(ours, theirs, cap=100) is None
 
 
 def test_detection_sets_differing_by_a_box_or_label_do_not_match() -> None:
     ours = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 1], [0.9, 0.8])
     moved = detections([[0, 0, 10, 10], [5, 5, 21, 20]], [3, 1], [0.9, 0.8])
     relabelled = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 2], [0.9, 0.8])
-    assert "has no match" in export._match_detections(ours, moved, cap=100)
-    assert "has no match" in export._match_detections(ours, relabelled, cap=100)
+    assert "has no match" in onnx_export._match_detections(ours, moved, cap=100)
+    assert "has no match" in onnx_export._match_detections(ours, relabelled, cap=100)
     only_one = detections([[0, 0, 10, 10]], [3], [0.9])
-    assert "2 detections in PyTorch, 1 in ONNX Runtime" in export._match_detections(ours, only_one, cap=100)
+    assert "2 detections in PyTorch, 1 in ONNX Runtime" in onnx_export._match_detections(ours, only_one, cap=100)
 
 
 def test_near_ties_at_the_detection_cap_may_swap() -> None:
     # Both runtimes keep 2 (the cap); the last place is a near-tie that each broke differently.
     ours = detections([[0, 0, 10, 10], [30, 30, 40, 40]], [3, 3], [0.9, 0.5001])
     theirs = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.5000])
-    assert export._match_detections(ours, theirs, cap=2) is None
+    assert onnx_export._match_detections(ours, theirs, cap=2) is None
     clear_loss = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.4])
-    assert "has no match" in export._match_detections(ours, clear_loss, cap=2)
+    assert "has no match" in onnx_export._match_detections(ours, clear_loss, cap=2)
 
 
 @pytest.mark.parametrize(
@@ -238,4 +239,4 @@ def test_every_graph_variant_exports_verifies_and_records_itself(tmp_path, flags
     with torch.no_grad():
         expected = model(clip, boxes).numpy()
     (got,) = session(out).run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
-    assert float(np.abs(got - expected).max()) <= export.IMPORTANCE_TOLERANCE
+    assert float(np.abs(got - expected).max()) <= onnx_export.IMPORTANCE_TOLERANCE

@@ -10,10 +10,9 @@ import torch
 import torchvision.ops.poolers
 from onnx import TensorProto, helper, numpy_helper
 
-import detector_model
-import export
-import graph_passes
-import importance_model as im
+from importance import detector as detector_model
+from importance import graph_passes, onnx_export
+from importance import model as im
 
 
 def run(model: onnx.ModelProto, x: np.ndarray) -> np.ndarray:
@@ -83,10 +82,10 @@ def test_the_exported_i3d_has_no_pad_left_and_matches_pytorch(tmp_path) -> None:
     model = im.build("tiny")
     im.random_init(model, 5)
     out = tmp_path / "tiny.onnx"
-    assert export.export_importance(model, out, {"trained": False}) <= export.IMPORTANCE_TOLERANCE
+    assert onnx_export.export_importance(model, out, {"trained": False}) <= onnx_export.IMPORTANCE_TOLERANCE
     loaded = onnx.load(str(out))
     assert not any(node.op_type == "Pad" for node in loaded.graph.node)
-    meta = json.loads({p.key: p.value for p in loaded.metadata_props}[export.METADATA_KEY])
+    meta = json.loads({p.key: p.value for p in loaded.metadata_props}[onnx_export.METADATA_KEY])
     assert meta["folded_pads"] == 52  # every Unit3D and max pool of Inception-V1 I3D
 
 

@@ -8,7 +8,7 @@ import math
 import pytest
 import torch
 
-import importance_model as im
+from importance import model as im
 
 # Keys and shapes of the PyTorch I3D port's rgb_imagenet.pt, written out independently of our
 # module tree: if a layer is renamed or resized, these stop matching.

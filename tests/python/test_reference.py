@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import reference
+from importance.reference import natural_key, resize_bilinear, score
 
 REPO = Path(__file__).resolve().parents[2]
 CLIPS = REPO / "fixtures" / "clips"
@@ -24,7 +25,7 @@ BOX_TOLERANCE_PX = 0.5
 @pytest.mark.parametrize(("src", "dst"), [((37, 61), (64, 96)), ((360, 640), (64, 96)), ((5, 7), (200, 320))])
 def test_resize_matches_torch_bilinear_without_antialias(src: tuple[int, int], dst: tuple[int, int]) -> None:
     image = np.random.default_rng(0).integers(0, 256, (*src, 3), dtype=np.uint8)
-    ours = reference.resize_bilinear(image, *dst)
+    ours = resize_bilinear(image, *dst)
     tensor = torch.from_numpy(image.astype(np.float32)).permute(2, 0, 1)[None]
     theirs = torch.nn.functional.interpolate(tensor, size=dst, mode="bilinear", align_corners=False, antialias=False)
     # torch computes source coordinates in float32 (about 6e-5 px of rounding at x = 600).
@@ -33,13 +34,13 @@ def test_resize_matches_torch_bilinear_without_antialias(src: tuple[int, int], d
 
 def test_natural_sort_orders_numbers_by_value() -> None:
     names = ["frame_10.png", "frame_2.png", "frame_1.png", "Frame_3.png"]
-    assert sorted(names, key=reference.natural_key) == ["frame_1.png", "frame_2.png", "Frame_3.png", "frame_10.png"]
+    assert sorted(names, key=natural_key) == ["frame_1.png", "frame_2.png", "Frame_3.png", "frame_10.png"]
 
 
 def run_reference(clip: Path, *extra: str) -> dict[str, object]:
     args = [str(clip), "--importance-model", str(MODELS / "importance-tiny.onnx")]
     args += ["--detector-model", str(MODELS / "detector-tiny.onnx"), *extra]
-    return reference.score(reference.parse_args(args))
+    return score(reference.parse_args(args))
 
 
 def run_cli(clip: Path, *extra: str) -> dict[str, object]:
@@ -100,10 +101,10 @@ def test_the_threshold_comes_from_the_model_metadata_as_in_the_cli() -> None:
     demo = REPO / "fixtures" / "models" / "synth"
     clip = REPO / "fixtures" / "synth" / "parked" / "clip_00000.mp4"
     models = ["--importance-model", str(demo / "importance.onnx"), "--detector-model", str(demo / "detector.onnx")]
-    expected = reference.score(reference.parse_args([str(clip), *models]))
+    expected = score(reference.parse_args([str(clip), *models]))
     assert expected["threshold"] == 0.55
     assert run_reference(CLIPS / "textured.mp4")["threshold"] == 0.5
-    assert reference.score(reference.parse_args([str(clip), *models, "--threshold", "0.9"]))["threshold"] == 0.9
+    assert score(reference.parse_args([str(clip), *models, "--threshold", "0.9"]))["threshold"] == 0.9
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", str(REPO / ".ort" / "lib" / "libonnxruntime.so"))
     done = subprocess.run([str(BINARY), "score", str(clip), *models], capture_output=True, text=True, env=env)

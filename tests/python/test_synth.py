@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import reference
-import synth
+import synth as synth_command
+from importance import synth
+from importance.reference import read_window
 
 
 def test_same_seed_gives_the_same_frames_and_labels() -> None:
@@ -114,7 +115,7 @@ def test_cli_writes_clips_labels_and_ground_truth(tmp_path: Path) -> None:
     out = tmp_path / "set"
     args = ["--out-dir", str(out), "--count", "3", "--seed", "4", "--format", "frames",
             "--width", "160", "--height", "96", "--frames", "5", "--scenario", "crossing"]  # fmt: skip
-    assert synth.main(args) == 0
+    assert synth_command.main(args) == 0
     labels = [json.loads(line) for line in (out / "labels.jsonl").read_text().splitlines()]
     gt = [json.loads(line) for line in (out / "gt.jsonl").read_text().splitlines()]
     assert [r["clip"] for r in labels] == [r["clip"] for r in gt] == ["clip_00000", "clip_00001", "clip_00002"]
@@ -125,13 +126,13 @@ def test_cli_writes_clips_labels_and_ground_truth(tmp_path: Path) -> None:
             x1, y1, x2, y2 = o["box"]
             assert 0 <= x1 < x2 <= 160 and 0 <= y1 < y2 <= 96
             assert synth.LABELS[o["label_id"]] == o["label"]
-        window, _ = reference.read_window(out / record["clip"], 5, None, pad_short=False)
+        window, _ = read_window(out / record["clip"], 5, None, pad_short=False)
         assert window[-1].rgb.shape == (96, 160, 3)
 
 
 def test_mp4_decodes_close_to_the_rendered_frames(tmp_path: Path) -> None:
     records = synth.generate(tmp_path, 1, seed=8, fmt="mp4", width=96, height=64, frames=16)
-    window, padded = reference.read_window(tmp_path / str(records[0]["clip"]), 16, None, pad_short=False)
+    window, padded = read_window(tmp_path / str(records[0]["clip"]), 16, None, pad_short=False)
     assert not padded and len(window) == 16
     rendered = synth.render_clip(synth.make_clip(8, 0, "mixed", 96, 64, 16))
     error = np.abs(window[-1].rgb.astype(np.float32) - rendered[-1].astype(np.float32)).mean()

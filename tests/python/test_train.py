@@ -12,10 +12,9 @@ import pytest
 import torch
 
 import export
-import importance_model as im
-import synth
 import train
-import train_detector
+from importance import dataset, detector_training, metrics, onnx_export, reference, synth, training
+from importance import model as im
 
 HOOD = list(im.HOOD_BOX)
 
@@ -32,7 +31,7 @@ def test_hard_negative_mining_loss_hand_computed() -> None:
     negatives = [logit_for_negative_loss(k) for k in range(1, 14)]
     logits = torch.tensor([[0.0, *negatives]], dtype=torch.float64)
     targets = torch.tensor([[1.0] + [0.0] * 13], dtype=torch.float64)
-    loss, n_pos, n_neg = train.hard_negative_loss(logits, targets)
+    loss, n_pos, n_neg = training.hard_negative_loss(logits, targets)
     assert (n_pos, n_neg) == (1, 10)
     assert float(loss) == pytest.approx(math.log(2) + 85, abs=1e-9)
 
@@ -40,12 +39,12 @@ def test_hard_negative_mining_loss_hand_computed() -> None:
     # Negative losses 1..11 sum to 66. Total = (3 ln 2 + 66) / 3 = 22.693147...; shape [B, N] = [2, 7].
     logits = torch.tensor([[0.0, 0.0, *negatives[:5]], [0.0, *negatives[5:11]]], dtype=torch.float64)
     targets = torch.tensor([[1.0, 1.0] + [0.0] * 5, [1.0] + [0.0] * 6], dtype=torch.float64)
-    loss, n_pos, n_neg = train.hard_negative_loss(logits, targets)
+    loss, n_pos, n_neg = training.hard_negative_loss(logits, targets)
     assert (n_pos, n_neg) == (3, 11)
     assert float(loss) == pytest.approx((3 * math.log(2) + 66) / 3, abs=1e-9)
 
     # No positive: the 10 largest negatives (4..13, sum 85) divided by 1, not by 0.
-    loss, n_pos, n_neg = train.hard_negative_loss(torch.tensor(negatives, dtype=torch.float64), torch.zeros(13))
+    loss, n_pos, n_neg = training.hard_negative_loss(torch.tensor(negatives, dtype=torch.float64), torch.zeros(13))
     assert (n_pos, n_neg) == (0, 10)
     assert float(loss) == pytest.approx(85, abs=1e-9)
 
@@ -53,7 +52,7 @@ def test_hard_negative_mining_loss_hand_computed() -> None:
 def test_hard_negative_loss_gradient_reaches_only_the_chosen_nodes() -> None:
     logits = torch.tensor([0.0] + [logit_for_negative_loss(k) for k in range(1, 14)], requires_grad=True)
     targets = torch.tensor([1.0] + [0.0] * 13)
-    train.hard_negative_loss(logits, targets)[0].backward()
+    training.hard_negative_loss(logits, targets)[0].backward()
     assert logits.grad is not None
     assert (logits.grad[1:4] == 0).all() and (logits.grad[4:] > 0).all() and logits.grad[0] < 0
 
@@ -63,21 +62,21 @@ def test_missing_detections_fill_the_hood_slots_for_training_only() -> None:
     a_gt = [1.0, 0.0, 11.0, 10.0]  # IoU with a = 90/110 > 0.5: detected
     c_gt = [100.0, 0.0, 120.0, 20.0]  # no proposal near: missed
     half = [0.0, 0.0, 20.0, 10.0]  # IoU with a exactly 0.5: counts as missed (IoU <= 0.5)
-    assert train.missed_important([a, b], [a_gt, c_gt, half]) == [c_gt, half]
+    assert dataset.missed_important([a, b], [a_gt, c_gt, half]) == [c_gt, half]
 
-    slots = train.pack_slots([a, b], [a_gt, c_gt], 200, 100, slots=5, training=True)
+    slots = dataset.pack_slots([a, b], [a_gt, c_gt], 200, 100, slots=5, training=True)
     assert slots.targets.tolist() == [1, 0, 1, 0, 0]
     assert slots.real.tolist() == [True, True, False, False, False]
     np.testing.assert_allclose(slots.boxes[2], [0.5, 0.0, 0.6, 0.2])
     np.testing.assert_allclose(slots.boxes[3:], [HOOD, HOOD])
 
-    test = train.pack_slots([a, b], [a_gt, c_gt], 200, 100, slots=5, training=False)
+    test = dataset.pack_slots([a, b], [a_gt, c_gt], 200, 100, slots=5, training=False)
     assert test.targets.tolist() == [1, 0, 0, 0, 0]
     assert test.real.tolist() == [True, True, False, False, False]
     np.testing.assert_allclose(test.boxes[2:], [HOOD, HOOD, HOOD])
 
     # No free slot: nothing is replaced; more proposals than slots: the first ones are kept.
-    full = train.pack_slots([a, b, b], [a_gt, c_gt], 200, 100, slots=2, training=True)
+    full = dataset.pack_slots([a, b, b], [a_gt, c_gt], 200, 100, slots=2, training=True)
     assert full.targets.tolist() == [1, 0] and full.real.all()
 
 
@@ -89,20 +88,20 @@ def test_ap_matches_the_eval_commands_hand_worked_example() -> None:
         (np.array([[1.0, 0.0, 11.0, 10.0], [100.0, 100.0, 110.0, 110.0]]), np.array([0.7, 0.6]),
          [a, [50.0, 50.0, 60.0, 60.0]]),
     ]  # fmt: skip
-    precision, recall = train.precision_recall(clips)
+    precision, recall = metrics.precision_recall(clips)
     assert precision == pytest.approx([1, 1 / 2, 2 / 3, 1 / 2, 3 / 5])
     assert recall == pytest.approx([1 / 4, 1 / 4, 1 / 2, 1 / 2, 3 / 4])
-    assert train.ap11(precision, recall) == pytest.approx(31 / 55)
-    assert train.ap_all(precision, recall) == pytest.approx(17 / 30)
+    assert metrics.ap11(precision, recall) == pytest.approx(31 / 55)
+    assert metrics.ap_all(precision, recall) == pytest.approx(17 / 30)
     # A perfect ranking, and IoU exactly 0.5 is no match.
-    perfect = train.precision_recall([(np.array([a]), np.array([0.3]), [a])])
-    assert train.ap11(*perfect) == 1.0
-    assert train.ap11(*train.precision_recall([(np.array([[0.0, 0.0, 20.0, 10.0]]), np.array([0.9]), [a])])) == 0.0
+    perfect = metrics.precision_recall([(np.array([a]), np.array([0.3]), [a])])
+    assert metrics.ap11(*perfect) == 1.0
+    assert metrics.ap11(*metrics.precision_recall([(np.array([[0.0, 0.0, 20.0, 10.0]]), np.array([0.9]), [a])])) == 0.0
 
 
 def test_keras_decay_and_l2_on_kernels_only() -> None:
     model = im.build("tiny")
-    trainer = train.Trainer(model, lr=3e-4, momentum=0.9, decay=1e-4, l2=5e-4)
+    trainer = training.Trainer(model, lr=3e-4, momentum=0.9, decay=1e-4, l2=5e-4)
     kernels, others = trainer.optimizer.param_groups
     assert kernels["weight_decay"] == pytest.approx(1e-3) and others["weight_decay"] == 0.0
     assert all(p.ndim >= 2 for p in kernels["params"])
@@ -117,7 +116,7 @@ def test_keras_decay_and_l2_on_kernels_only() -> None:
 def test_folds_partition_the_data() -> None:
     seen = []
     for fold in range(3):
-        training, validation = train.fold_indices(10, 3, fold)
+        training, validation = dataset.fold_indices(10, 3, fold)
         assert sorted(training + validation) == list(range(10))
         seen += validation
     assert sorted(seen) == list(range(10))
@@ -128,21 +127,21 @@ def tiny_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Six synthetic clips, 16 frames 96x64, and their data set (true boxes as detections)."""
     root = tmp_path_factory.mktemp("tiny_set")
     synth.generate(root / "clips", 6, seed=21, scenario="mixed", fmt="mp4", width=96, height=64, frames=16)
-    assert train.make_dataset(root / "clips/labels.jsonl", root / "data.jsonl", jitter=0.02, miss=0.1, seed=0) == 6
+    assert dataset.make_dataset(root / "clips/labels.jsonl", root / "data.jsonl", jitter=0.02, miss=0.1, seed=0) == 6
     return root / "data.jsonl"
 
 
 def test_dataset_from_synth_labels(tmp_path: Path, tiny_set: Path) -> None:
     labels = tiny_set.parent / "clips/labels.jsonl"
     records = [json.loads(line) for line in labels.read_text().splitlines()]
-    train.make_dataset(labels, tmp_path / "exact.jsonl", jitter=0.0, miss=0.0, seed=0)
-    samples = train.read_dataset(tmp_path / "exact.jsonl")
+    dataset.make_dataset(labels, tmp_path / "exact.jsonl", jitter=0.0, miss=0.0, seed=0)
+    samples = dataset.read_dataset(tmp_path / "exact.jsonl")
     for record, sample in zip(records, samples, strict=True):
         assert sample.clip.resolve() == (labels.parent / record["clip"]).resolve()
         assert sorted(sample.proposals) == sorted(o["box"] for o in record["objects"])
         assert sample.important == [o["box"] for o in record["objects"] if o["important"]]
-    train.make_dataset(labels, tmp_path / "blind.jsonl", jitter=0.0, miss=1.0, seed=0)
-    assert all(not s.proposals for s in train.read_dataset(tmp_path / "blind.jsonl"))
+    dataset.make_dataset(labels, tmp_path / "blind.jsonl", jitter=0.0, miss=1.0, seed=0)
+    assert all(not s.proposals for s in dataset.read_dataset(tmp_path / "blind.jsonl"))
 
 
 def test_dataset_from_cli_predictions(tmp_path: Path, tiny_set: Path) -> None:
@@ -154,21 +153,21 @@ def test_dataset_from_cli_predictions(tmp_path: Path, tiny_set: Path) -> None:
             objects = [{"box": o["box"], "label_id": o["label_id"], "detector_score": 0.1 * (i + 1)}
                        for i, o in enumerate(r["objects"])]  # fmt: skip
             handle.write(json.dumps({"clip": f"somewhere/{r['clip']}", "objects": objects}) + "\n")
-    assert train.dataset_from_predictions(predictions, labels, tmp_path / "data.jsonl") == len(records)
-    for record, sample in zip(records, train.read_dataset(tmp_path / "data.jsonl"), strict=True):
+    assert dataset.dataset_from_predictions(predictions, labels, tmp_path / "data.jsonl") == len(records)
+    for record, sample in zip(records, dataset.read_dataset(tmp_path / "data.jsonl"), strict=True):
         assert sample.proposals == [o["box"] for o in reversed(record["objects"])]  # by descending score
         assert sample.important == [o["box"] for o in record["objects"] if o["important"]]
 
 
 def test_clips_are_preprocessed_as_the_cli_does_and_cached(tmp_path: Path, tiny_set: Path) -> None:
-    sample = train.read_dataset(tiny_set)[0]
+    sample = dataset.read_dataset(tiny_set)[0]
     preset = im.PRESETS["tiny"]
-    first, w, h = train.load_clip(sample, preset, tmp_path)
+    first, w, h = dataset.load_clip(sample, preset, tmp_path)
     assert (w, h) == (96, 64) and first.shape == (3, 16, 64, 96) and first.dtype == np.float16
     assert len(list(tmp_path.glob("*.npz"))) == 1
-    again, _, _ = train.load_clip(sample, preset, tmp_path)
+    again, _, _ = dataset.load_clip(sample, preset, tmp_path)
     assert np.array_equal(first, again)
-    window, _ = train.reference.read_window(sample.clip, 16, None, pad_short=False)
+    window, _ = reference.read_window(sample.clip, 16, None, pad_short=False)
     manual = np.stack([f.rgb for f in window]).astype(np.float32) / 127.5 - 1  # 96x64 already: resize is identity
     np.testing.assert_allclose(first.astype(np.float32), manual.transpose(3, 0, 1, 2), atol=1e-3)
 
@@ -176,18 +175,18 @@ def test_clips_are_preprocessed_as_the_cli_does_and_cached(tmp_path: Path, tiny_
 @pytest.fixture(scope="module")
 def trained(tiny_set: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[im.ImportanceModel, list[float]]:
     """A few steps of the paper's recipe on the six clips, all in one batch."""
-    items = train.pack_dataset(train.read_dataset(tiny_set), im.PRESETS["tiny"], None, 2, "test")
+    items = dataset.pack_dataset(dataset.read_dataset(tiny_set), im.PRESETS["tiny"], None, 2, "test")
     torch.manual_seed(0)
     model = im.build("tiny")  # PyTorch's default init, as train.py starts by default
     # The paper's recipe except a 10x learning rate, so that six steps move the loss clearly.
-    trainer = train.Trainer(model, lr=3e-3, momentum=0.9, decay=1e-4, l2=5e-4)
-    clip, boxes, targets = next(train.batches(items, 6, training=True))
+    trainer = training.Trainer(model, lr=3e-3, momentum=0.9, decay=1e-4, l2=5e-4)
+    clip, boxes, targets = next(dataset.batches(items, 6, training=True))
     assert targets.sum() > 0
 
     def loss_now() -> float:
         model.train()
         with torch.no_grad():
-            return float(train.hard_negative_loss(train.forward_logits(model, clip, boxes), targets)[0])
+            return float(training.hard_negative_loss(training.forward_logits(model, clip, boxes), targets)[0])
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a shared machine: one thread is faster than two contended ones
@@ -231,12 +230,12 @@ def test_train_command_runs_folds_and_writes_checkpoints(tmp_path: Path, tiny_se
 
 
 def test_detector_training_step_and_export(tmp_path: Path) -> None:
-    items = train_detector.synthetic_frames(seed=5, first=0, count=2, width=320, height=180)
+    items = detector_training.synthetic_frames(seed=5, first=0, count=2, width=320, height=180)
     assert all(item["image"].shape == (180, 320, 3) for item in items)  # type: ignore[union-attr]
-    model = train_detector.build("tiny", 3)
-    train_detector.prepare_for_training(model)
+    model = detector_training.build("tiny", 3)
+    detector_training.prepare_for_training(model)
     model.train()
-    images, targets = zip(*(train_detector.to_target(item) for item in items), strict=True)
+    images, targets = zip(*(detector_training.to_target(item) for item in items), strict=True)
     losses = model(list(images), list(targets))
     assert set(losses) == {"loss_classifier", "loss_box_reg", "loss_objectness", "loss_rpn_box_reg"}
     sum(losses.values()).backward()  # type: ignore[union-attr]
@@ -248,12 +247,12 @@ def test_detector_training_step_and_export(tmp_path: Path) -> None:
     (entry,) = [p for p in onnx.load(str(out)).metadata_props if p.key == "importance-cli"]
     meta = json.loads(entry.value)
     assert meta["trained"] is True and meta["kind"] == "detector" and meta["score_threshold"] == 0.4
-    assert meta["checkpoint_sha256"] == export.sha256_of(checkpoint)
+    assert meta["checkpoint_sha256"] == onnx_export.sha256_of(checkpoint)
 
 
 def test_a_detector_checkpoint_of_another_arch_is_refused(tmp_path: Path, capsys) -> None:
     checkpoint = tmp_path / "tiny.pt"
-    torch.save(train_detector.build("tiny", 3).state_dict(), checkpoint)
+    torch.save(detector_training.build("tiny", 3).state_dict(), checkpoint)
     out = tmp_path / "small.onnx"
     assert export.main(["detector", "--arch", "small", "--weights", str(checkpoint), "--out", str(out)]) == 1
     message = capsys.readouterr().err
@@ -264,7 +263,7 @@ def test_a_detector_checkpoint_of_another_arch_is_refused(tmp_path: Path, capsys
 def test_dataset_lines_carry_the_labelled_boxes_and_the_family(tmp_path: Path, tiny_set: Path) -> None:
     labels = tiny_set.parent / "clips/labels.jsonl"
     records = [json.loads(line) for line in labels.read_text().splitlines()]
-    for record, sample in zip(records, train.read_dataset(tiny_set), strict=True):
+    for record, sample in zip(records, dataset.read_dataset(tiny_set), strict=True):
         assert sample.objects == [o["box"] for o in record["objects"]]
         assert sample.scenario == record["scenario"]
 
@@ -279,7 +278,7 @@ def test_test_command_reports_both_box_sources_per_family(tmp_path: Path, tiny_s
     assert train.main(args) == 0
     report = json.loads((tmp_path / "r.json").read_text())
     assert report == json.loads(capsys.readouterr().out)
-    samples = train.read_dataset(tiny_set)
+    samples = dataset.read_dataset(tiny_set)
     families = {s.scenario for s in samples}
     for source in ("proposals", "labelled"):
         assert set(report[source]["by_scenario"]) == families
@@ -294,5 +293,5 @@ def test_test_command_reports_both_box_sources_per_family(tmp_path: Path, tiny_s
 def test_labelled_box_ap_is_the_ap_of_a_perfect_ranking_when_scores_follow_the_truth() -> None:
     important = [[0.0, 0.0, 10.0, 10.0]]
     objects = np.asarray([[0.0, 0.0, 10.0, 10.0], [20.0, 20.0, 30.0, 30.0]])
-    assert train.average_precision([(objects, np.asarray([0.9, 0.1]), important)])["ap11"] == 1.0
-    assert train.average_precision([(objects, np.asarray([0.1, 0.9]), important)])["ap11"] < 1.0
+    assert metrics.average_precision([(objects, np.asarray([0.9, 0.1]), important)])["ap11"] == 1.0
+    assert metrics.average_precision([(objects, np.asarray([0.1, 0.9]), important)])["ap11"] < 1.0

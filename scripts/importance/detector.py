@@ -18,7 +18,7 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNPredictor
 from torchvision.models.detection.rpn import AnchorGenerator
 from torchvision.ops import MultiScaleRoIAlign
 
-import importance_model
+from importance import model as importance_model
 
 # torchvision's COCO category names by id (91 slots; "N/A" marks ids COCO does not use).
 COCO_LABELS: list[str] = list(detection.MaskRCNN_ResNet50_FPN_Weights.COCO_V1.meta["categories"])

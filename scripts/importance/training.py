@@ -1,0 +1,269 @@
+"""The paper's training recipe for the importance model (model.tex; the details are in
+scripts/train.py's help): the loss with hard negative mining, Keras' learning-rate decay and L2 on
+the kernels, the Trainer, validation by AP, k-fold training, and the test report per box source
+and scenario family with the graph's attention statistics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from importance import model as importance_model
+from importance.console import log, progress
+from importance.dataset import BOX_SOURCES, Packed, batches, fold_indices
+from importance.metrics import Box, average_precision
+
+NEG_PER_POS = 5
+MIN_NEG = 10
+
+
+# ---------------------------------------------------------------------------------------------
+# Loss and schedule
+
+
+def hard_negative_loss(logits: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, int, int]:
+    """The paper's total loss over a batch: (sum of all positive node losses + sum of the
+    N_neg = max(5 N_pos, 10) largest negative node losses) / N_pos; returns it, N_pos, N_neg used."""
+    losses = F.binary_cross_entropy_with_logits(logits.reshape(-1), targets.reshape(-1), reduction="none")
+    positive = targets.reshape(-1) > 0.5
+    n_pos = int(positive.sum())
+    negatives = losses[~positive]
+    n_neg = min(max(NEG_PER_POS * n_pos, MIN_NEG), int(negatives.numel()))
+    hardest = torch.topk(negatives, n_neg).values if n_neg else negatives[:0]
+    # The paper divides by N_pos; a batch without positives would divide by zero, so divide by 1.
+    total = (losses[positive].sum() + hardest.sum()) / max(n_pos, 1)
+    return total, n_pos, n_neg
+
+
+def keras_decay(decay: float) -> Callable[[int], float]:
+    """Keras' SGD learning-rate decay as a LambdaLR factor: lr_t = lr_0 / (1 + decay * t)."""
+    return lambda step: 1.0 / (1.0 + decay * step)
+
+
+def kernel_parameters(model: nn.Module) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+    """(conv/linear weights, everything else): the L2 penalty applies to the first only."""
+    kernels, others = [], []
+    kernel_ids = set()
+    for module in model.modules():
+        if isinstance(module, (nn.Conv3d, nn.Conv2d, nn.Linear)):
+            kernel_ids.add(id(module.weight))
+    for param in model.parameters():
+        (kernels if id(param) in kernel_ids else others).append(param)
+    return kernels, others
+
+
+# ---------------------------------------------------------------------------------------------
+# Model and training
+
+
+def forward_logits(model: importance_model.ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """The pre-sigmoid scores [B, N] (captured at the MLP's output), for a stable BCE."""
+    captured: list[torch.Tensor] = []
+    handle = model.mlp.register_forward_hook(lambda _m, _i, out: captured.append(out))
+    try:
+        model(clip, boxes)
+    finally:
+        handle.remove()
+    return captured[0].squeeze(2)
+
+
+def build_model(args: argparse.Namespace) -> importance_model.ImportanceModel:
+    ablation = importance_model.ablation_from_args(args)
+    torch.manual_seed(args.seed)
+    model = importance_model.build(args.preset, ablation)
+    if args.init_seed is not None:
+        importance_model.random_init(model, args.init_seed)
+    if args.i3d_weights:
+        importance_model.load_i3d_backbone(model, args.i3d_weights)
+    return model
+
+
+class Trainer:
+    def __init__(self, model: importance_model.ImportanceModel, lr: float, momentum: float, decay: float,
+                 l2: float) -> None:  # fmt: skip
+        self.model = model
+        kernels, others = kernel_parameters(model)
+        # Keras' L2(l2) adds l2 * sum(w^2) to the loss: its gradient is 2 * l2 * w.
+        self.optimizer = torch.optim.SGD(
+            [{"params": kernels, "weight_decay": 2.0 * l2}, {"params": others, "weight_decay": 0.0}],
+            lr=lr, momentum=momentum,
+        )  # fmt: skip
+        self.schedule = torch.optim.lr_scheduler.LambdaLR(self.optimizer, keras_decay(decay))
+        self.iteration = 0
+
+    def step(self, clip: torch.Tensor, boxes: torch.Tensor, targets: torch.Tensor) -> float:
+        self.model.train()
+        loss, _, _ = hard_negative_loss(forward_logits(self.model, clip, boxes), targets)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.schedule.step()
+        self.iteration += 1
+        return float(loss.detach())
+
+    @property
+    def lr(self) -> float:
+        return float(self.optimizer.param_groups[0]["lr"])
+
+
+def predict_logits(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
+) -> torch.Tensor:
+    """Test-time (proposals + hood) logits [len(items), N]; the scores are their sigmoid."""
+    model.eval()
+    out: list[torch.Tensor] = []
+    with torch.no_grad():
+        for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
+            out.append(forward_logits(model, clip, boxes_in))
+    return torch.cat(out)
+
+
+def score_clips(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
+) -> tuple[list[tuple[np.ndarray, np.ndarray, Sequence[Box]]], torch.Tensor]:
+    """Per clip (predicted boxes in pixels, their scores, the important boxes) as eval ranks them,
+    and the logits [len(items), N]."""
+    logits = predict_logits(model, items, batch_size, boxes)
+    scores = torch.sigmoid(logits).numpy()
+    clips = []
+    for item, row in zip(items, scores, strict=True):
+        predicted = item.objects if boxes == "labelled" else item.proposals
+        assert predicted is not None  # slots_of has refused a data set without objects
+        clips.append((predicted, row[: len(predicted)], item.important))
+    return clips, logits
+
+
+def validate(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, float]:
+    """Test-time AP (11-point and all-point) over the proposals, and the mean per-clip loss; with
+    the labelled boxes as proposals too (`labelled_ap11`) when the data set has them."""
+    clips, logits = score_clips(model, items, batch_size)
+    targets = torch.from_numpy(np.stack([p.test.targets for p in items]))
+    loss = sum(float(hard_negative_loss(row, t)[0]) for row, t in zip(logits, targets, strict=True))
+    result = average_precision(clips) | {"loss": loss / max(len(items), 1)}
+    if all(p.labelled is not None for p in items):
+        labelled, _ = score_clips(model, items, batch_size, boxes="labelled")
+        result |= {f"labelled_{k}": v for k, v in average_precision(labelled).items()}
+    return result
+
+
+def train_fold(
+    args: argparse.Namespace, train_items: list[Packed], val_items: list[Packed], name: str, out_dir: Path
+) -> dict[str, object]:
+    model = build_model(args)
+    trainer = Trainer(model, args.lr, args.momentum, args.decay, args.l2)
+    order_rng = np.random.default_rng(np.random.SeedSequence([args.seed, 1]))
+    best = -1.0
+    history = []
+    started = time.perf_counter()
+    log_path = out_dir / f"{name}.log.jsonl"
+    log_path.unlink(missing_ok=True)
+    steps = math.ceil(len(train_items) / args.batch_size)
+    for epoch in range(1, args.epochs + 1):
+        epoch_start = time.perf_counter()
+        order = order_rng.permutation(len(train_items))
+        shuffled = [train_items[i] for i in order]
+        total = 0.0
+        for step, (clip, boxes, targets) in enumerate(batches(shuffled, args.batch_size, training=True), start=1):
+            total += trainer.step(clip, boxes, targets)
+            progress(f"{name} epoch {epoch}/{args.epochs} loss {total / step:.4f}", step, steps)
+        record: dict[str, object] = {"fold": name, "epoch": epoch, "loss": total / steps, "lr": trainer.lr,
+                                     "iteration": trainer.iteration}  # fmt: skip
+        if val_items:
+            record.update({f"val_{k}": v for k, v in validate(model, val_items, args.batch_size).items()})
+        record["seconds"] = round(time.perf_counter() - epoch_start, 1)
+        history.append(record)
+        with open(log_path, "a") as handle:
+            handle.write(json.dumps(record) + "\n")
+        val = (f"  val loss {record['val_loss']:.4f}  val AP11 {record['val_ap11']:.4f}  AP {record['val_ap_all']:.4f}"
+               if val_items else "")  # fmt: skip
+        if "val_labelled_ap11" in record:
+            val += f"  labelled-box AP11 {record['val_labelled_ap11']:.4f}"
+        log(f"{name} epoch {epoch}/{args.epochs}  loss {record['loss']:.4f}{val}  lr {trainer.lr:.3g}  "
+            f"{record['seconds']} s")  # fmt: skip
+        if val_items and float(record["val_ap11"]) > best:  # type: ignore[arg-type]
+            best = float(record["val_ap11"])  # type: ignore[arg-type]
+            torch.save(model.state_dict(), out_dir / f"{name}.best.pt")
+    torch.save(model.state_dict(), out_dir / f"{name}.pt")
+    return {"fold": name, "train_clips": len(train_items), "val_clips": len(val_items), "best_val_ap11": best,
+            "final": history[-1] if history else None, "seconds": round(time.perf_counter() - started, 1)}  # fmt: skip
+
+
+def cross_validate(
+    args: argparse.Namespace, items: list[Packed], extra_val: list[Packed], out_dir: Path
+) -> list[dict[str, object]]:
+    """train_fold on every fold (or `args.fold` only; everything with one fold), each validating
+    on its block of `items` plus `extra_val`; returns their results."""
+    results = []
+    if args.folds == 1:
+        results.append(train_fold(args, items, extra_val, "model", out_dir))
+    else:
+        for fold in [args.fold] if args.fold is not None else range(args.folds):
+            train_idx, val_idx = fold_indices(len(items), args.folds, fold)
+            val = [items[i] for i in val_idx] + extra_val
+            results.append(train_fold(args, [items[i] for i in train_idx], val, f"fold{fold}", out_dir))
+    return results
+
+
+# ---------------------------------------------------------------------------------------------
+# Test report
+
+
+def attention_statistics(
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str
+) -> dict[str, float] | None:
+    """Where the graph's attention (row-softmax of IS, without I) goes, over the rows of real
+    (non-padding) slots: the mean and largest share on hood-box padding slots, and how much rows of
+    one clip differ (max |A_ij - A_kj| over real rows i, k), as mean and max over clips."""
+    if not model.ablation.interaction_graph:
+        return None
+    model.eval()
+    pad_mass: list[float] = []
+    spread: list[float] = []
+    with torch.no_grad():
+        for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
+            nodes = model.node_features(model.backbone(clip), boxes_in)
+            attention = model.graph.attention(nodes, boxes_in)
+            padding = importance_model.padding_mask(boxes_in)
+            for a, pad in zip(attention, padding, strict=True):
+                real = a[~pad]  # rows of real slots
+                if len(real) == 0:
+                    continue
+                pad_mass += real[:, pad].sum(dim=1).tolist()
+                spread.append(float((real.max(dim=0).values - real.min(dim=0).values).max()))
+    if not pad_mass:
+        return None
+    return {"padding_mass_mean": float(np.mean(pad_mass)), "padding_mass_max": float(np.max(pad_mass)),
+            "row_spread_mean": float(np.mean(spread)), "row_spread_max": float(np.max(spread))}  # fmt: skip
+
+
+def test_report(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, object]:
+    """AP11/AP per box source (the data set's proposals; the labelled boxes when known), over all
+    clips and per scenario family, and the attention statistics."""
+    sources = [b for b in BOX_SOURCES if b == "proposals" or all(p.labelled is not None for p in items)]
+    report: dict[str, object] = {"clips": len(items)}
+    for source in sources:
+        clips, _ = score_clips(model, items, batch_size, boxes=source)
+        families: dict[str, list[int]] = {}
+        for i, item in enumerate(items):
+            families.setdefault(item.scenario or "unknown", []).append(i)
+        report[source] = {
+            "all": average_precision(clips),
+            "by_scenario": {
+                name: average_precision([clips[i] for i in idx]) | {"clips": len(idx),
+                                                                    "important": sum(len(clips[i][2]) for i in idx)}
+                for name, idx in sorted(families.items())
+            },
+        }  # fmt: skip
+        stats = attention_statistics(model, items, batch_size, source)
+        if stats:
+            report[f"{source}_attention"] = stats
+    return report
