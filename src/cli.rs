@@ -531,7 +531,8 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE")]
     pub gt: PathBuf,
 
-    /// A file listing the clips of one split, one per line (repeatable; AP per split and mean).
+    /// A file listing the clips of one split, one per line (repeatable; AP per split, and their
+    /// mean over the splits that have a ground-truth box).
     #[arg(long, value_name = "FILE")]
     pub split: Vec<PathBuf>,
 
@@ -543,9 +544,11 @@ pub struct EvalArgs {
     #[arg(long, value_name = "path|stem", default_value = "path")]
     pub key: ClipKey,
 
-    /// Importance at or above which a prediction counts for precision, recall and F1.
-    #[arg(long, value_name = "P", default_value_t = 0.5, value_parser = probability)]
-    pub threshold: f64,
+    /// Importance at or above which a prediction counts for precision, recall and F1 [default:
+    /// each record's own `threshold`, the one its `important` flags were set with; 0.5 for a
+    /// record without one].
+    #[arg(long, value_name = "P", value_parser = probability)]
+    pub threshold: Option<f64>,
 
     /// Draw the precision-recall curves (one line per split) to this SVG file.
     #[arg(long, value_name = "FILE")]

@@ -82,3 +82,50 @@ fn an_iou_outside_zero_one_is_a_usage_error() {
         .run()
         .failure(2, &["--iou"]);
 }
+
+#[test]
+fn a_split_without_important_objects_is_warned_about_and_left_out_of_the_mean() {
+    let dir = temp_dir();
+    let clip = fixture("fixtures/clips/textured.mp4");
+    let report = score(clip).run().success();
+    let top = &report["objects"][0]["box"];
+    // The same record under two names: one clip with its top object important, one with none.
+    let mut other = report.clone();
+    other["clip"] = "elsewhere.mp4".into();
+    let pred = write(dir.path(), "pred.jsonl", &format!("{report}\n{other}\n"));
+    let gt = write(
+        dir.path(),
+        "gt.jsonl",
+        &format!(
+            "{{\"clip\": {}, \"important\": [{top}]}}\n{{\"clip\": \"elsewhere.mp4\", \"important\": []}}\n",
+            report["clip"]
+        ),
+    );
+    let busy = write(dir.path(), "busy.txt", &format!("{}\n", clip));
+    let empty = write(dir.path(), "empty.txt", "elsewhere.mp4\n");
+    let out = eval(&pred, &gt)
+        .arg("--split")
+        .arg(&busy)
+        .arg("--split")
+        .arg(&empty)
+        .run();
+    let figures = out.success();
+    assert_eq!(figures["splits"][0]["ap11"], 1.0);
+    assert_eq!(figures["splits"][1]["num_gt"], 0);
+    assert_eq!(figures["mean_ap11"], 1.0, "{figures}");
+    assert!(
+        out.stderr
+            .contains("warning: split empty has no ground-truth box"),
+        "{}",
+        out.stderr
+    );
+    // Precision is taken at the records' own threshold, which the table names.
+    assert!(
+        out.stderr.contains(&format!(
+            "at importance >= {}, the records' threshold",
+            report["threshold"]
+        )),
+        "{}",
+        out.stderr
+    );
+}

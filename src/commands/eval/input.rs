@@ -38,6 +38,9 @@ pub(super) struct PredLine {
     objects: Option<Vec<PredObject>>,
     #[serde(default)]
     error: Option<serde_json::Value>,
+    /// The threshold the record's `important` flags were set with.
+    #[serde(default)]
+    threshold: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -48,6 +51,10 @@ pub(super) struct PredObject {
 }
 
 pub(super) struct Predictions {
+    /// Per prediction: the `threshold` its record carries (`None`: the record has none).
+    pub(super) thresholds: Vec<Option<f64>>,
+    /// Per successful record: its `threshold`.
+    pub(super) record_thresholds: Vec<Option<f64>>,
     pub(super) predictions: Vec<Prediction>,
     /// Per ground-truth clip: the line of its prediction record.
     pub(super) seen: Vec<Option<usize>>,
@@ -179,6 +186,8 @@ pub(super) fn read_predictions(
     opts: &EvalOptions,
 ) -> Result<Predictions, EvalError> {
     let mut out = Predictions {
+        thresholds: Vec::new(),
+        record_thresholds: Vec::new(),
         predictions: Vec::new(),
         seen: vec![None; gt.clips.len()],
         num_failed: 0,
@@ -225,6 +234,7 @@ pub(super) fn read_predictions(
                 "neither `objects` nor `error` (expected a `score`/`batch` record)".to_owned(),
             ));
         };
+        out.record_thresholds.push(record.threshold);
         for (i, object) in objects.into_iter().enumerate() {
             let bbox = check_box(path, line, format!("objects[{i}].box"), object.bbox)?;
             if !object.importance.is_finite() {
@@ -239,6 +249,7 @@ pub(super) fn read_predictions(
                 bbox,
                 score: object.importance,
             });
+            out.thresholds.push(record.threshold);
         }
     }
     Ok(out)

@@ -150,12 +150,19 @@ impl Matching {
     /// Precision, recall and F1 of the predictions with importance ≥ `threshold` (a prefix of
     /// the ranking); 0 where undefined.
     pub fn at_threshold(&self, threshold: f64) -> AtThreshold {
-        let count = self
+        self.at_thresholds(|_| threshold)
+    }
+
+    /// [`Matching::at_threshold`] with a threshold per prediction (`threshold_of(index)`, the
+    /// index into the slice given to [`match_predictions`]).
+    pub fn at_thresholds(&self, threshold_of: impl Fn(usize) -> f64) -> AtThreshold {
+        let taken: Vec<&Ranked> = self
             .ranked
             .iter()
-            .take_while(|r| r.score >= threshold)
-            .count();
-        let tp = self.ranked[..count].iter().filter(|r| r.is_tp()).count();
+            .filter(|r| r.score >= threshold_of(r.index))
+            .collect();
+        let count = taken.len();
+        let tp = taken.iter().filter(|r| r.is_tp()).count();
         let precision = ratio(tp, count);
         let recall = ratio(tp, self.num_gt);
         let f1 = if precision + recall > 0.0 {
@@ -411,6 +418,21 @@ pub(super) mod tests {
         let m = match_predictions(&[], &[vec![A]], 0.5);
         assert_eq!((ap11(&m.curve()), ap_all(&m.curve())), (0.0, 0.0));
         assert_eq!(m.at_threshold(0.5).precision, 0.0);
+    }
+
+    #[test]
+    fn each_prediction_can_have_its_own_threshold() {
+        // Two clips, one box each, both found; clip 0's record says 0.7, clip 1's 0.4.
+        let b = [10.0, 10.0, 20.0, 20.0];
+        let preds = [pred(0, A, 0.6), pred(1, b, 0.5)];
+        let m = match_predictions(&preds, &[vec![A], vec![b]], 0.5);
+        // One threshold: a prefix of the ranking.
+        assert_eq!(m.at_threshold(0.55).count, 1);
+        // Per prediction: 0.6 < 0.7 is left out although it ranks first, 0.5 ≥ 0.4 counts.
+        let own = [0.7, 0.4];
+        let at = m.at_thresholds(|i| own[i]);
+        assert_eq!((at.count, at.precision, at.recall), (1, 1.0, 0.5));
+        assert_eq!(m.at_thresholds(|_| 0.55), m.at_threshold(0.55));
     }
 
     /// xorshift64*: a tiny deterministic generator for the property test.

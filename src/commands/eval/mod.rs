@@ -15,9 +15,14 @@
 //! - 11-point AP (PASCAL VOC 2007): the mean over t ∈ {0, 0.1, …, 1} of the highest precision at
 //!   any recall ≥ t (0 where there is none). All-point AP (VOC 2010 and later): the area under
 //!   the precision envelope (precision made non-increasing in recall).
-//! - Precision, recall and F1 of the predictions with importance ≥ the threshold (0.5).
+//! - Precision, recall and F1 of the predictions with importance ≥ the threshold: `--threshold`,
+//!   else each record's own `threshold` (the one its `important` flags were set with), so that
+//!   the figures describe those flags; 0.5 for a record without one.
 //! - A split (a file listing clips, one per line) is evaluated on its own clips only; `mean_ap11`
-//!   is the mean of the splits' 11-point AP, or the overall one without splits.
+//!   is the mean of the splits' 11-point AP, or the overall one without splits. A split without a
+//!   ground-truth box (no important object) has no AP: it is reported with AP 0 and `num_gt` 0,
+//!   left out of `mean_ap11` and named in a warning on stderr (`mean_ap11` is 0 when no split
+//!   has a box).
 //!
 //! With no ground-truth box at all, recall and both APs are reported as 0.
 //!
@@ -44,7 +49,7 @@ pub use crate::commands::eval::metric::{
 };
 pub use crate::commands::eval::options::{ClipKey, EvalOptions, DEFAULT_IOU, DEFAULT_THRESHOLD};
 pub use crate::commands::eval::report::{
-    EvalInfo, EvalReport, Figures, PrCurve, SplitReport, SCHEMA_VERSION,
+    EvalInfo, EvalReport, Figures, PrCurve, SplitReport, ThresholdUsed, SCHEMA_VERSION,
 };
 
 use crate::commands::console::{print_stdout, OutputError};
@@ -72,18 +77,24 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             value: opts.iou,
         });
     }
-    if !opts.threshold.is_finite() {
+    if let Some(t) = opts.threshold.filter(|t| !t.is_finite()) {
         return Err(EvalError::BadOption {
             option: "--threshold",
             expected: "a finite number",
-            value: opts.threshold,
+            value: t,
         });
     }
     let gt = read_gt(&opts.gt, opts.key)?;
     let preds = read_predictions(&opts.pred, &gt, opts)?;
     let boxes: Vec<Vec<BoxPx>> = gt.clips.iter().map(|c| c.boxes.clone()).collect();
+    // Per prediction, the threshold of its precision, recall and F1.
+    let thresholds: Vec<f64> = preds
+        .thresholds
+        .iter()
+        .map(|own| opts.threshold.or(*own).unwrap_or(DEFAULT_THRESHOLD))
+        .collect();
 
-    let (all, all_curve) = figures(&preds.predictions, &boxes, opts);
+    let (all, all_curve) = figures(&preds.predictions, &thresholds, &boxes, opts.iou);
     let mut curves = vec![PrCurve {
         name: "all".to_owned(),
         points: all_curve,
@@ -96,13 +107,14 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             .zip(&members)
             .map(|(b, &member)| if member { b.clone() } else { Vec::new() })
             .collect();
-        let split_preds: Vec<Prediction> = preds
+        let (split_preds, split_thresholds): (Vec<Prediction>, Vec<f64>) = preds
             .predictions
             .iter()
-            .filter(|p| members[p.clip])
-            .copied()
-            .collect();
-        let (figures, curve) = figures(&split_preds, &split_boxes, opts);
+            .zip(&thresholds)
+            .filter(|(p, _)| members[p.clip])
+            .map(|(p, t)| (*p, *t))
+            .unzip();
+        let (figures, curve) = figures(&split_preds, &split_thresholds, &split_boxes, opts.iou);
         let name = split_path.file_stem().map_or_else(
             || split_path.to_string_lossy().into_owned(),
             |s| s.to_string_lossy().into_owned(),
@@ -117,10 +129,36 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             num_clips: members.iter().filter(|&&m| m).count(),
         });
     }
+    // A split without a ground-truth box has no AP to speak of: it stays in the report (AP 0,
+    // num_gt 0) but not in the mean, with a warning in the table.
+    let left_out: Vec<String> = splits
+        .iter()
+        .filter(|s| s.figures.num_gt == 0)
+        .map(|s| s.name.clone())
+        .collect();
+    let counted: Vec<f64> = splits
+        .iter()
+        .filter(|s| s.figures.num_gt > 0)
+        .map(|s| s.figures.ap11)
+        .collect();
     let mean_ap11 = if splits.is_empty() {
         all.ap11
+    } else if counted.is_empty() {
+        0.0
     } else {
-        splits.iter().map(|s| s.figures.ap11).sum::<f64>() / splits.len() as f64
+        counted.iter().sum::<f64>() / counted.len() as f64
+    };
+    let own: Vec<f64> = preds.record_thresholds.iter().flatten().copied().collect();
+    let threshold = match opts.threshold {
+        Some(t) => ThresholdUsed::Given(t),
+        None => ThresholdUsed::Records {
+            range: own
+                .iter()
+                .copied()
+                .reduce(f64::min)
+                .zip(own.iter().copied().reduce(f64::max)),
+            without: preds.record_thresholds.len() - own.len(),
+        },
     };
     Ok(EvalReport {
         schema_version: SCHEMA_VERSION,
@@ -132,17 +170,25 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             num_missing: preds.seen.iter().filter(|s| s.is_none()).count(),
             num_failed: preds.num_failed,
             iou: opts.iou,
-            threshold: opts.threshold,
+            threshold,
             key: opts.key,
+            left_out,
         },
         curves,
     })
 }
 
-fn figures(preds: &[Prediction], gt: &[Vec<BoxPx>], opts: &EvalOptions) -> (Figures, Vec<PrPoint>) {
-    let matching = match_predictions(preds, gt, opts.iou);
+/// The figures of `preds` against `gt`; `thresholds[i]` is prediction i's threshold for
+/// precision, recall and F1.
+fn figures(
+    preds: &[Prediction],
+    thresholds: &[f64],
+    gt: &[Vec<BoxPx>],
+    iou: f64,
+) -> (Figures, Vec<PrPoint>) {
+    let matching = match_predictions(preds, gt, iou);
     let curve = matching.curve();
-    let at = matching.at_threshold(opts.threshold);
+    let at = matching.at_thresholds(|i| thresholds[i]);
     let figures = Figures {
         ap11: ap11(&curve),
         ap_all: ap_all(&curve),
@@ -274,6 +320,93 @@ mod tests {
         assert_eq!(report.curves.len(), 3);
         let table = report.table();
         assert!(table.contains("mean AP11 over 2 splits"), "{table}");
+    }
+
+    #[test]
+    fn a_split_without_ground_truth_boxes_is_left_out_of_the_mean() {
+        let files = Files::new();
+        // c2 has no important object; its prediction is a false positive of nothing.
+        let gt = format!("{GT}{}\n", r#"{"clip":"clips/c2.mp4","important":[]}"#);
+        let pred = format!(
+            "{PRED}{}\n",
+            r#"{"schema_version":1,"clip":"clips/c2.mp4","objects":[{"box":[0,0,5,5],"importance":0.9}]}"#
+        );
+        let mut opts =
+            EvalOptions::new(files.write("p.jsonl", &pred), files.write("gt.jsonl", &gt));
+        opts.splits = vec![
+            files.write("second.txt", "clips/c1.mp4\n"),
+            files.write("parked.txt", "clips/c2.mp4\n"),
+        ];
+        let report = evaluate(&opts).unwrap();
+        let [second, parked] = &report.splits[..] else {
+            panic!("{:?}", report.splits)
+        };
+        assert_eq!((parked.figures.num_gt, parked.figures.ap11), (0, 0.0));
+        assert_eq!(report.mean_ap11, second.figures.ap11);
+        assert_eq!(report.info.left_out, ["parked"]);
+        let table = report.table();
+        assert!(
+            table.contains("warning: split parked has no ground-truth box"),
+            "{table}"
+        );
+        assert!(
+            table.contains("mean AP11 over 1 splits") && table.contains("(parked left out)"),
+            "{table}"
+        );
+        // Only splits without boxes: the mean is 0, each one named.
+        opts.splits.remove(0);
+        let report = evaluate(&opts).unwrap();
+        assert_eq!((report.mean_ap11, report.info.left_out.len()), (0.0, 1));
+    }
+
+    #[test]
+    fn precision_and_recall_describe_the_records_important_flags() {
+        let files = Files::new();
+        // Threshold 0.75 in c0's record, 0.55 in c1's; c0's 0.5 and c1's 0.6 are below and
+        // above theirs.
+        let pred = PRED
+            .replacen(
+                r#""clip":"clips/c1.mp4","#,
+                r#""clip":"clips/c1.mp4","threshold":0.55,"#,
+                1,
+            )
+            .replacen(
+                r#""clip":"./clips/c0.mp4","#,
+                r#""clip":"./clips/c0.mp4","threshold":0.75,"#,
+                1,
+            );
+        let opts = EvalOptions::new(files.write("p.jsonl", &pred), files.write("gt.jsonl", GT));
+        let report = evaluate(&opts).unwrap();
+        // Counted: c0's 0.9 (TP) and 0.8 (FP), c1's 0.7 (TP) and 0.6 (FP): 2 of 4, of 4 boxes.
+        assert!(close(report.all.precision, 0.5), "{:?}", report.all);
+        assert!(close(report.all.recall, 0.5), "{:?}", report.all);
+        assert_eq!(
+            report.info.threshold,
+            ThresholdUsed::Records {
+                range: Some((0.55, 0.75)),
+                without: 0
+            }
+        );
+        assert!(
+            report
+                .table()
+                .contains("each record's own threshold (0.55 to 0.75)"),
+            "{}",
+            report.table()
+        );
+        // --threshold overrides them: at 0.5 all five count (3 TP).
+        let mut given = opts.clone();
+        given.threshold = Some(0.5);
+        let report = evaluate(&given).unwrap();
+        assert!(close(report.all.precision, 3.0 / 5.0), "{:?}", report.all);
+        assert_eq!(report.info.threshold, ThresholdUsed::Given(0.5));
+        // Records without a threshold: 0.5, as before.
+        let opts = EvalOptions::new(files.write("p.jsonl", PRED), files.write("gt.jsonl", GT));
+        let report = evaluate(&opts).unwrap();
+        assert!(close(report.all.precision, 3.0 / 5.0), "{:?}", report.all);
+        assert!(report
+            .table()
+            .contains("0.5 (no record carries a threshold)"));
     }
 
     #[test]
@@ -409,7 +542,7 @@ mod tests {
         opts.iou = 1.5;
         assert_eq!(evaluate(&opts).unwrap_err().exit_code(), ExitCode::Usage);
         opts.iou = 0.5;
-        opts.threshold = f64::NAN;
+        opts.threshold = Some(f64::NAN);
         assert_eq!(evaluate(&opts).unwrap_err().exit_code(), ExitCode::Usage);
     }
 
@@ -425,6 +558,18 @@ mod tests {
     }
 
     #[test]
+    fn coinciding_curves_stay_visible() {
+        // Each curve is narrower than the one drawn before it, so one on top of another leaves
+        // the lower one's border showing; the narrowest is 2 px, the widest not much over 14.
+        for n in 1..=12 {
+            let widths: Vec<u32> = (0..n).map(|i| report::curve_width(i, n)).collect();
+            assert!(widths.windows(2).all(|w| w[0] > w[1]), "{widths:?}");
+            assert_eq!(widths.last(), Some(&2));
+            assert!(widths[0] <= 14, "{widths:?}");
+        }
+    }
+
+    #[test]
     fn plot_is_an_svg_with_one_line_per_curve() {
         let files = Files::new();
         let mut opts = EvalOptions::new(files.write("p.jsonl", PRED), files.write("gt.jsonl", GT));
@@ -436,6 +581,19 @@ mod tests {
         assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(200)]);
         assert!(svg.contains("all (AP11 0.564"), "{svg}");
         assert!(svg.contains("first (AP11"), "{svg}");
+        // The legend sits below the chart, where it covers no curve: every label's text is
+        // lower than the chart's 480 px.
+        for label in ["all (AP11", "first (AP11"] {
+            let at = svg.find(label).unwrap();
+            let tag = &svg[svg[..at].rfind("<text").unwrap()..at];
+            let y: f64 = tag
+                .split("y=\"")
+                .nth(1)
+                .and_then(|t| t.split('"').next())
+                .and_then(|t| t.parse().ok())
+                .unwrap_or_else(|| panic!("no y in {tag}"));
+            assert!(y > 480.0, "{label} at y = {y}: {tag}");
+        }
         let e = report
             .write_plot(&files.dir.path().join("no/such/dir/pr.svg"))
             .unwrap_err();

@@ -6,7 +6,8 @@ use std::str::FromStr;
 
 /// Default IoU a true positive must exceed.
 pub const DEFAULT_IOU: f64 = 0.5;
-/// Default importance at or above which a prediction counts for precision, recall and F1.
+/// Importance at or above which a prediction counts for precision, recall and F1, for a record
+/// that carries no `threshold` of its own (and no `--threshold` is given).
 pub const DEFAULT_THRESHOLD: f64 = 0.5;
 
 /// How clips of the predictions, the ground truth and the split files are matched.
@@ -75,12 +76,14 @@ pub struct EvalOptions {
     /// IoU a true positive must exceed, in [0, 1].
     pub iou: f64,
     pub key: ClipKey,
-    /// Importance at or above which a prediction counts for precision, recall and F1.
-    pub threshold: f64,
+    /// Importance at or above which a prediction counts for precision, recall and F1; `None`:
+    /// each record's own `threshold` (the one its `important` flags were set with), so that the
+    /// figures describe those flags; [`DEFAULT_THRESHOLD`] for a record without one.
+    pub threshold: Option<f64>,
 }
 
 impl EvalOptions {
-    /// The defaults (IoU 0.5, key path, threshold 0.5), no splits.
+    /// The defaults (IoU 0.5, key path, each record's own threshold), no splits.
     pub fn new(pred: impl Into<PathBuf>, gt: impl Into<PathBuf>) -> Self {
         EvalOptions {
             pred: pred.into(),
@@ -88,7 +91,7 @@ impl EvalOptions {
             splits: Vec::new(),
             iou: DEFAULT_IOU,
             key: ClipKey::Path,
-            threshold: DEFAULT_THRESHOLD,
+            threshold: None,
         }
     }
 }

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::commands::eval::error::EvalError;
 use crate::commands::eval::metric::PrPoint;
-use crate::commands::eval::options::ClipKey;
+use crate::commands::eval::options::{ClipKey, DEFAULT_THRESHOLD};
 
 /// Version of the JSON written by [`EvalReport::to_json`], and of the prediction records read.
 pub const SCHEMA_VERSION: u32 = 1;
@@ -57,8 +57,43 @@ pub struct EvalInfo {
     /// Prediction records with an `"error"` (counted as clips with no predictions).
     pub num_failed: usize,
     pub iou: f64,
-    pub threshold: f64,
+    pub threshold: ThresholdUsed,
     pub key: ClipKey,
+    /// Splits without a ground-truth box (no important object): their AP is undefined, reported
+    /// as 0 and left out of `mean_ap11`.
+    pub left_out: Vec<String>,
+}
+
+/// The threshold precision, recall and F1 were taken at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdUsed {
+    /// `--threshold P`.
+    Given(f64),
+    /// Each record's own `threshold`: the range they span (`None` when no record has one) and
+    /// how many records have none (those use [`DEFAULT_THRESHOLD`]).
+    Records {
+        range: Option<(f64, f64)>,
+        without: usize,
+    },
+}
+
+impl fmt::Display for ThresholdUsed {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ThresholdUsed::Given(p) => write!(f, "{p}"),
+            ThresholdUsed::Records { range, without } => {
+                match range {
+                    Some((lo, hi)) if lo == hi => write!(f, "{lo}, the records' threshold")?,
+                    Some((lo, hi)) => write!(f, "each record's own threshold ({lo} to {hi})")?,
+                    None => write!(f, "{DEFAULT_THRESHOLD} (no record carries a threshold)")?,
+                }
+                if range.is_some() && without > 0 {
+                    write!(f, "; {DEFAULT_THRESHOLD} for {without} records without one")?;
+                }
+                Ok(())
+            }
+        }
+    }
 }
 
 /// Everything `eval` reports. Serialises (see [`EvalReport::to_json`]) to
@@ -72,7 +107,8 @@ pub struct EvalReport {
     pub all: Figures,
     /// In the order of the split files given.
     pub splits: Vec<SplitReport>,
-    /// Mean of the splits' `ap11`; `ap11` without splits.
+    /// Mean of the `ap11` of the splits that have a ground-truth box; `ap11` without splits; 0
+    /// when no split has one.
     pub mean_ap11: f64,
     #[serde(skip)]
     pub info: EvalInfo,
@@ -119,6 +155,13 @@ impl EvalReport {
                 "eval: no ground-truth box at all; recall and AP are reported as 0"
             );
         }
+        for name in &info.left_out {
+            let _ = writeln!(
+                out,
+                "eval: warning: split {name} has no ground-truth box (no important object): its AP \
+                 is undefined, reported as 0 and left out of the mean AP11"
+            );
+        }
         let width = self
             .splits
             .iter()
@@ -143,12 +186,16 @@ impl EvalReport {
             row(&split.name, split.num_clips, &split.figures);
         }
         if !self.splits.is_empty() {
-            let _ = writeln!(
+            let counted = self.splits.len() - info.left_out.len();
+            let _ = write!(
                 out,
-                "mean AP11 over {} splits: {:.4}",
-                self.splits.len(),
+                "mean AP11 over {counted} splits: {:.4}",
                 self.mean_ap11
             );
+            if !info.left_out.is_empty() {
+                let _ = write!(out, " ({} left out)", info.left_out.join(", "));
+            }
+            out.push('\n');
         }
         out
     }
@@ -162,18 +209,37 @@ impl EvalReport {
     }
 }
 
+/// Plot size: the chart, then one legend row per curve below it (outside the chart, so that the
+/// legend covers no curve).
+const PLOT_WIDTH: u32 = 640;
+const CHART_HEIGHT: u32 = 480;
+const LEGEND_ROW: u32 = 22;
+
+/// Line width of curve `i` of `n`: the first is drawn widest and each later one narrower on top
+/// of it, so that a curve that coincides with another still shows as its border.
+pub(super) fn curve_width(i: usize, n: usize) -> u32 {
+    let last = n.saturating_sub(1);
+    // Steps of 3 px, fewer when there are many curves, so that the widest stays about 14 px.
+    let step = 12usize.checked_div(last).map_or(0, |s| s.clamp(1, 3));
+    (2 + step * (last - i.min(last))) as u32
+}
+
 pub(super) fn draw_plot(report: &EvalReport, path: &Path) -> Result<(), String> {
     use plotters::prelude::*;
 
     let err = |e: &dyn fmt::Display| e.to_string();
-    let root = SVGBackend::new(path, (640, 480)).into_drawing_area();
+    let n = report.curves.len();
+    let height = CHART_HEIGHT + 12 + LEGEND_ROW * n as u32;
+    let root = SVGBackend::new(path, (PLOT_WIDTH, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
+    let (top, legend) = root.split_vertically(CHART_HEIGHT);
+    let mut chart = ChartBuilder::on(&top)
         .caption("Precision-recall", ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
-        .build_cartesian_2d(0f64..1f64, 0f64..1.02f64)
+        // A little room past 0 and 1, so that a curve along an edge is not cut in half.
+        .build_cartesian_2d(-0.01f64..1.01f64, 0f64..1.02f64)
         .map_err(|e| err(&e))?;
     chart
         .configure_mesh()
@@ -181,40 +247,51 @@ pub(super) fn draw_plot(report: &EvalReport, path: &Path) -> Result<(), String> 
         .y_desc("precision")
         .draw()
         .map_err(|e| err(&e))?;
-    for (i, curve) in report.curves.iter().enumerate() {
-        let color = if i == 0 {
+    let colour = |i: usize| {
+        if i == 0 {
             BLACK.to_rgba()
         } else {
             Palette99::pick(i - 1).to_rgba()
-        };
+        }
+    };
+    for (i, curve) in report.curves.iter().enumerate() {
+        let points = curve.points.iter().map(|p| (p.recall, p.precision));
+        chart
+            .draw_series(LineSeries::new(
+                points,
+                colour(i).stroke_width(curve_width(i, n)),
+            ))
+            .map_err(|e| err(&e))?;
+    }
+    for (i, curve) in report.curves.iter().enumerate() {
         let figures = if i == 0 {
             Some(&report.all)
         } else {
             report.splits.get(i - 1).map(|s| &s.figures)
         };
         let label = match figures {
+            Some(f) if f.num_gt == 0 => format!("{} (no ground-truth box: no AP)", curve.name),
             Some(f) => format!(
                 "{} (AP11 {:.3}, AP_all {:.3})",
                 curve.name, f.ap11, f.ap_all
             ),
             None => curve.name.clone(),
         };
-        let points = curve.points.iter().map(|p| (p.recall, p.precision));
-        chart
-            .draw_series(LineSeries::new(points, color.stroke_width(2)))
-            .map_err(|e| err(&e))?
-            .label(label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
+        let y = 6 + LEGEND_ROW as i32 * i as i32 + LEGEND_ROW as i32 / 2;
+        legend
+            .draw(&PathElement::new(
+                vec![(62, y), (102, y)],
+                colour(i).stroke_width(curve_width(i, n)),
+            ))
+            .map_err(|e| err(&e))?;
+        legend
+            .draw(&Text::new(
+                label,
+                (112, y - 7),
+                ("sans-serif", 14).into_font().color(&BLACK),
+            ))
+            .map_err(|e| err(&e))?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
