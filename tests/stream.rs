@@ -13,6 +13,9 @@ use importance_cli::video::{self, Frame, Target};
 use serde_json::Value;
 use util::{fixture, score, temp_dir, write, Cli, Outcome, DETECTOR_TINY, IMPORTANCE_TINY};
 
+/// Rows of the legend strip below a drawn 360p frame (`report::draw::legend_height`).
+const STRIP_360P: u32 = 26;
+
 /// Scores and boxes of a `stream` record against `score --frame K`.
 const TOLERANCE: f64 = 1e-5;
 
@@ -334,7 +337,11 @@ fn score_draw_writes_the_target_frame_with_its_boxes() {
 
     let drawn = read_png(&png);
     let source = source_frame(Path::new(TEXTURED), 29);
-    assert_eq!((drawn.width, drawn.height), (source.width, source.height));
+    // The frame, and the legend strip below it (26 rows at 360p).
+    assert_eq!(
+        (drawn.width, drawn.height),
+        (source.width, source.height + STRIP_360P)
+    );
     for (x, y) in outline_pixels([100.0, 80.0, 220.0, 200.0]) {
         assert_ne!(
             rgb_at(&drawn, x, y),
@@ -385,7 +392,7 @@ fn stream_draw_dir_has_one_png_per_record_showing_its_boxes() {
     let k = record["frame"]["index"].as_u64().unwrap();
     let drawn = read_png(&run.pngs().join(format!("{k:06}.png")));
     let source = source_frame(long_clip(), k);
-    assert_eq!((drawn.width, drawn.height), (640, 360));
+    assert_eq!((drawn.width, drawn.height), (640, 360 + STRIP_360P));
     let objects = record["objects"].as_array().unwrap();
     assert!(!objects.is_empty());
     // The most important object's box is drawn last: its outline is what shows.
@@ -435,7 +442,7 @@ fn render_is_an_h264_video_of_the_records() {
     let first_png = read_png(&run.pngs().join(format!("{:06}.png", T - 1)));
     let mut count = 0;
     while let Some(frame) = frames.next_frame().expect("decode") {
-        assert_eq!((frame.width, frame.height), (640, 360));
+        assert_eq!((frame.width, frame.height), (640, 360 + STRIP_360P));
         if count == 0 {
             // The annotated picture, through lossy H.264.
             let diff: u64 = frame

@@ -51,7 +51,8 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
     let report = scorer.score_prepared(prepared)?;
     let json = json::to_json(&report, options.pretty).map_err(OutputError::Json)?;
     if let (Some(path), Some(frame)) = (&options.draw, frame) {
-        draw::write_png(&draw::annotate(&frame, &report.objects), path)?;
+        let picture = draw::annotate(&frame, &report.objects, report.threshold);
+        draw::write_png(&picture, path)?;
     }
     print_stdout(&json)?;
     Ok(ExitCode::Success)

@@ -137,7 +137,8 @@ pub fn run(
             if outputs.draw_dir.is_none() && outputs.render.is_none() {
                 continue;
             }
-            let picture = draw::annotate(&scored.frame, &scored.report.objects);
+            let report = &scored.report;
+            let picture = draw::annotate(&scored.frame, &report.objects, report.threshold);
             if let Some(dir) = &outputs.draw_dir {
                 draw::write_png(&picture, &dir.join(format!("{:06}.png", picture.index)))?;
             }

@@ -7,6 +7,11 @@
 //! drawn first, so the important ones end up on top. Line widths, gaps and the font grow with
 //! the frame height ([`scale`]), so the picture reads the same at 360p and at 720p. The hood
 //! boxes that pad the model's input are not objects of the report, so they are never drawn.
+//!
+//! Below the frame (which stays as it was, pixel for pixel, outside the boxes) a legend strip
+//! ([`legend_height`] rows) shows the colour scale from importance 0 to 1 with the threshold
+//! marked on it, the threshold in words, and the frame's index and time, so that a PNG or a
+//! frame of a rendered video can be read on its own.
 
 use std::path::{Path, PathBuf};
 
@@ -80,31 +85,125 @@ pub fn line_width(importance: f32, height: u32) -> u32 {
     scale(height) * (1 + (3.0 * x).round() as u32)
 }
 
-/// The frame with the report's objects drawn on it (the input is left as it is).
-pub fn annotate(frame: &Frame, objects: &[Object]) -> Frame {
+/// Height of the legend strip below a frame of this height: two rows of text (2 + 8 + 2 font
+/// pixels each) and a margin, in [`scale`] units.
+pub fn legend_height(height: u32) -> u32 {
+    26 * scale(height)
+}
+
+/// Background of the legend strip.
+const STRIP: [u8; 3] = [24, 24, 24];
+/// Its text and the threshold mark.
+const INK: [u8; 3] = [255, 255, 255];
+
+/// The frame with the report's objects drawn on it and the legend strip below it
+/// ([`legend_height`] more rows); `threshold` is the report's, at or above which an object is
+/// `important`. The input is left as it is.
+pub fn annotate(frame: &Frame, objects: &[Object], threshold: f64) -> Frame {
     let mut out = frame.clone();
-    let mut canvas = Canvas {
-        width: frame.width,
-        height: frame.height,
-        rgb: &mut out.rgb,
-    };
-    if canvas.rgb.len() < frame.width as usize * frame.height as usize * 3 {
+    let pixels = frame.width as usize * frame.height as usize * 3;
+    if out.rgb.len() < pixels {
         // Not a whole picture: nothing sensible to draw on.
         return out;
     }
-    let s = scale(frame.height);
+    out.rgb.truncate(pixels);
+    draw_objects(&mut out, objects);
+    let strip = legend_height(frame.height);
+    out.rgb
+        .resize(pixels + (frame.width * strip) as usize * 3, 0);
+    out.height = frame.height + strip;
+    let mut canvas = Canvas {
+        width: out.width,
+        height: out.height,
+        rgb: &mut out.rgb,
+    };
+    draw_legend(&mut canvas, frame, threshold);
+    out
+}
+
+/// The legend strip in the rows below `frame`: a colour bar from 0 to 1 with the threshold
+/// marked, then `threshold 0.55: double outline` and `frame 29  0.967 s`.
+fn draw_legend(canvas: &mut Canvas<'_>, frame: &Frame, threshold: f64) {
+    let s = i64::from(scale(frame.height));
+    let glyph = i64::from(GLYPH) * s;
+    let (w, top) = (i64::from(frame.width), i64::from(frame.height));
+    let bottom = i64::from(canvas.height) - 1;
+    canvas.fill(
+        Rect {
+            x0: 0,
+            y0: top,
+            x1: w - 1,
+            y1: bottom,
+        },
+        STRIP,
+    );
+    // Row 1: "0", the ramp, "1".
+    let row1 = top + 2 * s;
+    canvas.text(2 * s, row1, "0", INK, s);
+    let (bar0, bar1) = (2 * s + glyph + 2 * s, w - 1 - (2 * s + glyph + 2 * s));
+    canvas.text(bar1 + 2 * s, row1, "1", INK, s);
+    if bar1 > bar0 {
+        let span = (bar1 - bar0) as f32;
+        for x in bar0..=bar1 {
+            let colour = importance_colour((x - bar0) as f32 / span);
+            canvas.fill(
+                Rect {
+                    x0: x,
+                    y0: row1,
+                    x1: x,
+                    y1: row1 + glyph - 1,
+                },
+                colour,
+            );
+        }
+        // The threshold: a white mark with dark edges across the bar, a little taller.
+        let t = threshold.clamp(0.0, 1.0) as f32;
+        let x = bar0 + (t * span).round() as i64;
+        let mark = Rect {
+            x0: x - s,
+            y0: row1 - s,
+            x1: x + s - 1,
+            y1: row1 + glyph + s - 1,
+        };
+        canvas.fill(mark.grow(s as u32), CONTOUR);
+        canvas.fill(mark, INK);
+    }
+    // Row 2: the threshold in words, the frame's index and time on the right.
+    let row2 = row1 + glyph + 4 * s;
+    canvas.text(
+        2 * s,
+        row2,
+        &format!("threshold {threshold:.2}: double outline"),
+        INK,
+        s,
+    );
+    let when = format!("frame {}  {:.3} s", frame.index, frame.timestamp_s);
+    let right = w - 2 * s - when.chars().count() as i64 * glyph;
+    canvas.text(right.max(0), row2, &when, INK, s);
+}
+
+/// The objects' boxes and labels, drawn into `out` (a whole picture).
+fn draw_objects(out: &mut Frame, objects: &[Object]) {
+    let frame_width = out.width;
+    let frame_height = out.height;
+    let mut canvas = Canvas {
+        width: frame_width,
+        height: frame_height,
+        rgb: &mut out.rgb,
+    };
+    let s = scale(frame_height);
     let mut order: Vec<&Object> = objects.iter().collect();
     // Least important first, so the important ones are drawn over them.
     order.sort_by(|a, b| a.importance.total_cmp(&b.importance));
 
     let rects: Vec<Option<Rect>> = order
         .iter()
-        .map(|o| Rect::from_box(o.box_px, frame.width, frame.height))
+        .map(|o| Rect::from_box(o.box_px, frame_width, frame_height))
         .collect();
     for (object, rect) in order.iter().zip(&rects) {
         let Some(rect) = rect else { continue };
         let colour = importance_colour(object.importance);
-        let width = line_width(object.importance, frame.height);
+        let width = line_width(object.importance, frame_height);
         canvas.contoured_outline(*rect, width, colour, s);
         if object.important {
             // A second outline outside the first, a gap of 2·s between their dark contours:
@@ -122,7 +221,7 @@ pub fn annotate(frame: &Frame, objects: &[Object]) -> Frame {
     let mut taken: Vec<Rect> = Vec::new();
     for i in (0..order.len()).rev() {
         if let Some(rect) = rects[i] {
-            let spot = place_label(rect, &texts[i], s, frame.width, frame.height, &taken);
+            let spot = place_label(rect, &texts[i], s, frame_width, frame_height, &taken);
             taken.push(spot);
             placed[i] = Some(spot);
         }
@@ -132,7 +231,6 @@ pub fn annotate(frame: &Frame, objects: &[Object]) -> Frame {
             canvas.label(*spot, text, importance_colour(object.importance), s);
         }
     }
-    out
 }
 
 /// Where a label goes: above the box's top-left corner, else just inside its top, else below
@@ -302,10 +400,22 @@ impl Canvas<'_> {
     /// `text` on a filled background of `colour` filling `spot` (from [`place_label`]).
     fn label(&mut self, spot: Rect, text: &str, colour: [u8; 3], s: u32) {
         self.fill(spot, colour);
-        let ink = text_colour(colour);
-        let (pad, glyph) = (i64::from(s), i64::from(GLYPH * s));
+        let pad = i64::from(s);
+        self.text(
+            spot.x0 + pad,
+            spot.y0 + pad,
+            text,
+            text_colour(colour),
+            i64::from(s),
+        );
+    }
+
+    /// `text` in `ink` with its top-left corner at (x, y), clipped to the picture.
+    fn text(&mut self, x: i64, y: i64, text: &str, ink: [u8; 3], s: i64) {
+        let glyph = i64::from(GLYPH) * s;
+        let s = u32::try_from(s).unwrap_or(1);
         for (i, c) in text.chars().enumerate() {
-            self.glyph(spot.x0 + pad + i as i64 * glyph, spot.y0 + pad, c, ink, s);
+            self.glyph(x + i as i64 * glyph, y, c, ink, s);
         }
     }
 
@@ -444,17 +554,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn draws_outlines_and_leaves_the_rest() {
-        let (w, h) = (200u32, 120u32);
-        let frame = Frame {
-            index: 0,
-            timestamp_s: 0.0,
+    /// A `w`×`h` frame of grey 7, frame `index` at 30 fps.
+    fn grey_frame(w: u32, h: u32, index: u64) -> Frame {
+        Frame {
+            index,
+            timestamp_s: index as f64 / 30.0,
             width: w,
             height: h,
             rgb: vec![7; (w * h * 3) as usize],
-        };
-        let out = annotate(&frame, &[object([50.0, 60.0, 150.0, 110.0], 0.9)]);
+        }
+    }
+
+    #[test]
+    fn draws_outlines_and_leaves_the_rest() {
+        let (w, h) = (200u32, 120u32);
+        let frame = grey_frame(w, h, 0);
+        let out = annotate(&frame, &[object([50.0, 60.0, 150.0, 110.0], 0.9)], 0.5);
         let px = |x: u32, y: u32| {
             let i = ((y * w + x) * 3) as usize;
             [out.rgb[i], out.rgb[i + 1], out.rgb[i + 2]]
@@ -472,7 +587,54 @@ mod tests {
         assert_eq!(px(10, 10), [7, 7, 7], "far from the box");
         // The label sits above the box.
         assert!((50..58).any(|y| (50..120).any(|x| px(x, y) != [7, 7, 7])));
-        assert_eq!((out.width, out.height), (w, h));
+        // The legend strip below the frame.
+        assert_eq!((out.width, out.height), (w, h + legend_height(h)));
+        assert_eq!(out.rgb.len(), (w * out.height * 3) as usize);
+        assert_eq!(px(0, h), STRIP, "the strip's corner");
+    }
+
+    /// The strip's colour bar runs from importance 0 to 1 with the threshold marked, and its
+    /// text names the threshold and the frame.
+    #[test]
+    fn the_legend_shows_the_scale_the_threshold_and_the_frame() {
+        let (w, h) = (400u32, 100u32);
+        let frame = grey_frame(w, h, 45);
+        let strip_row = |out: &Frame, y: u32| -> Vec<[u8; 3]> {
+            (0..w)
+                .map(|x| {
+                    let i = (((h + y) * w + x) * 3) as usize;
+                    [out.rgb[i], out.rgb[i + 1], out.rgb[i + 2]]
+                })
+                .collect()
+        };
+        let low = annotate(&frame, &[], 0.2);
+        let high = annotate(&frame, &[], 0.8);
+        // The middle of the bar's row: both ends of the ramp are there.
+        let row = strip_row(&low, 6);
+        assert!(row.contains(&importance_colour(0.0)), "{:?}", &row[..40]);
+        assert!(row.contains(&importance_colour(1.0)));
+        // The white threshold mark: left of the middle at 0.2, right of it at 0.8.
+        let mark = |out: &Frame| {
+            let row = strip_row(out, 6);
+            // Inside the bar, away from the "0" and "1" beside it.
+            let xs: Vec<u32> = (20..w - 20).filter(|&x| row[x as usize] == INK).collect();
+            (
+                xs.iter().sum::<u32>() as f64 / xs.len().max(1) as f64,
+                xs.len(),
+            )
+        };
+        let ((at_low, n_low), (at_high, n_high)) = (mark(&low), mark(&high));
+        assert!(n_low > 0 && n_high > 0);
+        assert!(at_low < f64::from(w) / 2.0 && at_high > f64::from(w) / 2.0);
+        // Text on the second row differs with the threshold (the "0.20" vs "0.80"), and with
+        // the frame (index and time at the right end).
+        let text =
+            |out: &Frame| -> Vec<Vec<[u8; 3]>> { (14..22).map(|y| strip_row(out, y)).collect() };
+        assert_ne!(text(&low), text(&high));
+        let later = annotate(&grey_frame(w, h, 46), &[], 0.2);
+        assert_ne!(text(&low), text(&later));
+        // The frame itself is left as it was.
+        assert!(low.rgb[..(w * h * 3) as usize].iter().all(|&v| v == 7));
     }
 
     #[test]
