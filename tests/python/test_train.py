@@ -81,7 +81,7 @@ def test_missing_detections_fill_the_hood_slots_for_training_only() -> None:
 
 
 def test_ap_matches_the_eval_commands_hand_worked_example() -> None:
-    # src/eval.rs `hand_worked_example`: AP11 = 31/55, all-point AP = 17/30.
+    # src/commands/eval/metric.rs `hand_worked_example`: AP11 = 31/55, all-point AP = 17/30.
     a = [0.0, 0.0, 10.0, 10.0]
     clips = [
         (np.array([a, [21.0, 0.0, 31.0, 10.0], a]), np.array([0.9, 0.5, 0.8]), [a, [20.0, 0.0, 30.0, 10.0]]),
