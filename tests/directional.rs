@@ -1,4 +1,4 @@
-//! The directional test on paired scenes (fixtures/synth/pairs/, synth.py seed 3000,
+//! The directional test on paired scenes (fixtures/pairs/, synth.py seed 3000,
 //! `lead_and_crossing`, and the same clips made with `--without-lead`): the two clips of a pair
 //! differ only in whether a lead car stands between the ego vehicle and the crossing pedestrians.
 //! With the labelled boxes as proposals (so that only the importance model is measured), the
@@ -10,7 +10,7 @@ mod util;
 use serde_json::{json, Value};
 use util::{fixture, root, temp_dir, write, Cli};
 
-const PAIRS: &str = "fixtures/synth/pairs";
+const PAIRS: &str = "fixtures/pairs";
 
 /// The label records of one half of the pairs, as synth.py wrote them.
 fn labels(half: &str) -> Vec<Value> {
