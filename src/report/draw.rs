@@ -11,7 +11,8 @@
 //! Below the frame (which stays as it was, pixel for pixel, outside the boxes) a legend strip
 //! ([`legend_height`] rows) shows the colour scale from importance 0 to 1 with the threshold
 //! marked on it, the threshold in words, and the frame's index and time, so that a PNG or a
-//! frame of a rendered video can be read on its own.
+//! frame of a rendered video can be read on its own; on a narrow frame [`legend_layout`] leaves
+//! out text by priority rather than let any of it overlap.
 
 use std::path::{Path, PathBuf};
 
@@ -121,43 +122,62 @@ pub fn annotate(frame: &Frame, objects: &[Object], threshold: f64) -> Frame {
     out
 }
 
-/// The legend strip in the rows below `frame`: a colour bar from 0 to 1 with the threshold
-/// marked, then `threshold 0.55: double outline` and `frame 29  0.967 s`.
-fn draw_legend(canvas: &mut Canvas<'_>, frame: &Frame, threshold: f64) {
-    let s = i64::from(scale(frame.height));
+/// Where the parts of the legend strip go, in pixels of the whole picture (the strip is the rows
+/// from the frame's height down); from [`legend_layout`].
+#[derive(Debug, Clone, PartialEq)]
+struct LegendLayout {
+    /// The colour bar from importance 0 to 1, if there is room for one.
+    bar: Option<Rect>,
+    /// The threshold's mark across the bar, dark contour included (drawn over the bar).
+    mark: Option<Rect>,
+    /// Texts in the 8×8 font at [`scale`], each with the box it fills: the `0` and `1` beside
+    /// the bar, the threshold in words and the frame's index and time.
+    texts: Vec<(Rect, String)>,
+}
+
+/// The legend strip's layout below a `width`×`height` frame. Nothing in it overlaps anything
+/// else (but the mark, which is drawn across the bar) and all of it stays in the strip: on a
+/// narrow frame the texts are shortened or left out by priority, as the strip keeps its height.
+/// On the bar's row the `0` and `1` go first, then the bar; on the text row, the first of these
+/// that fits: `threshold 0.55: double outline` and `frame 29  0.967 s`; `threshold 0.55` and
+/// `frame 29  0.967 s`; `threshold 0.55` and `frame 29`; `frame 29`; `29`; nothing.
+fn legend_layout(
+    width: u32,
+    height: u32,
+    threshold: f64,
+    index: u64,
+    timestamp_s: f64,
+) -> LegendLayout {
+    let s = i64::from(scale(height));
     let glyph = i64::from(GLYPH) * s;
-    let (w, top) = (i64::from(frame.width), i64::from(frame.height));
-    let bottom = i64::from(canvas.height) - 1;
-    canvas.fill(
-        Rect {
-            x0: 0,
-            y0: top,
-            x1: w - 1,
-            y1: bottom,
-        },
-        STRIP,
-    );
-    // Row 1: "0", the ramp, "1".
+    let (w, top) = (i64::from(width), i64::from(height));
+    let margin = 2 * s;
+    let text_box = |x: i64, y: i64, text: &str| Rect {
+        x0: x,
+        y0: y,
+        x1: x + text.chars().count() as i64 * glyph - 1,
+        y1: y + glyph - 1,
+    };
+    let mut texts = Vec::new();
+
+    // Row 1: "0", the ramp, "1" (the digits only where the bar keeps at least a glyph's length
+    // between them); the threshold's mark reaches 2·s beyond the bar at either end.
     let row1 = top + 2 * s;
-    canvas.text(2 * s, row1, "0", INK, s);
-    let (bar0, bar1) = (2 * s + glyph + 2 * s, w - 1 - (2 * s + glyph + 2 * s));
-    canvas.text(bar1 + 2 * s, row1, "1", INK, s);
-    if bar1 > bar0 {
+    let beside = margin + glyph + 2 * s;
+    let (bar0, bar1) = if w - 1 - 2 * beside >= glyph {
+        texts.push((text_box(margin, row1, "0"), "0".to_string()));
+        texts.push((text_box(w - 1 - beside + 2 * s, row1, "1"), "1".to_string()));
+        (beside, w - 1 - beside)
+    } else {
+        (margin, w - 1 - margin)
+    };
+    let (bar, mark) = if bar1 > bar0 {
         let span = (bar1 - bar0) as f32;
-        for x in bar0..=bar1 {
-            let colour = importance_colour((x - bar0) as f32 / span);
-            canvas.fill(
-                Rect {
-                    x0: x,
-                    y0: row1,
-                    x1: x,
-                    y1: row1 + glyph - 1,
-                },
-                colour,
-            );
-        }
-        // The threshold: a white mark with dark edges across the bar, a little taller.
-        let t = threshold.clamp(0.0, 1.0) as f32;
+        let t = if threshold.is_nan() {
+            0.0
+        } else {
+            threshold.clamp(0.0, 1.0) as f32
+        };
         let x = bar0 + (t * span).round() as i64;
         let mark = Rect {
             x0: x - s,
@@ -165,21 +185,95 @@ fn draw_legend(canvas: &mut Canvas<'_>, frame: &Frame, threshold: f64) {
             x1: x + s - 1,
             y1: row1 + glyph + s - 1,
         };
-        canvas.fill(mark.grow(s as u32), CONTOUR);
-        canvas.fill(mark, INK);
-    }
-    // Row 2: the threshold in words, the frame's index and time on the right.
+        let bar = Rect {
+            x0: bar0,
+            y0: row1,
+            x1: bar1,
+            y1: row1 + glyph - 1,
+        };
+        (Some(bar), Some(mark.grow(s as u32)))
+    } else {
+        (None, None)
+    };
+
+    // Row 2: the threshold on the left, the frame on the right, a glyph's width apart at least.
     let row2 = row1 + glyph + 4 * s;
-    canvas.text(
-        2 * s,
-        row2,
-        &format!("threshold {threshold:.2}: double outline"),
-        INK,
-        s,
+    let threshold_full = format!("threshold {threshold:.2}: double outline");
+    let threshold_short = format!("threshold {threshold:.2}");
+    let frame_full = format!("frame {index}  {timestamp_s:.3} s");
+    let frame_short = format!("frame {index}");
+    let frame_tiny = index.to_string();
+    let ladder: [(Option<&str>, Option<&str>); 5] = [
+        (Some(&threshold_full), Some(&frame_full)),
+        (Some(&threshold_short), Some(&frame_full)),
+        (Some(&threshold_short), Some(&frame_short)),
+        (None, Some(&frame_short)),
+        (None, Some(&frame_tiny)),
+    ];
+    let chars = |t: Option<&str>| t.map_or(0, |t| t.chars().count() as i64);
+    let fits = |(left, right): &(Option<&str>, Option<&str>)| {
+        let gap = if left.is_some() && right.is_some() {
+            glyph
+        } else {
+            0
+        };
+        margin + (chars(*left) + chars(*right)) * glyph + gap + margin <= w
+    };
+    if let Some((left, right)) = ladder.iter().find(|rung| fits(rung)) {
+        if let Some(left) = left {
+            texts.push((text_box(margin, row2, left), (*left).to_string()));
+        }
+        if let Some(right) = right {
+            let x = w - margin - chars(Some(right)) * glyph;
+            texts.push((text_box(x, row2, right), (*right).to_string()));
+        }
+    }
+    LegendLayout { bar, mark, texts }
+}
+
+/// The legend strip in the rows below `frame`, as [`legend_layout`] places it: a colour bar
+/// from 0 to 1 with the threshold marked, then `threshold 0.55: double outline` and
+/// `frame 29  0.967 s` (or less of them on a narrow frame).
+fn draw_legend(canvas: &mut Canvas<'_>, frame: &Frame, threshold: f64) {
+    let s = scale(frame.height);
+    let layout = legend_layout(
+        frame.width,
+        frame.height,
+        threshold,
+        frame.index,
+        frame.timestamp_s,
     );
-    let when = format!("frame {}  {:.3} s", frame.index, frame.timestamp_s);
-    let right = w - 2 * s - when.chars().count() as i64 * glyph;
-    canvas.text(right.max(0), row2, &when, INK, s);
+    canvas.fill(
+        Rect {
+            x0: 0,
+            y0: i64::from(frame.height),
+            x1: i64::from(frame.width) - 1,
+            y1: i64::from(canvas.height) - 1,
+        },
+        STRIP,
+    );
+    if let Some(bar) = layout.bar {
+        let span = (bar.x1 - bar.x0) as f32;
+        for x in bar.x0..=bar.x1 {
+            let colour = importance_colour((x - bar.x0) as f32 / span);
+            canvas.fill(
+                Rect {
+                    x0: x,
+                    x1: x,
+                    ..bar
+                },
+                colour,
+            );
+        }
+    }
+    if let Some(mark) = layout.mark {
+        // The threshold: a white mark with dark edges across the bar, a little taller.
+        canvas.fill(mark, CONTOUR);
+        canvas.fill(mark.grow_by(-i64::from(s)), INK);
+    }
+    for (at, text) in &layout.texts {
+        canvas.text(at.x0, at.y0, text, INK, i64::from(s));
+    }
 }
 
 /// The objects' boxes and labels, drawn into `out` (a whole picture).
@@ -321,7 +415,11 @@ impl Rect {
     }
 
     fn grow(self, by: u32) -> Rect {
-        let by = i64::from(by);
+        self.grow_by(i64::from(by))
+    }
+
+    /// [`Rect::grow`] by a signed amount (negative: shrink).
+    fn grow_by(self, by: i64) -> Rect {
         Rect {
             x0: self.x0 - by,
             y0: self.y0 - by,
@@ -635,6 +733,137 @@ mod tests {
         assert_ne!(text(&low), text(&later));
         // The frame itself is left as it was.
         assert!(low.rgb[..(w * h * 3) as usize].iter().all(|&v| v == 7));
+    }
+
+    /// Frame widths and heights the legend layout is checked at: tiny to 4K, scales 1 to 6.
+    const LEGEND_WIDTHS: [u32; 22] = [
+        1, 2, 5, 8, 13, 16, 29, 32, 50, 64, 96, 100, 128, 160, 200, 256, 320, 400, 640, 854, 1280,
+        1920,
+    ];
+    const LEGEND_HEIGHTS: [u32; 6] = [90, 180, 360, 720, 1080, 2160];
+
+    /// Every box of the legend's layout: the bar, the mark and the texts, with their names.
+    fn legend_boxes(layout: &LegendLayout) -> Vec<(String, Rect)> {
+        let mut boxes: Vec<(String, Rect)> = layout
+            .texts
+            .iter()
+            .map(|(r, t)| (format!("text {t:?}"), *r))
+            .collect();
+        boxes.extend(layout.bar.map(|r| ("bar".to_string(), r)));
+        boxes.extend(layout.mark.map(|r| ("mark".to_string(), r)));
+        boxes
+    }
+
+    /// The strip's texts, the bar and the threshold's mark never overlap (the mark is drawn
+    /// across the bar, so those two may) and stay inside the strip, at any width: a narrow
+    /// frame gets shorter texts, not overlapping ones.
+    #[test]
+    fn the_legend_never_overlaps_and_stays_in_the_strip() {
+        for &h in &LEGEND_HEIGHTS {
+            let (s, glyph) = (i64::from(scale(h)), i64::from(GLYPH * scale(h)));
+            let (top, bottom) = (i64::from(h), i64::from(h + legend_height(h)) - 1);
+            for &w in &LEGEND_WIDTHS {
+                for threshold in [0.0, 0.5, 0.55, 1.0, f64::NAN] {
+                    for (index, time) in [(19, 0.633), (29, 0.967), (999_999, 33_333.3)] {
+                        let layout = legend_layout(w, h, threshold, index, time);
+                        let boxes = legend_boxes(&layout);
+                        let at = format!("{w}x{h}, threshold {threshold}, frame {index}");
+                        for (name, r) in &boxes {
+                            assert!(
+                                r.x0 >= 0 && r.x1 < i64::from(w) && r.y0 >= top && r.y1 <= bottom,
+                                "{at}: {name} {r:?} leaves the strip"
+                            );
+                            assert!(r.x0 <= r.x1 && r.y0 <= r.y1, "{at}: {name} {r:?} empty");
+                        }
+                        for (i, (a, ra)) in boxes.iter().enumerate() {
+                            for (b, rb) in &boxes[i + 1..] {
+                                let bar_and_mark = a == "bar" && b == "mark";
+                                assert!(
+                                    bar_and_mark || !ra.overlaps(rb),
+                                    "{at}: {a} {ra:?} overlaps {b} {rb:?}"
+                                );
+                            }
+                        }
+                        for (r, text) in &layout.texts {
+                            // A text's box is exactly its glyphs, and texts side by side keep
+                            // a glyph's width apart.
+                            assert_eq!(r.x1 - r.x0 + 1, text.chars().count() as i64 * glyph);
+                            assert_eq!(r.y1 - r.y0 + 1, glyph);
+                            for (other, text2) in &layout.texts {
+                                if text != text2 && r.y0 == other.y0 && r.x1 < other.x0 {
+                                    assert!(
+                                        other.x0 - r.x1 > glyph.min(2 * s),
+                                        "{at}: {text:?} and {text2:?} too close"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// What the strip says, by width: everything where there is room, then less, by priority.
+    #[test]
+    fn a_narrow_legend_shortens_its_texts_by_priority() {
+        let says = |w: u32, h: u32| -> Vec<String> {
+            legend_layout(w, h, 0.5, 19, 0.633)
+                .texts
+                .into_iter()
+                .map(|(_, t)| t)
+                .collect()
+        };
+        let full = [
+            "0",
+            "1",
+            "threshold 0.50: double outline",
+            "frame 19  0.633 s",
+        ];
+        assert_eq!(says(640, 360), full);
+        assert_eq!(says(1920, 1080), full);
+        assert_eq!(
+            says(320, 180),
+            ["0", "1", "threshold 0.50", "frame 19  0.633 s"]
+        );
+        assert_eq!(says(640, 1080), ["0", "1", "threshold 0.50", "frame 19"]);
+        assert_eq!(says(160, 180), ["0", "1", "frame 19"]);
+        assert_eq!(says(96, 180), ["0", "1", "frame 19"]);
+        assert_eq!(says(40, 180), ["0", "1", "19"]);
+        assert_eq!(says(30, 180), ["19"]);
+        assert!(says(8, 180).is_empty());
+        // The bar stays while there is room for it; the digits beside it go first.
+        assert!(legend_layout(40, 180, 0.5, 19, 0.633).bar.is_some());
+        assert!(legend_layout(5, 180, 0.5, 19, 0.633).bar.is_none());
+    }
+
+    /// The drawing follows the layout: every pixel of the strip that is not its background lies
+    /// in one of the layout's boxes.
+    #[test]
+    fn the_legend_draws_only_inside_its_layout() {
+        for (w, h) in [
+            (96, 180),
+            (160, 180),
+            (320, 180),
+            (640, 360),
+            (200, 720),
+            (13, 90),
+        ] {
+            let frame = grey_frame(w, h, 19);
+            let out = annotate(&frame, &[], 0.5);
+            let boxes = legend_boxes(&legend_layout(w, h, 0.5, 19, frame.timestamp_s));
+            for y in h..out.height {
+                for x in 0..w {
+                    let i = ((y * w + x) * 3) as usize;
+                    let px = [out.rgb[i], out.rgb[i + 1], out.rgb[i + 2]];
+                    let (x, y) = (i64::from(x), i64::from(y));
+                    let inside = boxes
+                        .iter()
+                        .any(|(_, r)| (r.x0..=r.x1).contains(&x) && (r.y0..=r.y1).contains(&y));
+                    assert!(px == STRIP || inside, "{w}x{h}: {px:?} at ({x},{y})");
+                }
+            }
+        }
     }
 
     #[test]
