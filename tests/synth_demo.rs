@@ -2,7 +2,7 @@
 //! clips) on the three bundled synthetic clips: a pedestrian crossing with no lead car, a lead car
 //! in front of crossing pedestrians, and only parked cars. The objects that synth.py's rules call
 //! important must be found, marked `important`, and get the highest importance of all objects of
-//! the three clips (as in the 11-point AP, ranking is across clips).
+//! the three clips (as in the 11-point AP, ranking is across clips); no other object is marked.
 
 mod util;
 
@@ -127,5 +127,12 @@ fn the_objects_the_rules_call_important_rank_highest_and_are_marked() {
     );
     for s in &important {
         assert!(s.marked, "not marked important: {}", describe(s));
+    }
+    for s in &others {
+        assert!(
+            !s.marked,
+            "marked important against the rules: {}",
+            describe(s)
+        );
     }
 }
