@@ -295,14 +295,17 @@ fn shards_are_disjoint_and_cover_every_clip() {
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     for k in 0..3 {
         let out = dir.path().join(format!("shard-{k}.jsonl"));
-        batch()
+        let outcome = batch()
             .arg(&inp)
             .arg("--out")
             .arg(&out)
             .args(["--shard", &format!("{k}/3"), "--quiet"])
-            .run()
-            .exit(1);
-        for r in records(&out) {
+            .run();
+        // The hash is of the paths, which hold the random temporary directory, so now and then a
+        // shard gets none of the 12 clips (p ≈ 2%): it then succeeds with nothing to do.
+        let shard = records(&out);
+        outcome.exit(if shard.is_empty() { 0 } else { 1 });
+        for r in shard {
             let c = r["clip"].as_str().unwrap().to_string();
             assert!(seen.insert(c.clone(), k).is_none(), "{c} in two shards");
         }
@@ -314,14 +317,15 @@ fn shards_are_disjoint_and_cover_every_clip() {
     assert_eq!(covered, expected);
     // The same split on a second run (a stable hash, not a random one).
     let out = dir.path().join("again.jsonl");
-    batch()
+    let outcome = batch()
         .arg(&inp)
         .arg("--out")
         .arg(&out)
         .args(["--shard", "1/3", "-q"])
-        .run()
-        .exit(1);
-    let again: Vec<String> = records(&out)
+        .run();
+    let shard = records(&out);
+    outcome.exit(if shard.is_empty() { 0 } else { 1 });
+    let again: Vec<String> = shard
         .iter()
         .map(|r| r["clip"].as_str().unwrap().to_string())
         .collect();
