@@ -206,6 +206,11 @@ def slots_of(item: Packed, training: bool, boxes: str = "proposals") -> Slots:
     return item.test
 
 
+def clip_batch(chunk: Sequence[Packed]) -> torch.Tensor:
+    """The clips of `chunk` as one float32 batch [B, 3, T, H, W] (they are kept as float16)."""
+    return torch.from_numpy(np.stack([p.clip for p in chunk]).astype(np.float32))
+
+
 def batches(
     items: Sequence[Packed], size: int, training: bool, boxes: str = "proposals"
 ) -> Iterator[tuple[torch.Tensor, ...]]:
@@ -213,7 +218,7 @@ def batches(
         chunk = items[start : start + size]
         slots = [slots_of(p, training, boxes) for p in chunk]
         yield (
-            torch.from_numpy(np.stack([p.clip for p in chunk]).astype(np.float32)),
+            clip_batch(chunk),
             torch.from_numpy(np.stack([s.boxes for s in slots])),
             torch.from_numpy(np.stack([s.targets for s in slots])),
         )

@@ -396,7 +396,11 @@ class ImportanceModel(nn.Module):
         return pooled.amax(dim=(2, 3)).reshape(batch, num, self.channels)
 
     def forward(self, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        features = self.backbone(clip)  # [B, C, T/8, H/32, W/32]
+        return torch.sigmoid(self.logits(self.backbone(clip), boxes))
+
+    def logits(self, features: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """The pre-sigmoid scores [B, N] from the backbone's features [B, C, T/8, H/32, W/32], so
+        that one backbone pass can serve several sets of boxes."""
         nodes = self.node_features(features, boxes)
         if self.ablation.interaction_graph:
             edges = self.graph(nodes, boxes)
@@ -410,7 +414,7 @@ class ImportanceModel(nn.Module):
             descriptor = features.mean(dim=(2, 3, 4))  # [B, C]
             tiled = descriptor.unsqueeze(1).expand(-1, nodes.shape[1], -1)
             nodes = torch.cat([nodes, tiled], dim=2)
-        return torch.sigmoid(self.mlp(nodes).squeeze(2))
+        return self.mlp(nodes).squeeze(2)
 
     def describe(self) -> dict[str, object]:
         return {"preset": asdict(self.preset), "ablation": asdict(self.ablation), "channels": self.channels}

@@ -19,7 +19,7 @@ from torch import nn
 
 from importance import model as importance_model
 from importance.console import log, progress
-from importance.dataset import BOX_SOURCES, Packed, batches, fold_indices
+from importance.dataset import BOX_SOURCES, Packed, batches, clip_batch, fold_indices, slots_of
 from importance.metrics import Box, average_precision
 
 NEG_PER_POS = 5
@@ -66,14 +66,8 @@ def kernel_parameters(model: nn.Module) -> tuple[list[nn.Parameter], list[nn.Par
 
 
 def forward_logits(model: importance_model.ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """The pre-sigmoid scores [B, N] (captured at the MLP's output), for a stable BCE."""
-    captured: list[torch.Tensor] = []
-    handle = model.mlp.register_forward_hook(lambda _m, _i, out: captured.append(out))
-    try:
-        model(clip, boxes)
-    finally:
-        handle.remove()
-    return captured[0].squeeze(2)
+    """The pre-sigmoid scores [B, N], for a stable BCE."""
+    return model.logits(model.backbone(clip), boxes)
 
 
 def build_model(args: argparse.Namespace) -> importance_model.ImportanceModel:
@@ -116,42 +110,57 @@ class Trainer:
 
 
 def predict_logits(
-    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
-) -> torch.Tensor:
-    """Test-time (proposals + hood) logits [len(items), N]; the scores are their sigmoid."""
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, sources: Sequence[str]
+) -> dict[str, torch.Tensor]:
+    """Test-time (boxes + hood) logits [len(items), N] for each box source (see slots_of); the
+    scores are their sigmoid. The backbone runs once per clip whatever the number of sources."""
     model.eval()
-    out: list[torch.Tensor] = []
+    out: dict[str, list[torch.Tensor]] = {source: [] for source in sources}
     with torch.no_grad():
-        for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
-            out.append(forward_logits(model, clip, boxes_in))
-    return torch.cat(out)
+        for start in range(0, len(items), batch_size):
+            chunk = items[start : start + batch_size]
+            features = model.backbone(clip_batch(chunk))
+            for source in sources:
+                boxes = torch.from_numpy(np.stack([slots_of(p, False, source).boxes for p in chunk]))
+                out[source].append(model.logits(features, boxes))
+    return {source: torch.cat(logits) for source, logits in out.items()}
+
+
+ScoredClips = list[tuple[np.ndarray, np.ndarray, Sequence[Box]]]
 
 
 def score_clips(
-    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, boxes: str = "proposals"
-) -> tuple[list[tuple[np.ndarray, np.ndarray, Sequence[Box]]], torch.Tensor]:
-    """Per clip (predicted boxes in pixels, their scores, the important boxes) as eval ranks them,
-    and the logits [len(items), N]."""
-    logits = predict_logits(model, items, batch_size, boxes)
-    scores = torch.sigmoid(logits).numpy()
-    clips = []
-    for item, row in zip(items, scores, strict=True):
-        predicted = item.objects if boxes == "labelled" else item.proposals
-        assert predicted is not None  # slots_of has refused a data set without objects
-        clips.append((predicted, row[: len(predicted)], item.important))
-    return clips, logits
+    model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int, sources: Sequence[str]
+) -> dict[str, tuple[ScoredClips, torch.Tensor]]:
+    """Per box source: per clip (predicted boxes in pixels, their scores, the important boxes) as
+    eval ranks them, and the logits [len(items), N]."""
+    result = {}
+    for source, logits in predict_logits(model, items, batch_size, sources).items():
+        scores = torch.sigmoid(logits).numpy()
+        clips = []
+        for item, row in zip(items, scores, strict=True):
+            predicted = item.objects if source == "labelled" else item.proposals
+            assert predicted is not None  # slots_of has refused a data set without objects
+            clips.append((predicted, row[: len(predicted)], item.important))
+        result[source] = (clips, logits)
+    return result
+
+
+def box_sources(items: Sequence[Packed]) -> list[str]:
+    """The data set's proposals, and the labelled boxes when every item has them."""
+    return [b for b in BOX_SOURCES if b == "proposals" or all(p.labelled is not None for p in items)]
 
 
 def validate(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, float]:
     """Test-time AP (11-point and all-point) over the proposals, and the mean per-clip loss; with
     the labelled boxes as proposals too (`labelled_ap11`) when the data set has them."""
-    clips, logits = score_clips(model, items, batch_size)
+    scored = score_clips(model, items, batch_size, box_sources(items))
+    clips, logits = scored["proposals"]
     targets = torch.from_numpy(np.stack([p.test.targets for p in items]))
     loss = sum(float(hard_negative_loss(row, t)[0]) for row, t in zip(logits, targets, strict=True))
     result = average_precision(clips) | {"loss": loss / max(len(items), 1)}
-    if all(p.labelled is not None for p in items):
-        labelled, _ = score_clips(model, items, batch_size, boxes="labelled")
-        result |= {f"labelled_{k}": v for k, v in average_precision(labelled).items()}
+    if "labelled" in scored:
+        result |= {f"labelled_{k}": v for k, v in average_precision(scored["labelled"][0]).items()}
     return result
 
 
@@ -248,10 +257,8 @@ def attention_statistics(
 def test_report(model: importance_model.ImportanceModel, items: Sequence[Packed], batch_size: int) -> dict[str, object]:
     """AP11/AP per box source (the data set's proposals; the labelled boxes when known), over all
     clips and per scenario family, and the attention statistics."""
-    sources = [b for b in BOX_SOURCES if b == "proposals" or all(p.labelled is not None for p in items)]
     report: dict[str, object] = {"clips": len(items)}
-    for source in sources:
-        clips, _ = score_clips(model, items, batch_size, boxes=source)
+    for source, (clips, _) in score_clips(model, items, batch_size, box_sources(items)).items():
         families: dict[str, list[int]] = {}
         for i, item in enumerate(items):
             families.setdefault(item.scenario or "unknown", []).append(i)
