@@ -8,6 +8,7 @@ use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use clap_complete::Shell;
 use importance_cli::commands::batch::{BatchCommand, Output, Shard};
 use importance_cli::commands::bench::BenchOptions;
+use importance_cli::commands::console;
 use importance_cli::commands::eval::{ClipKey, EvalOptions};
 use importance_cli::commands::score::ScoreOptions;
 use importance_cli::commands::stream::{Outputs, StreamCommand};
@@ -247,8 +248,8 @@ pub struct ModelArgs {
     #[arg(long)]
     pub pad_short: bool,
 
-    /// Threads per session (ONNX Runtime's intra-op threads, OpenVINO's inference threads)
-    /// [default: the runtime's choice].
+    /// Threads per session (ONNX Runtime's intra-op threads, OpenVINO's inference threads), at
+    /// most the number of CPUs (more is capped, with a note) [default: the runtime's choice].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
 
@@ -356,7 +357,15 @@ impl ModelArgs {
             threshold: self.threshold,
             detector_threshold: self.detector_threshold.map(|p| p as f32),
             pad_short: self.pad_short,
-            threads: self.threads.map(usize::from),
+            threads: self.threads.map(|n| {
+                let capped = importance_cli::runtime::capped_threads(usize::from(n));
+                if capped < usize::from(n) {
+                    console::message(&format!(
+                        "note: --threads {n} capped to {capped}, the number of CPUs available"
+                    ));
+                }
+                capped
+            }),
             backend: match self.backend {
                 BackendArg::Ort => BackendKind::Ort,
                 BackendArg::Openvino => BackendKind::OpenVino,
@@ -489,12 +498,12 @@ mod tests {
             "--frame",
             "7",
             "--threads",
-            "2",
+            "1",
         ])
         .unwrap();
         assert_eq!(a.settings().boxes, BoxSource::Proposals("p.json".into()));
         assert_eq!(a.target(), Target::Frame(7));
-        assert_eq!(a.settings().threads, Some(2));
+        assert_eq!(a.settings().threads, Some(1));
     }
 
     #[test]

@@ -440,6 +440,23 @@ fn closed_stdout_exits_quietly() {
 }
 
 #[test]
+fn a_huge_thread_count_is_capped_not_hung() {
+    // --threads 5000 used to print its JSON, then never exit; 65535 printed nothing in 120 s.
+    for n in ["5000", "65535"] {
+        let out = score(fixture(TEXTURED))
+            .args(["--threads", n])
+            .timeout(std::time::Duration::from_secs(300))
+            .run();
+        out.success();
+        assert!(
+            out.stderr.contains(&format!("--threads {n} capped to")),
+            "{}",
+            out.stderr
+        );
+    }
+}
+
+#[test]
 fn help_lists_the_exit_codes() {
     let out = Cli::new().args(["score", "--help"]).run();
     assert_eq!(out.code, Some(0));

@@ -26,11 +26,27 @@ pub struct BackendOptions {
     /// `--openvino-lib`: the folder of the OpenVINO libraries (or its `libopenvino_c.so`).
     pub openvino_lib: Option<PathBuf>,
 }
-/// Open the backend that `options` choose (loading its library, once per process).
+/// The most threads a session gets: the CPUs this process may use. More never helps, and
+/// thousands of them made ONNX Runtime's exit hang (`--threads 5000`).
+pub fn max_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// `requested` threads, capped at [`max_threads`].
+pub fn capped_threads(requested: usize) -> usize {
+    requested.min(max_threads())
+}
+
+/// Open the backend that `options` choose (loading its library, once per process). A thread
+/// count above [`max_threads`] is capped.
 pub fn open(options: &BackendOptions) -> Result<Box<dyn Backend>> {
     if options.threads == Some(0) {
         return Err(Error::Settings("threads must be at least 1".into()));
     }
+    let options = &BackendOptions {
+        threads: options.threads.map(capped_threads),
+        ..options.clone()
+    };
     match options.kind {
         BackendKind::Ort => {
             if options.precision != Precision::Fp32 {
@@ -72,6 +88,15 @@ fn open_openvino(_: &BackendOptions) -> Result<Box<dyn Backend>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thread_counts_are_capped_at_the_cpus() {
+        let cpus = max_threads();
+        assert!(cpus >= 1);
+        assert_eq!(capped_threads(1), 1);
+        assert_eq!(capped_threads(cpus), cpus);
+        assert_eq!(capped_threads(65_535), cpus);
+    }
 
     #[test]
     fn bf16_needs_openvino() {

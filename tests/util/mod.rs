@@ -44,6 +44,8 @@ pub struct Cli {
     program: Option<PathBuf>,
     /// Where it runs; the repository root unless set.
     cwd: Option<PathBuf>,
+    /// A guard against hangs (not a speed test): the run is killed and the test fails after it.
+    timeout: Option<std::time::Duration>,
 }
 
 impl Cli {
@@ -87,6 +89,11 @@ impl Cli {
         self
     }
 
+    pub fn timeout(mut self, limit: std::time::Duration) -> Cli {
+        self.timeout = Some(limit);
+        self
+    }
+
     pub fn command(&self) -> std::process::Command {
         let program = self
             .program
@@ -105,9 +112,16 @@ impl Cli {
     }
 
     pub fn run(&self) -> Outcome {
-        let out = assert_cmd::Command::from_std(self.command())
-            .output()
-            .expect("cannot run importance-cli");
+        let mut cmd = assert_cmd::Command::from_std(self.command());
+        if let Some(limit) = self.timeout {
+            cmd.timeout(limit);
+        }
+        let out = cmd.output().unwrap_or_else(|e| {
+            panic!(
+                "cannot run importance-cli {:?} (or it hung): {e}",
+                self.args
+            )
+        });
         Outcome {
             line: format!(
                 "importance-cli {}",
