@@ -277,6 +277,34 @@ fn fail_fast_stops_at_the_first_failure() {
     assert_eq!(recs[1]["error"]["stage"], "decode");
 }
 
+#[test]
+fn a_model_returning_nan_gives_error_records_not_results() {
+    let dir = temp_dir();
+    copies(dir.path(), 2);
+    let out = dir.path().join("r.jsonl");
+    let run = Cli::new()
+        .args(["batch", "--quiet"])
+        .args([
+            "--importance-model",
+            "fixtures/models/broken/importance-nan.onnx",
+        ])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&out)
+        .run();
+    run.exit(1);
+    let recs = records(&out);
+    assert_eq!(recs.len(), 2, "{recs:?}");
+    for r in &recs {
+        assert_eq!(r["error"]["stage"], "importance", "{r}");
+        assert!(r["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("has NaN at slot 0")));
+        assert!(r.get("objects").is_none(), "{r}");
+    }
+}
+
 // --- shards ------------------------------------------------------------------------------------
 
 #[test]

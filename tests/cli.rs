@@ -126,6 +126,32 @@ fn missing_model_files_exit_4() {
 }
 
 #[test]
+fn outputs_that_are_not_probabilities_exit_4() {
+    // A NaN score used to print as `"importance": null` with exit 0.
+    let dir = temp_dir();
+    let boxes = write(
+        dir.path(),
+        "p.json",
+        r#"[{"box": [10, 10, 50, 50], "label": "car", "score": 0.9}]"#,
+    );
+    for (model, shown) in [("importance-nan", "NaN at slot 0"), ("importance-above", "1.5 at slot 0")] {
+        let model = format!("fixtures/models/broken/{model}.onnx");
+        Cli::new()
+            .args(["score", fixture(TEXTURED), "--importance-model", &model])
+            .arg("--proposals")
+            .arg(&boxes)
+            .run()
+            .failure(4, &["importance: ", &model, shown, "[0, 1]"]);
+    }
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args(["--importance-model", fixture(IMPORTANCE_TINY)])
+        .args(["--detector-model", "fixtures/models/broken/detector-nan.onnx"])
+        .run()
+        .failure(4, &["detect: ", "detector-nan.onnx", "`boxes` has NaN"]);
+}
+
+#[test]
 fn detector_passed_as_importance_model_exits_4() {
     Cli::new()
         .args(["score", fixture(TEXTURED)])

@@ -247,14 +247,14 @@ fn expect_tensor<'a>(
     rank: usize,
     contract: &'static str,
 ) -> Result<&'a TensorSpec, ModelError> {
-    let (what, found) = if input {
-        ("input", sig.input(name))
+    let (what, found, present) = if input {
+        ("input", sig.input(name), sig.input_names())
     } else {
-        ("output", sig.output(name))
+        ("output", sig.output(name), sig.output_names())
     };
     let t = found.ok_or_else(|| {
         contract_err(
-            format!("has no {what} `{name}` (inputs: {})", sig.input_names()),
+            format!("has no {what} `{name}` ({what}s: {present})"),
             contract,
         )
     })?;
@@ -625,6 +625,11 @@ mod tests {
         let mut sig = importance_sig(16, 64, 96, 40);
         sig.inputs[1].elem = Elem::I64;
         assert!(check_importance(&m, &sig).is_err());
+        // No output `scores`: the outputs it has are named, not its inputs.
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.outputs[0].name = "probabilities".into();
+        let err = check_importance(&m, &sig).unwrap_err().to_string();
+        assert!(err.contains("(outputs: `probabilities`)"), "{err}");
     }
 
     #[test]
@@ -664,10 +669,12 @@ mod tests {
         assert!(check_detector(&sig).is_err());
         let mut sig = detector_sig();
         sig.outputs.remove(2);
-        assert!(check_detector(&sig)
-            .unwrap_err()
-            .to_string()
-            .contains("`scores`"));
+        let err = check_detector(&sig).unwrap_err().to_string();
+        // The outputs it has are listed, not its inputs (`image`).
+        assert!(
+            err.contains("has no output `scores` (outputs: `boxes`, `labels`)"),
+            "{err}"
+        );
         let mut sig = detector_sig();
         sig.inputs[0].dims = vec![1, 3, -1, -1];
         assert!(check_detector(&sig).is_err());

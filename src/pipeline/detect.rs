@@ -83,6 +83,19 @@ pub fn detect(
             ids.len()
         )));
     }
+    if let Some(i) = boxes.iter().position(|v| !v.is_finite()) {
+        return Err(contract(format!(
+            "output `boxes` has {} in detection {}",
+            boxes[i],
+            i / 4
+        )));
+    }
+    if let Some(i) = scores.iter().position(|v| !(0.0..=1.0).contains(v)) {
+        return Err(contract(format!(
+            "output `scores` has {} in detection {i} (probabilities in [0, 1] expected)",
+            scores[i]
+        )));
+    }
     Ok(boxes
         .chunks_exact(4)
         .zip(ids)

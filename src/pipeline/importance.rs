@@ -54,8 +54,41 @@ pub fn score(
             scores.shape
         )));
     }
-    match scores.data {
-        TensorData::F32(values) => Ok(values),
-        TensorData::I64(_) => Err(contract("output `scores` is int64, not float32".into())),
+    let values = match scores.data {
+        TensorData::F32(values) => values,
+        TensorData::I64(_) => return Err(contract("output `scores` is int64, not float32".into())),
+    };
+    check_probabilities(&values).map_err(contract)?;
+    Ok(values)
+}
+
+/// Scores must be probabilities: a NaN, an infinity or a value outside [0, 1] is the model's
+/// fault, never a result (a NaN used to print as `"importance": null` with exit 0).
+pub(crate) fn check_probabilities(values: &[f32]) -> std::result::Result<(), String> {
+    match values.iter().position(|v| !(0.0..=1.0).contains(v)) {
+        Some(slot) => Err(format!(
+            "output `scores` has {} at slot {slot} (probabilities in [0, 1] expected)",
+            values[slot]
+        )),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_probabilities_pass() {
+        assert!(check_probabilities(&[0.0, 0.5, 1.0]).is_ok());
+        for (bad, shown) in [
+            (f32::NAN, "NaN"),
+            (f32::INFINITY, "inf"),
+            (-0.01, "-0.01"),
+            (1.5, "1.5"),
+        ] {
+            let err = check_probabilities(&[0.2, bad]).unwrap_err();
+            assert!(err.contains(&format!("has {shown} at slot 1")), "{err}");
+        }
     }
 }

@@ -175,16 +175,21 @@ impl Signature {
     }
 
     pub(crate) fn input_names(&self) -> String {
-        let names: Vec<_> = self
-            .inputs
-            .iter()
-            .map(|t| format!("`{}`", t.name))
-            .collect();
-        if names.is_empty() {
-            "none".into()
-        } else {
-            names.join(", ")
-        }
+        names_of(&self.inputs)
+    }
+
+    pub(crate) fn output_names(&self) -> String {
+        names_of(&self.outputs)
+    }
+}
+
+/// "`a`, `b`", or "none".
+fn names_of(tensors: &[TensorSpec]) -> String {
+    let names: Vec<_> = tensors.iter().map(|t| format!("`{}`", t.name)).collect();
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join(", ")
     }
 }
 

@@ -1,0 +1,102 @@
+#!/usr/bin/env python3
+"""Write the broken-model fixtures of the CLI tests (fixtures/models/broken/): models that keep the
+contract's inputs, outputs and metadata (copied from the tiny fixture models) but compute nonsense,
+so that the CLI's checks of what a model returns can be tested.
+
+  importance-nan.onnx    importance `scores` all NaN
+  importance-above.onnx  importance `scores` all 1.5 (not a probability)
+  detector-nan.onnx      one detection, a car, with NaN box coordinates
+
+    scripts/broken_models.py [--out-dir fixtures/models/broken]
+
+tests/python/test_broken_models.py checks that the committed files are what this writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_IMPORTANCE = REPO / "fixtures/models/importance-tiny.onnx"
+TINY_DETECTOR = REPO / "fixtures/models/detector-tiny.onnx"
+OPSET = 17
+
+
+def _model(graph: onnx.GraphProto, metadata_from: Path) -> onnx.ModelProto:
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="broken_models")
+    for prop in onnx.load(str(metadata_from), load_external_data=False).metadata_props:
+        model.metadata_props.add(key=prop.key, value=prop.value)
+    onnx.checker.check_model(model)
+    return model
+
+
+def _constant(name: str, value: np.ndarray) -> onnx.NodeProto:
+    return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(value, name))
+
+
+def importance_scoring(value: float) -> onnx.ModelProto:
+    """clip [1,3,16,64,96], boxes [1,40,4] -> scores [1,40] = mean(boxes) * 0 + value."""
+    clip = helper.make_tensor_value_info("clip", TensorProto.FLOAT, [1, 3, 16, 64, 96])
+    boxes = helper.make_tensor_value_info("boxes", TensorProto.FLOAT, [1, 40, 4])
+    scores = helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, 40])
+    nodes = [
+        helper.make_node("ReduceMean", ["boxes"], ["mean"], axes=[2], keepdims=0),
+        _constant("zero", np.array(0.0, dtype=np.float32)),
+        _constant("value", np.array(value, dtype=np.float32)),
+        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
+        helper.make_node("Add", ["nothing", "value"], ["scores"]),
+    ]
+    return _model(helper.make_graph(nodes, "importance", [clip, boxes], [scores]), TINY_IMPORTANCE)
+
+
+def detector_with_nan_box() -> onnx.ModelProto:
+    """image [3,H,W] -> one car detection at score 0.9 whose box is NaN."""
+    image = helper.make_tensor_value_info("image", TensorProto.FLOAT, [3, "height", "width"])
+    outputs = [
+        helper.make_tensor_value_info("boxes", TensorProto.FLOAT, ["detections", 4]),
+        helper.make_tensor_value_info("labels", TensorProto.INT64, ["detections"]),
+        helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["detections"]),
+    ]
+    nodes = [
+        helper.make_node("ReduceMean", ["image"], ["mean"], axes=[0, 1, 2], keepdims=1),  # [1,1,1]
+        helper.make_node("Squeeze", ["mean", "squeeze_axes"], ["level"]),  # [] (uses the input)
+        _constant("squeeze_axes", np.array([0, 1], dtype=np.int64)),
+        _constant("nan_box", np.full((1, 4), np.nan, dtype=np.float32)),
+        _constant("zero", np.array([0.0], dtype=np.float32)),
+        helper.make_node("Mul", ["level", "zero"], ["nothing"]),  # [1]
+        helper.make_node("Add", ["nan_box", "nothing"], ["boxes"]),
+        _constant("labels", np.array([3], dtype=np.int64)),
+        _constant("score", np.array([0.9], dtype=np.float32)),
+        helper.make_node("Add", ["score", "nothing"], ["scores"]),
+    ]
+    nodes.sort(key=lambda n: n.op_type != "Constant")  # constants first: a topological order
+    return _model(helper.make_graph(nodes, "detector", [image], outputs), TINY_DETECTOR)
+
+
+def build() -> dict[str, onnx.ModelProto]:
+    return {
+        "importance-nan.onnx": importance_scoring(float("nan")),
+        "importance-above.onnx": importance_scoring(1.5),
+        "detector-nan.onnx": detector_with_nan_box(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out-dir", type=Path, default=REPO / "fixtures/models/broken")
+    args = parser.parse_args(argv)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    for name, model in build().items():
+        (args.out_dir / name).write_bytes(model.SerializeToString())
+        print(f"broken_models: wrote {args.out_dir / name}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
