@@ -620,7 +620,7 @@ pub struct BatchArgs {
 impl BatchArgs {
     pub fn output(&self) -> Output {
         match (&self.out, &self.out_dir) {
-            (Some(file), _) => Output::Lines(file.clone()),
+            (Some(file), _) => Output::lines(file.clone()),
             // clap's group guarantees one of the two.
             (None, Some(dir)) => Output::Dir(dir.clone()),
             (None, None) => Output::Lines(PathBuf::from("results.jsonl")),

@@ -305,6 +305,142 @@ fn a_model_returning_nan_gives_error_records_not_results() {
     }
 }
 
+// --- one writer per output -------------------------------------------------------------------
+
+#[test]
+fn a_second_writer_of_one_out_is_refused_with_the_file_untouched() {
+    use std::os::fd::AsRawFd;
+    let dir = temp_dir();
+    copies(dir.path(), 2);
+    let out = dir.path().join("r.jsonl");
+    fs::write(&out, "").unwrap();
+    // Another batch holds the lock (here the test, so that it is held for sure).
+    let lock = fs::File::create(dir.path().join(".r.jsonl.lock")).unwrap();
+    // SAFETY: flock on a descriptor this test owns.
+    assert_eq!(
+        unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) },
+        0
+    );
+    let run = batch().arg(dir.path()).arg("--out").arg(&out).run();
+    run.exit(2);
+    assert!(
+        run.stderr.contains("r.jsonl: another batch is writing it"),
+        "{}",
+        run.stderr
+    );
+    assert_eq!(fs::read(&out).unwrap(), b"");
+    drop(lock);
+    batch().arg(dir.path()).arg("--out").arg(&out).run().exit(0);
+    assert_eq!(records(&out).len(), 2);
+}
+
+#[test]
+fn two_concurrent_batches_on_one_out_neither_lose_nor_double_records() {
+    // Two real processes at once: one may finish before the other starts (then the second
+    // skips every clip), or the second is refused while the first runs. Either way the file
+    // ends with exactly one record per clip.
+    let dir = temp_dir();
+    let inp = dir.path().join("in");
+    copies(&inp, 24);
+    let out = dir.path().join("r.jsonl");
+    let cli = batch().arg("--quiet").arg(&inp).arg("--out").arg(&out);
+    let children: Vec<Child> = (0..2)
+        .map(|_| {
+            cli.command()
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("cannot start importance-cli")
+        })
+        .collect();
+    let mut codes = Vec::new();
+    for child in children {
+        let output = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        match output.status.code() {
+            Some(0) => {}
+            Some(2) => assert!(stderr.contains("another batch is writing it"), "{stderr}"),
+            other => panic!("exit {other:?}: {stderr}"),
+        }
+        codes.push(output.status.code());
+    }
+    assert!(codes.contains(&Some(0)), "{codes:?}");
+    let recs = records(&out);
+    assert_eq!(recs.len(), 24, "{recs:?}");
+    assert_eq!(by_clip(&recs).len(), 24);
+    assert!(recs.iter().all(|r| r.get("error").is_none()));
+    assert!(!dir.path().join(".r.jsonl.lock").exists());
+}
+
+#[test]
+fn out_dash_is_stdout_and_creates_no_file() {
+    let dir = temp_dir();
+    copies(dir.path(), 2);
+    let run = Cli::new()
+        .arg("batch")
+        .arg("--importance-model")
+        .arg(root().join(fixture(IMPORTANCE_TINY)))
+        .arg("--detector-model")
+        .arg(root().join(fixture(DETECTOR_TINY)))
+        .current_dir(dir.path())
+        .args(["--quiet", ".", "--out", "-"])
+        .run();
+    assert_eq!(run.code, Some(0), "{}", run.stderr);
+    let lines: Vec<Value> = run
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let clips: Vec<&str> = lines.iter().map(|r| r["clip"].as_str().unwrap()).collect();
+    assert_eq!(clips, ["c1.mp4", "c2.mp4"]);
+    assert!(!dir.path().join("-").exists());
+}
+
+#[test]
+fn devices_and_fifos_as_out_are_refused_before_any_read() {
+    let dir = temp_dir();
+    copies(dir.path(), 1);
+    let fifo = dir.path().join("f.jsonl");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo with a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    for out in [
+        Path::new("/dev/zero"),
+        Path::new("/dev/full"),
+        fifo.as_path(),
+    ] {
+        let run = batch()
+            .arg(dir.path().join("c1.mp4"))
+            .arg("--out")
+            .arg(out)
+            .timeout(Duration::from_secs(120))
+            .run();
+        run.exit(2);
+        assert!(run.stderr.contains("not a regular file"), "{}", run.stderr);
+    }
+}
+
+#[test]
+fn out_dir_never_overwrites_what_is_not_a_record() {
+    let dir = temp_dir();
+    let inp = dir.path().join("in");
+    copies(&inp, 2);
+    let out = dir.path().join("out");
+    fs::create_dir_all(&out).unwrap();
+    fs::write(out.join("c2.mp4.json"), "my notes\n").unwrap();
+    let run = batch().arg(&inp).arg("--out-dir").arg(&out).run();
+    run.exit(2);
+    assert!(run.stderr.contains("c2.mp4.json"), "{}", run.stderr);
+    assert_eq!(
+        fs::read_to_string(out.join("c2.mp4.json")).unwrap(),
+        "my notes\n"
+    );
+    assert!(
+        !out.join("c1.mp4.json").exists(),
+        "work began before the refusal"
+    );
+}
+
 // --- shards ------------------------------------------------------------------------------------
 
 #[test]

@@ -19,6 +19,7 @@
 
 pub mod error;
 pub mod inputs;
+pub mod lock;
 pub mod plan;
 pub mod progress;
 pub mod run;
@@ -33,9 +34,10 @@ pub use crate::commands::batch::error::BatchError;
 pub use crate::commands::batch::inputs::{
     expand, fnv1a64, natural_path_cmp, normalise, Clip, Shard, LIST_EXTENSIONS, VIDEO_EXTENSIONS,
 };
+pub use crate::commands::batch::lock::OutputLock;
 pub use crate::commands::batch::plan::{
-    fingerprint, parse_existing, parse_record, plan, ExistingLine, ExistingLines, Output, Plan,
-    RecordInfo, Source,
+    check_lines_target, fingerprint, parse_existing, parse_record, plan, ExistingLine,
+    ExistingLines, Output, Plan, RecordInfo, Source,
 };
 pub use crate::commands::batch::progress::Progress;
 pub use crate::commands::batch::run::{merge, run, Observer, Options, Silent, Summary};
@@ -69,8 +71,16 @@ pub fn execute(command: &BatchCommand) -> Result<ExitCode, BatchError> {
     if let Some(shard) = command.shard {
         clips.retain(|clip| shard.contains(&clip.path));
     }
+    if let Output::Lines(path) = &command.output {
+        check_lines_target(path)?;
+    }
     let mut scorer = Scorer::new(&command.settings)?;
     tell(&scorer);
+    // Held until the run ends: a second batch on the same --out is refused.
+    let _lock = match &command.output {
+        Output::Lines(path) => Some(OutputLock::acquire(path)?),
+        Output::Dir(_) | Output::Stdout => None,
+    };
     let plan = plan(clips, &command.output)?;
 
     // First Ctrl-C: finish and write the clip being scored, then stop (exit 130); a second one

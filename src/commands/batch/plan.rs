@@ -3,7 +3,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::{self, File};
-use std::io;
+use std::io::{self, BufRead, Read};
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
@@ -109,6 +109,15 @@ pub struct ExistingLines {
 /// Every record begins so; a cut-off last line is recognised by it.
 pub(super) const RECORD_START: &str = "{\"schema_version\":";
 
+/// The longest line (and `--out-dir` file) read as a possible record. A record with 40 objects
+/// and timings is about 12 KB; the bound keeps a wrong `--out` (a huge file without newlines)
+/// from being read into memory whole.
+pub const MAX_RECORD_BYTES: u64 = 16 << 20;
+
+fn not_a_record(n: usize, what: &str) -> String {
+    format!("line {n} is not a batch record{what} (move the file away or choose another --out)")
+}
+
 /// Read an output left by an earlier run, line by line; refuses anything that is not a batch
 /// output, so that a wrong `--out` never truncates somebody's file.
 pub fn parse_existing(mut reader: impl io::BufRead) -> Result<ExistingLines, String> {
@@ -117,19 +126,21 @@ pub fn parse_existing(mut reader: impl io::BufRead) -> Result<ExistingLines, Str
     let mut offset = 0u64;
     for n in 1.. {
         buf.clear();
-        let read = reader
+        let read = (&mut reader)
+            .take(MAX_RECORD_BYTES + 1)
             .read_until(b'\n', &mut buf)
             .map_err(|e| io_reason(&e))?;
         if read == 0 {
             break;
         }
         if buf.last() != Some(&b'\n') {
+            if read as u64 > MAX_RECORD_BYTES {
+                return Err(not_a_record(n, " (longer than 16 MiB)"));
+            }
             // Cut off mid-write: dropped, but only if it is the start of one of our records.
             let k = buf.len().min(RECORD_START.len());
             if buf[..k] != RECORD_START.as_bytes()[..k] {
-                return Err(format!(
-                    "line {n} is not a batch record (move the file away or choose another --out)"
-                ));
+                return Err(not_a_record(n, ""));
             }
             existing.partial_len = read as u64;
             break;
@@ -140,12 +151,7 @@ pub fn parse_existing(mut reader: impl io::BufRead) -> Result<ExistingLines, Str
             let info = std::str::from_utf8(line)
                 .ok()
                 .and_then(parse_record)
-                .ok_or_else(|| {
-                    format!(
-                        "line {n} is not a batch record (move the file away or choose another \
-                         --out)"
-                    )
-                })?;
+                .ok_or_else(|| not_a_record(n, ""))?;
             existing.lines.push(ExistingLine {
                 start: offset,
                 len: line.len() as u64,
@@ -165,6 +171,19 @@ pub enum Output {
     Lines(PathBuf),
     /// `--out-dir DIR`: `DIR/<rel>.json` per clip.
     Dir(PathBuf),
+    /// `--out -`: JSON lines on stdout, in input order; nothing to resume.
+    Stdout,
+}
+
+impl Output {
+    /// `--out PATH`: `-` is stdout.
+    pub fn lines(path: PathBuf) -> Output {
+        if path.as_os_str() == "-" {
+            Output::Stdout
+        } else {
+            Output::Lines(path)
+        }
+    }
 }
 
 /// What has to happen to an existing `--out` file before new records are appended.
@@ -198,10 +217,30 @@ pub fn plan(clips: Vec<Clip>, output: &Output) -> Result<Plan, BatchError> {
     match output {
         Output::Lines(path) => plan_lines(clips, path),
         Output::Dir(dir) => plan_dir(clips, dir),
+        Output::Stdout => Ok(Plan {
+            clips,
+            skipped: 0,
+            output: Output::Stdout,
+            repair: Repair::Create,
+        }),
+    }
+}
+
+/// `--out` must be a regular file (or absent): a device or FIFO cannot be resumed, and reading
+/// one (`/dev/zero`) never ends.
+pub fn check_lines_target(path: &Path) -> Result<(), BatchError> {
+    match fs::metadata(path) {
+        Ok(meta) if !meta.is_file() => Err(BatchError::refused(
+            path,
+            "not a regular file (a directory, device or FIFO); --out needs a file it can \
+             resume, or - for stdout",
+        )),
+        _ => Ok(()),
     }
 }
 
 pub(super) fn plan_lines(clips: Vec<Clip>, path: &Path) -> Result<Plan, BatchError> {
+    check_lines_target(path)?;
     let output = Output::Lines(path.to_path_buf());
     let file = match File::open(path) {
         Ok(file) => file,
@@ -274,17 +313,19 @@ pub(super) fn plan_dir(clips: Vec<Clip>, dir: &Path) -> Result<Plan, BatchError>
             ));
         }
     }
+    check_dir_layout(dir, seen.keys())?;
     let mut skipped = 0;
     let mut todo = Vec::with_capacity(clips.len());
     for clip in clips {
-        let fresh = fs::read_to_string(record_path(dir, &clip))
-            .ok()
-            .and_then(|text| parse_record(text.trim_end()))
-            .is_some_and(|r| {
+        let path = record_path(dir, &clip);
+        let fresh = match existing_record(&path)? {
+            None => false,
+            Some(r) => {
                 r.ok && r.clip == clip.name() && r.source.is_some() && {
                     r.source == fingerprint(&clip.path)
                 }
-            });
+            }
+        };
         if fresh {
             skipped += 1;
         } else {
@@ -297,6 +338,70 @@ pub(super) fn plan_dir(clips: Vec<Clip>, dir: &Path) -> Result<Plan, BatchError>
         output: Output::Dir(dir.to_path_buf()),
         repair: Repair::Append,
     })
+}
+
+/// The record an earlier run left at `path`, `None` if there is none; anything else there (a
+/// directory, a file that is not a record) is refused, so that nothing of the user's is
+/// overwritten.
+fn existing_record(path: &Path) -> Result<Option<RecordInfo>, BatchError> {
+    let meta = match fs::symlink_metadata(path) {
+        Ok(meta) => meta,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(BatchError::refused(path, io_reason(&e))),
+    };
+    let refuse = |what: &str| {
+        BatchError::refused(
+            path,
+            format!("{what}, not a batch record (move it away or choose another --out-dir)"),
+        )
+    };
+    if !meta.is_file() {
+        return Err(refuse("is a directory or special file"));
+    }
+    if meta.len() > MAX_RECORD_BYTES {
+        return Err(refuse("is longer than 16 MiB"));
+    }
+    let text = fs::read(path).map_err(|e| BatchError::refused(path, io_reason(&e)))?;
+    std::str::from_utf8(&text)
+        .ok()
+        .and_then(|text| parse_record(text.trim_end()))
+        .map(Some)
+        .ok_or_else(|| refuse("holds something else"))
+}
+
+/// Before any work: no record file may have to be a directory too (`x.mp4.json` for clip
+/// `x.mp4` and `x.mp4.json/y.mp4.json` for a clip below a folder `x.mp4.json`), and nothing on
+/// the way to a record may be a file already.
+fn check_dir_layout<'a>(
+    dir: &Path,
+    records: impl Iterator<Item = &'a PathBuf>,
+) -> Result<(), BatchError> {
+    let records: HashSet<&PathBuf> = records.collect();
+    let mut checked: HashSet<&Path> = HashSet::new();
+    for record in &records {
+        for parent in record.ancestors().skip(1) {
+            if !parent.starts_with(dir) || !checked.insert(parent) {
+                break;
+            }
+            if records.contains(&parent.to_path_buf()) {
+                return Err(BatchError::refused(
+                    parent,
+                    format!(
+                        "would be both the record of a clip and the folder of {}; give them \
+                         separate runs with different --out-dir",
+                        record.display()
+                    ),
+                ));
+            }
+            if fs::metadata(parent).is_ok_and(|m| !m.is_dir()) {
+                return Err(BatchError::refused(
+                    parent,
+                    format!("is a file, but {} must go below it", record.display()),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// `DIR/<rel>.json`.
@@ -429,5 +534,70 @@ mod tests {
         let err = plan(clips, &Output::Dir(root.join("out"))).unwrap_err();
         assert!(err.to_string().contains("both"), "{err}");
         assert_eq!(err.exit_code(), ExitCode::Usage);
+    }
+
+    #[test]
+    fn out_dir_file_and_folder_clashes_are_refused_up_front() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        touch(&root.join("in/x.mp4"));
+        touch(&root.join("in/x.mp4.json/y.mp4"));
+        let clips = expand(&[root.join("in")]).unwrap();
+        let out = root.join("out");
+        let err = plan(clips, &Output::Dir(out.clone())).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("out/x.mp4.json: would be both the record of a clip and the folder"),
+            "{err}"
+        );
+        assert_eq!(err.exit_code(), ExitCode::Usage);
+        // A file where a record's folder must go, and an --out-dir that is a file.
+        touch(&root.join("in2/sub/a.mp4"));
+        touch(&root.join("out2/sub"));
+        let clips = expand(&[root.join("in2")]).unwrap();
+        let err = plan(clips.clone(), &Output::Dir(root.join("out2"))).unwrap_err();
+        assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
+        let err = plan(clips, &Output::Dir(root.join("out2/sub"))).unwrap_err();
+        assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
+    }
+
+    #[test]
+    fn out_dir_files_that_are_not_records_are_refused_and_kept() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        touch(&root.join("in/a.mp4"));
+        let clips = expand(&[root.join("in")]).unwrap();
+        let out = root.join("out");
+        fs::create_dir_all(&out).unwrap();
+        fs::write(out.join("a.mp4.json"), "my notes\n").unwrap();
+        let err = plan(clips.clone(), &Output::Dir(out.clone())).unwrap_err();
+        assert!(err.to_string().contains("not a batch record"), "{err}");
+        assert_eq!(err.exit_code(), ExitCode::Usage);
+        assert_eq!(
+            fs::read_to_string(out.join("a.mp4.json")).unwrap(),
+            "my notes\n"
+        );
+        // A record of the clip is resumed (rescored here: it has no source).
+        fs::write(out.join("a.mp4.json"), record(&clips[0].name(), true, None)).unwrap();
+        assert_eq!(plan(clips, &Output::Dir(out)).unwrap().clips.len(), 1);
+    }
+
+    #[test]
+    fn over_long_lines_are_not_read_whole() {
+        let long = vec![b'x'; usize::try_from(MAX_RECORD_BYTES).unwrap() + 10];
+        let err = parse_existing(&long[..]).unwrap_err();
+        assert!(err.contains("longer than 16 MiB"), "{err}");
+    }
+
+    #[test]
+    fn devices_and_fifos_are_not_outputs_to_resume() {
+        let err = check_lines_target(Path::new("/dev/null")).unwrap_err();
+        assert!(err.to_string().contains("not a regular file"), "{err}");
+        assert_eq!(err.exit_code(), ExitCode::Usage);
+        let tmp = tempfile::tempdir().unwrap();
+        assert!(check_lines_target(tmp.path()).is_err());
+        assert!(check_lines_target(&tmp.path().join("new.jsonl")).is_ok());
+        assert_eq!(Output::lines("-".into()), Output::Stdout);
+        assert_eq!(Output::lines("a".into()), Output::Lines("a".into()));
     }
 }

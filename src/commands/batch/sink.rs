@@ -56,12 +56,14 @@ pub(super) fn create_parent(path: &Path) -> io::Result<()> {
 pub(super) enum Sink {
     Lines { path: PathBuf, file: File },
     Dir(PathBuf),
+    Stdout,
 }
 
 impl Sink {
     /// Repair the output as planned and open it for appending.
     pub(super) fn open(output: &Output, repair: &Repair) -> Result<Sink, BatchError> {
         match output {
+            Output::Stdout => Ok(Sink::Stdout),
             Output::Dir(dir) => {
                 fs::create_dir_all(dir).map_err(|e| BatchError::output(dir, io_reason(&e)))?;
                 Ok(Sink::Dir(dir.clone()))
@@ -101,6 +103,12 @@ impl Sink {
             Sink::Lines { path, file } => file
                 .write_all(line.as_bytes())
                 .map_err(|e| BatchError::output(path, io_reason(&e))),
+            Sink::Stdout => {
+                let mut out = io::stdout().lock();
+                out.write_all(line.as_bytes())
+                    .and_then(|()| out.flush())
+                    .map_err(|e| BatchError::output(Path::new("-"), io_reason(&e)))
+            }
             Sink::Dir(dir) => {
                 let path = record_path(dir, clip);
                 create_parent(&path)
