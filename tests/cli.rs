@@ -134,7 +134,10 @@ fn outputs_that_are_not_probabilities_exit_4() {
         "p.json",
         r#"[{"box": [10, 10, 50, 50], "label": "car", "score": 0.9}]"#,
     );
-    for (model, shown) in [("importance-nan", "NaN at slot 0"), ("importance-above", "1.5 at slot 0")] {
+    for (model, shown) in [
+        ("importance-nan", "NaN at slot 0"),
+        ("importance-above", "1.5 at slot 0"),
+    ] {
         let model = format!("fixtures/models/broken/{model}.onnx");
         Cli::new()
             .args(["score", fixture(TEXTURED), "--importance-model", &model])
@@ -146,7 +149,10 @@ fn outputs_that_are_not_probabilities_exit_4() {
     Cli::new()
         .args(["score", fixture(TEXTURED)])
         .args(["--importance-model", fixture(IMPORTANCE_TINY)])
-        .args(["--detector-model", "fixtures/models/broken/detector-nan.onnx"])
+        .args([
+            "--detector-model",
+            "fixtures/models/broken/detector-nan.onnx",
+        ])
         .run()
         .failure(4, &["detect: ", "detector-nan.onnx", "`boxes` has NaN"]);
 }
