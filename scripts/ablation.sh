@@ -14,6 +14,10 @@
 #   geometric  pairwise plus the two boxes' relative geometry, padding masked, residual
 #   no-graph   without the interaction graph; no-global: without the global descriptor (paper
 #              graph); no-self: without the self term (paper graph)
+#   VARIANT-pos  VARIANT with --box-position (nodes also carry their box's place and size), e.g.
+#              geometric-pos, no-graph-pos
+#   VARIANT-roi  VARIANT with --frame-roi (nodes also carry their box's pixels of the last frame),
+#              e.g. geometric-pos-roi
 #
 # Steps (each skipped when its output exists, so an interrupted run resumes):
 #  1. synth.py: the training clips (seed 1000) and the test clips (seed 2000), 640x360, 30 frames.
@@ -62,6 +66,8 @@ runs=$root/$preset
 say() { printf 'ablation: %s\n' "$*" >&2; }
 flags_of() {
   case $1 in
+    *-pos) echo "$(flags_of "${1%-pos}") --box-position" ;;
+    *-roi) echo "$(flags_of "${1%-roi}") --frame-roi" ;;
     paper) ;;
     pairwise) echo "--graph pairwise --mask-padding --graph-residual" ;;
     geometric) echo "--graph geometric --mask-padding --graph-residual" ;;
@@ -88,7 +94,8 @@ train_one() {
   [[ -f $dir/fold$fold.test.json ]] && return 0
   mkdir -p "$dir"
   # shellcheck disable=SC2046 # the variant's flags are words
-  [[ -f $dir/fold$fold.best.pt ]] || $py scripts/train.py train --data "$train_clips/data.jsonl" --out-dir "$dir" \
+  # The summary is written last: a run killed mid-training (its best.pt partial) is trained again.
+  [[ -f $dir/fold$fold.summary.json ]] || $py scripts/train.py train --data "$train_clips/data.jsonl" --out-dir "$dir" \
     --preset "$preset" --epochs "$epochs" --fold "$fold" --folds 3 --lr 3e-3 --threads 1 --workers 1 \
     $(flags_of "$variant") >"$dir/fold$fold.log" 2>&1
   # shellcheck disable=SC2046

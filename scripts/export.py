@@ -52,7 +52,7 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
         preset="tiny", checkpoint=None, random_init=onnx_export.FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
-        no_graph=False, no_global=False, no_self=False, graph="paper", mask_padding=False, graph_residual=False,
+        **importance_model.variant_arguments(importance_model.Ablation()),
         opset=onnx_export.OPSET, provenance=[], importance_threshold=None,
         out=str(out_dir / "importance-tiny.onnx"),
     )  # fmt: skip

@@ -14,6 +14,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -69,6 +70,10 @@ PRESETS: dict[str, Preset] = {
 GRAPHS = ("paper", "pairwise", "geometric")
 # Relative-geometry features of a box pair, for the "geometric" graph (see pair_geometry).
 GEOMETRY_FEATURES = 10
+# Features of one box's place and size, for `--box-position` (see box_position).
+POSITION_FEATURES = 8
+# `--frame-roi`: each box's pixels of the last input frame, RoIAligned to this grid.
+FRAME_ROI_SIZE = 7
 # Added to the interaction scores of masked (padding) slots: exp() of it is 0 in float32, and a row
 # with every slot masked still has a finite, uniform softmax (-inf would give NaN).
 MASKED_SCORE = -1.0e4
@@ -84,7 +89,12 @@ class Ablation:
     phi^T tanh(Gamma v_i + Gamma' v_j), a score that depends jointly on both nodes; "geometric" adds
     the relative geometry of the two boxes inside the tanh and aggregates it with the messages.
     `mask_padding`: hood-box (padding) slots get no attention. `residual`: each graph-conv layer adds
-    to its input (V' = V + ReLU(E V W)) instead of replacing it.
+    to its input (V' = V + ReLU(E V W)) instead of replacing it. `box_position`: each node also
+    carries where its box is (v_i + P p_i, p_i = box_position), which a small feature map cannot
+    tell (the tiny preset's Mixed_5c is 2x3); not in the paper. `frame_roi`: each node also carries
+    its box's pixels in the last input frame (RoIAlign 7x7 on the RGB frame, projected to C), the
+    colour of a small object (a traffic light is 1-2 input pixels wide at the tiny preset) that
+    Mixed_5c has pooled away; not in the paper.
     """
 
     interaction_graph: bool = True
@@ -93,6 +103,8 @@ class Ablation:
     graph: str = "paper"
     mask_padding: bool = False
     residual: bool = False
+    box_position: bool = False
+    frame_roi: bool = False
 
     def __post_init__(self) -> None:
         if self.graph not in GRAPHS:
@@ -109,6 +121,10 @@ def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
                         "geometric (pairwise plus the two boxes' relative geometry)")  # fmt: skip
     parser.add_argument("--mask-padding", action="store_true", help="hood-box padding slots get no attention")
     parser.add_argument("--graph-residual", action="store_true", help="graph-conv layers add to their input")
+    parser.add_argument("--box-position", action="store_true",
+                        help="node features also carry the box's place and size (not in the paper)")  # fmt: skip
+    parser.add_argument("--frame-roi", action="store_true",
+                        help="node features also carry the box's pixels in the last frame (not in paper)")  # fmt: skip
 
 
 def ablation_from_args(args: argparse.Namespace) -> Ablation:
@@ -119,7 +135,16 @@ def ablation_from_args(args: argparse.Namespace) -> Ablation:
         graph=args.graph,
         mask_padding=args.mask_padding,
         residual=args.graph_residual,
+        box_position=args.box_position,
+        frame_roi=args.frame_roi,
     )
+
+
+def variant_arguments(ablation: Ablation) -> dict[str, object]:
+    """The parsed add_variant_arguments options that build `ablation`, for a Namespace made in code."""
+    parser = argparse.ArgumentParser(add_help=False)
+    add_variant_arguments(parser)
+    return vars(parser.parse_args(variant_flags(ablation)))
 
 
 def variant_flags(ablation: Ablation) -> list[str]:
@@ -133,6 +158,10 @@ def variant_flags(ablation: Ablation) -> list[str]:
         flags.append("--mask-padding")
     if ablation.residual:
         flags.append("--graph-residual")
+    if ablation.box_position:
+        flags.append("--box-position")
+    if ablation.frame_roi:
+        flags.append("--frame-roi")
     return flags
 
 
@@ -289,6 +318,15 @@ def pair_geometry(boxes: torch.Tensor) -> torch.Tensor:
     return torch.stack(features, dim=3)
 
 
+def box_position(boxes: torch.Tensor) -> torch.Tensor:
+    """[B, N, POSITION_FEATURES]: x1, y1, x2, y2, centre x and y, log width and log height of each
+    box, normalised. In a forward camera the bottom edge y2 tells the distance, the centre x the lane."""
+    x1, y1, x2, y2 = boxes.unbind(dim=2)
+    w = (x2 - x1).clamp_min(1e-3)
+    h = (y2 - y1).clamp_min(1e-3)
+    return torch.stack([x1, y1, x2, y2, (x1 + x2) / 2, (y1 + y2) / 2, torch.log(w), torch.log(h)], dim=2)
+
+
 class InteractionGraph(nn.Module):
     """E = row-softmax(IS) + I.
 
@@ -362,6 +400,22 @@ class GraphConv(nn.Module):
         return nodes + update if self.residual else update
 
 
+class Encoded(NamedTuple):
+    """What the clip gives the boxes: Mixed_5c [B, C, T/8, H/32, W/32] and the last frame [B, 3, H, W]."""
+
+    features: torch.Tensor
+    frame: torch.Tensor
+
+
+def _roi_rows(boxes: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """[B*N, 5] RoIAlign rows (batch index, box in the pixels of a height x width map)."""
+    batch, num = boxes.shape[0], boxes.shape[1]
+    scale = torch.tensor([width, height, width, height], dtype=boxes.dtype, device=boxes.device)
+    index = torch.arange(batch, dtype=boxes.dtype, device=boxes.device)
+    index = index.view(batch, 1, 1).expand(batch, num, 1)
+    return torch.cat([index, boxes * scale], dim=2).reshape(batch * num, 5)
+
+
 class ImportanceModel(nn.Module):
     """clip [B,3,T,H,W] in [-1,1], boxes [B,N,4] normalised (x1,y1,x2,y2) -> scores [B,N]."""
 
@@ -380,6 +434,10 @@ class ImportanceModel(nn.Module):
             self.graph = InteractionGraph(channels, ablation.self_term, ablation.graph, ablation.mask_padding)
             geometric = ablation.graph == "geometric"
             self.gcn = nn.ModuleList([GraphConv(channels, geometric, ablation.residual) for _ in range(3)])
+        if ablation.box_position:
+            self.position = nn.Linear(POSITION_FEATURES, channels)
+        if ablation.frame_roi:
+            self.frame_roi = nn.Linear(3 * FRAME_ROI_SIZE * FRAME_ROI_SIZE, channels)
         head_in = 2 * channels if ablation.global_descriptor else channels
         self.mlp = nn.Sequential(nn.Linear(head_in, channels), nn.ReLU(), nn.Linear(channels, 1))
 
@@ -387,21 +445,35 @@ class ImportanceModel(nn.Module):
         """RoIAlign 7x7 on the temporally aggregated map, then spatial max pool: [B, N, C]."""
         aggregated = F.relu(self.temporal(features)).squeeze(2)  # [B, C, h, w]
         batch, num = boxes.shape[0], boxes.shape[1]
-        height, width = aggregated.shape[2], aggregated.shape[3]
-        scale = torch.tensor([width, height, width, height], dtype=boxes.dtype, device=boxes.device)
-        index = torch.arange(batch, dtype=boxes.dtype, device=boxes.device)
-        index = index.view(batch, 1, 1).expand(batch, num, 1)
-        rois = torch.cat([index, boxes * scale], dim=2).reshape(batch * num, 5)
+        rois = _roi_rows(boxes, aggregated.shape[2], aggregated.shape[3])
         pooled = roi_align(aggregated, rois, output_size=(7, 7), spatial_scale=1.0, sampling_ratio=-1, aligned=True)
         return pooled.amax(dim=(2, 3)).reshape(batch, num, self.channels)
 
-    def forward(self, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.logits(self.backbone(clip), boxes))
+    def encode(self, clip: torch.Tensor) -> Encoded:
+        """The clip's part of the work, once for any number of box sets."""
+        return Encoded(self.backbone(clip), clip[:, :, -1])
 
-    def logits(self, features: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        """The pre-sigmoid scores [B, N] from the backbone's features [B, C, T/8, H/32, W/32], so
-        that one backbone pass can serve several sets of boxes."""
-        nodes = self.node_features(features, boxes)
+    def nodes(self, encoded: Encoded, boxes: torch.Tensor) -> torch.Tensor:
+        """The graph's input V [B, N, C]: the RoI features, plus the variants' extra cues."""
+        nodes = self.node_features(encoded.features, boxes)
+        if self.ablation.box_position:
+            nodes = nodes + self.position(box_position(boxes))
+        if self.ablation.frame_roi:
+            frame = encoded.frame
+            rois = _roi_rows(boxes, frame.shape[2], frame.shape[3])
+            size = (FRAME_ROI_SIZE, FRAME_ROI_SIZE)
+            pixels = roi_align(frame, rois, output_size=size, spatial_scale=1.0, sampling_ratio=2, aligned=True)
+            nodes = nodes + self.frame_roi(pixels.reshape(boxes.shape[0], boxes.shape[1], -1))
+        return nodes
+
+    def forward(self, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(self.encode(clip), boxes))
+
+    def logits(self, encoded: Encoded, boxes: torch.Tensor) -> torch.Tensor:
+        """The pre-sigmoid scores [B, N] from the encoded clip (see encode), so that one backbone
+        pass can serve several sets of boxes."""
+        features = encoded.features
+        nodes = self.nodes(encoded, boxes)
         if self.ablation.interaction_graph:
             edges = self.graph(nodes, boxes)
             # The geometry the messages carry: E aggregates g_ij as it aggregates v_j (fixed per clip).

@@ -54,9 +54,7 @@ def build_importance(path: Path, checkpoint: str | None, cache: Path | None) -> 
         return model.eval()
     args = argparse.Namespace(
         preset=meta["preset"], checkpoint=checkpoint, random_init=seed, i3d_weights=None,
-        no_graph=not ablation.get("interaction_graph", True), no_global=not ablation.get("global_descriptor", True),
-        no_self=not ablation.get("self_term", True), graph=ablation.get("graph", "paper"),
-        mask_padding=ablation.get("mask_padding", False), graph_residual=ablation.get("residual", False),
+        **importance_model.variant_arguments(importance_model.Ablation(**ablation)),
     )  # fmt: skip
     model, _ = onnx_export.build_importance(args)
     if cached:

@@ -67,7 +67,7 @@ def kernel_parameters(model: nn.Module) -> tuple[list[nn.Parameter], list[nn.Par
 
 def forward_logits(model: importance_model.ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
     """The pre-sigmoid scores [B, N], for a stable BCE."""
-    return model.logits(model.backbone(clip), boxes)
+    return model.logits(model.encode(clip), boxes)
 
 
 def build_model(args: argparse.Namespace) -> importance_model.ImportanceModel:
@@ -119,10 +119,10 @@ def predict_logits(
     with torch.no_grad():
         for start in range(0, len(items), batch_size):
             chunk = items[start : start + batch_size]
-            features = model.backbone(clip_batch(chunk))
+            encoded = model.encode(clip_batch(chunk))
             for source in sources:
                 boxes = torch.from_numpy(np.stack([slots_of(p, False, source).boxes for p in chunk]))
-                out[source].append(model.logits(features, boxes))
+                out[source].append(model.logits(encoded, boxes))
     return {source: torch.cat(logits) for source, logits in out.items()}
 
 
@@ -239,7 +239,7 @@ def attention_statistics(
     spread: list[float] = []
     with torch.no_grad():
         for clip, boxes_in, _ in batches(items, batch_size, training=False, boxes=boxes):
-            nodes = model.node_features(model.backbone(clip), boxes_in)
+            nodes = model.nodes(model.encode(clip), boxes_in)
             attention = model.graph.attention(nodes, boxes_in)
             padding = importance_model.padding_mask(boxes_in)
             for a, pad in zip(attention, padding, strict=True):

@@ -224,7 +224,8 @@ def test_near_ties_at_the_detection_cap_may_swap() -> None:
 @pytest.mark.parametrize(
     "flags",
     [["--graph", "pairwise"], ["--graph", "geometric", "--mask-padding"],
-     ["--mask-padding", "--graph-residual"]],
+     ["--mask-padding", "--graph-residual"], ["--no-graph", "--box-position"],
+     ["--graph", "geometric", "--mask-padding", "--graph-residual", "--box-position", "--frame-roi"]],
 )  # fmt: skip
 def test_every_graph_variant_exports_verifies_and_records_itself(tmp_path, flags: list[str]) -> None:
     out = tmp_path / "variant.onnx"

@@ -267,7 +267,52 @@ def test_variant_flags_round_trip() -> None:
     parser = argparse.ArgumentParser()
     im.add_variant_arguments(parser)
     for ablation in (im.Ablation(), im.Ablation(interaction_graph=False), im.Ablation(self_term=False),
-                     im.Ablation(graph="geometric", mask_padding=True, residual=True)):  # fmt: skip
+                     im.Ablation(graph="geometric", mask_padding=True, residual=True),
+                     im.Ablation(interaction_graph=False, box_position=True),
+                     im.Ablation(box_position=True, frame_roi=True)):  # fmt: skip
         assert im.ablation_from_args(parser.parse_args(im.variant_flags(ablation))) == ablation
     with pytest.raises(ValueError, match="unknown graph"):
         im.Ablation(graph="dense")
+
+
+def test_box_position_hand_computed() -> None:
+    boxes = torch.tensor([[[0.1, 0.2, 0.3, 0.6]]])
+    expected = [0.1, 0.2, 0.3, 0.6, 0.2, 0.4, math.log(0.2), math.log(0.4)]
+    assert im.box_position(boxes)[0, 0].tolist() == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize("box_position", [False, True])
+def test_box_position_tells_boxes_apart_on_a_uniform_feature_map(box_position: bool) -> None:
+    # A uniform Mixed_5c map gives every box the same RoI features: only --box-position can tell
+    # a box low in the frame (near) from one at the horizon (far).
+    model = im.build("tiny", im.Ablation(interaction_graph=False, box_position=box_position))
+    im.random_init(model, 4)
+    encoded = im.Encoded(torch.ones((1, model.channels, 2, 2, 3)), torch.zeros((1, 3, 64, 96)))
+    boxes = torch.tensor([[[0.4, 0.6, 0.6, 0.9], [0.45, 0.45, 0.5, 0.5]]])
+    with torch.no_grad():
+        logits = model.logits(encoded, boxes)[0]
+    assert (abs(float(logits[0] - logits[1])) > 1e-3) == box_position
+
+
+@pytest.mark.parametrize("frame_roi", [False, True])
+def test_frame_roi_sees_the_colour_of_a_small_box(frame_roi: bool) -> None:
+    # Two equal boxes over a red and a green patch of the last frame, with the same Mixed_5c
+    # features: only --frame-roi tells them apart.
+    model = im.build("tiny", im.Ablation(interaction_graph=False, frame_roi=frame_roi))
+    im.random_init(model, 4)
+    frame = torch.zeros((1, 3, 64, 96))
+    frame[0, 0, 10:14, 20:22] = 1.0  # red
+    frame[0, 1, 10:14, 60:62] = 1.0  # green
+    encoded = im.Encoded(torch.ones((1, model.channels, 2, 2, 3)), frame)
+    boxes = torch.tensor([[[20 / 96, 10 / 64, 22 / 96, 14 / 64], [60 / 96, 10 / 64, 62 / 96, 14 / 64]]])
+    with torch.no_grad():
+        logits = model.logits(encoded, boxes)[0]
+    assert (abs(float(logits[0] - logits[1])) > 1e-3) == frame_roi
+
+
+def test_encode_keeps_the_last_frame() -> None:
+    model = im.build("tiny")
+    clip, _ = im.synthetic_inputs(model.preset, batch=1, seed=3)
+    with torch.no_grad():
+        encoded = model.encode(clip)
+    assert torch.equal(encoded.frame, clip[:, :, -1])
