@@ -373,6 +373,46 @@ fn two_concurrent_batches_on_one_out_neither_lose_nor_double_records() {
 }
 
 #[test]
+fn resuming_with_other_models_is_refused_with_the_output_untouched() {
+    let dir = temp_dir();
+    let inp = dir.path().join("in");
+    copies(&inp, 2);
+    let out = dir.path().join("r.jsonl");
+    batch().arg(&inp).arg("--out").arg(&out).run().exit(0);
+    let before = fs::read(&out).unwrap();
+    let run = Cli::new()
+        .arg("batch")
+        .args([
+            "--importance-model",
+            "fixtures/models/synth/importance.onnx",
+        ])
+        .args(["--detector-model", fixture(DETECTOR_TINY)])
+        .arg(&inp)
+        .arg("--out")
+        .arg(&out)
+        .run();
+    run.exit(2);
+    assert!(
+        run.stderr.contains("was scored with importance sha256"),
+        "{}",
+        run.stderr
+    );
+    let run = batch()
+        .arg(&inp)
+        .arg("--out")
+        .arg(&out)
+        .args(["--threshold", "0.9"])
+        .run();
+    run.exit(2);
+    assert!(run.stderr.contains("threshold"), "{}", run.stderr);
+    assert_eq!(fs::read(&out).unwrap(), before);
+    // The same models and threshold resume (nothing left to do).
+    let run = batch().arg(&inp).arg("--out").arg(&out).run();
+    run.exit(0);
+    assert!(run.stderr.contains("2 skipped"), "{}", run.stderr);
+}
+
+#[test]
 fn out_dash_is_stdout_and_creates_no_file() {
     let dir = temp_dir();
     copies(dir.path(), 2);

@@ -250,6 +250,36 @@ impl Scorer {
         self.score_prepared(prepared)
     }
 
+    /// The models as every record names them.
+    pub fn models_info(&self) -> ModelsInfo {
+        let file = &self.importance.file;
+        ModelsInfo {
+            importance: ImportanceInfo {
+                path: path_string(&file.path),
+                sha256: file.sha256.clone(),
+                trained: self.importance.meta.trained,
+                backend: file.backend,
+                precision: file.precision,
+            },
+            detector: match &self.boxes {
+                Boxes::Detector { model, .. } => DetectorInfo::Model {
+                    path: path_string(&model.file.path),
+                    sha256: model.file.sha256.clone(),
+                    backend: model.file.backend,
+                    precision: model.file.precision,
+                },
+                Boxes::Proposals { path, .. } => DetectorInfo::Proposals {
+                    proposals: path_string(path),
+                },
+            },
+        }
+    }
+
+    /// The importance threshold of `important`.
+    pub fn threshold(&self) -> f64 {
+        self.threshold
+    }
+
     /// Run the models on a prepared clip.
     pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
         let started = Instant::now();
@@ -263,7 +293,8 @@ impl Scorer {
         } = prepared;
         let (width, height) = (last.width, last.height);
 
-        let (candidates, detector) = match &mut self.boxes {
+        let models = self.models_info();
+        let candidates = match &mut self.boxes {
             Boxes::Detector {
                 model,
                 labels,
@@ -275,21 +306,11 @@ impl Scorer {
                 let t = Instant::now();
                 let all = detect::detect(model, &image, labels)?;
                 timings.detect = elapsed_ms(t);
-                let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
-                let info = DetectorInfo::Model {
-                    path: path_string(&model.file.path),
-                    sha256: model.file.sha256.clone(),
-                    backend: model.file.backend,
-                    precision: model.file.precision,
-                };
-                (kept, info)
+                proposals::select(all, &model.meta.keep, *threshold, meta.proposals)
             }
-            Boxes::Proposals { path, proposals } => (
-                proposals::rank(proposals.clone(), meta.proposals),
-                DetectorInfo::Proposals {
-                    proposals: path_string(path),
-                },
-            ),
+            Boxes::Proposals { proposals, .. } => {
+                proposals::rank(proposals.clone(), meta.proposals)
+            }
         };
         let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
         let t = Instant::now();
@@ -324,16 +345,7 @@ impl Scorer {
                 height,
             },
             window: window_info,
-            models: ModelsInfo {
-                importance: ImportanceInfo {
-                    path: path_string(&self.importance.file.path),
-                    sha256: self.importance.file.sha256.clone(),
-                    trained: meta.trained,
-                    backend: self.importance.file.backend,
-                    precision: self.importance.file.precision,
-                },
-                detector,
-            },
+            models,
             threshold: self.threshold,
             objects,
             timings_ms: self.timings.then_some(timings),

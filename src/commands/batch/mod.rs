@@ -37,7 +37,7 @@ pub use crate::commands::batch::inputs::{
 pub use crate::commands::batch::lock::OutputLock;
 pub use crate::commands::batch::plan::{
     check_lines_target, fingerprint, parse_existing, parse_record, plan, ExistingLine,
-    ExistingLines, Output, Plan, RecordInfo, Source,
+    ExistingLines, MadeWith, Output, Plan, RecordInfo, Source,
 };
 pub use crate::commands::batch::progress::Progress;
 pub use crate::commands::batch::run::{merge, run, Observer, Options, Silent, Summary};
@@ -81,7 +81,10 @@ pub fn execute(command: &BatchCommand) -> Result<ExitCode, BatchError> {
         Output::Lines(path) => Some(OutputLock::acquire(path)?),
         Output::Dir(_) | Output::Stdout => None,
     };
-    let plan = plan(clips, &command.output)?;
+    let models = serde_json::to_value(scorer.models_info())
+        .map_err(|e| BatchError::Scorer(crate::error::Error::Internal(e.to_string())))?;
+    let made_with = MadeWith::new(models, scorer.threshold());
+    let plan = plan(clips, &command.output, Some(&made_with))?;
 
     // First Ctrl-C: finish and write the clip being scored, then stop (exit 130); a second one
     // stops at once (whole lines only still: the next run drops a cut-off last line).

@@ -66,6 +66,61 @@ pub struct RecordInfo {
     pub clip: String,
     pub ok: bool,
     pub source: Option<Source>,
+    /// What made a successful record (error records have none).
+    pub made_with: Option<MadeWith>,
+}
+
+/// What a record's scores depend on besides the clip: the models (by content, not by path:
+/// sha256, backend, precision; or the `--proposals` file) and the importance threshold. A resume
+/// with other ones is refused, so that one output never mixes two models' results.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MadeWith {
+    /// The record's `models` object without the models' `path`s.
+    pub models: serde_json::Value,
+    pub threshold: f64,
+}
+
+impl MadeWith {
+    /// From a record's `models` and `threshold` (as `score` writes them).
+    pub fn new(mut models: serde_json::Value, threshold: f64) -> MadeWith {
+        if let Some(models) = models.as_object_mut() {
+            for model in models.values_mut() {
+                if let Some(model) = model.as_object_mut() {
+                    if model.contains_key("sha256") {
+                        model.remove("path");
+                    }
+                }
+            }
+        }
+        MadeWith { models, threshold }
+    }
+
+    /// How `self` (an earlier record's) differs from `now`, for the refusal.
+    fn difference(&self, now: &MadeWith) -> String {
+        let field = |m: &serde_json::Value, model: &str, key: &str| {
+            m.get(model)
+                .and_then(|v| v.get(key))
+                .map_or("none".to_string(), |v| {
+                    let text = v.as_str().map_or_else(|| v.to_string(), str::to_string);
+                    text.chars().take(12).collect()
+                })
+        };
+        for model in ["importance", "detector"] {
+            for key in ["sha256", "proposals", "backend", "precision"] {
+                let (was, is) = (
+                    field(&self.models, model, key),
+                    field(&now.models, model, key),
+                );
+                if was != is {
+                    return format!("{model} {key} {was} (this run: {is})");
+                }
+            }
+        }
+        if self.threshold != now.threshold {
+            return format!("threshold {} (this run: {})", self.threshold, now.threshold);
+        }
+        "other models".into()
+    }
 }
 
 /// A record line of an earlier run, parsed for resuming; `None` if it is not one.
@@ -76,12 +131,21 @@ pub fn parse_record(line: &str) -> Option<RecordInfo> {
         clip: String,
         error: Option<serde_json::Value>,
         source: Option<Source>,
+        models: Option<serde_json::Value>,
+        threshold: Option<f64>,
     }
     let line: Line = serde_json::from_str(line).ok()?;
+    let made_with = match (line.models, line.threshold) {
+        (Some(models), Some(threshold)) if line.error.is_none() => {
+            Some(MadeWith::new(models, threshold))
+        }
+        _ => None,
+    };
     (line.schema_version == crate::report::json::SCHEMA_VERSION).then_some(RecordInfo {
         clip: line.clip,
         ok: line.error.is_none(),
         source: line.source,
+        made_with,
     })
 }
 
@@ -212,11 +276,16 @@ pub struct Plan {
 }
 
 /// Compare `clips` with what `output` already holds. Reads only: nothing is changed until
-/// [`run`](crate::commands::batch::run::run).
-pub fn plan(clips: Vec<Clip>, output: &Output) -> Result<Plan, BatchError> {
+/// [`run`](crate::commands::batch::run::run). With `made_with` (this run's models and threshold),
+/// an output holding records made otherwise is refused.
+pub fn plan(
+    clips: Vec<Clip>,
+    output: &Output,
+    made_with: Option<&MadeWith>,
+) -> Result<Plan, BatchError> {
     match output {
-        Output::Lines(path) => plan_lines(clips, path),
-        Output::Dir(dir) => plan_dir(clips, dir),
+        Output::Lines(path) => plan_lines(clips, path, made_with),
+        Output::Dir(dir) => plan_dir(clips, dir, made_with),
         Output::Stdout => Ok(Plan {
             clips,
             skipped: 0,
@@ -239,7 +308,36 @@ pub fn check_lines_target(path: &Path) -> Result<(), BatchError> {
     }
 }
 
-pub(super) fn plan_lines(clips: Vec<Clip>, path: &Path) -> Result<Plan, BatchError> {
+/// Refuse a record made with other models or threshold than `now`.
+fn check_made_with(
+    info: &RecordInfo,
+    now: Option<&MadeWith>,
+    path: &Path,
+    line: Option<usize>,
+) -> Result<(), BatchError> {
+    let (Some(was), Some(now)) = (&info.made_with, now) else {
+        return Ok(());
+    };
+    if was == now {
+        return Ok(());
+    }
+    let place = line.map_or(String::new(), |n| format!("line {n} "));
+    Err(BatchError::refused(
+        path,
+        format!(
+            "{place}({}) was scored with {}; resuming would mix two models' results: choose \
+             another output, or move this one away to rescore",
+            info.clip,
+            was.difference(now)
+        ),
+    ))
+}
+
+pub(super) fn plan_lines(
+    clips: Vec<Clip>,
+    path: &Path,
+    made_with: Option<&MadeWith>,
+) -> Result<Plan, BatchError> {
     check_lines_target(path)?;
     let output = Output::Lines(path.to_path_buf());
     let file = match File::open(path) {
@@ -261,8 +359,9 @@ pub(super) fn plan_lines(clips: Vec<Clip>, path: &Path) -> Result<Plan, BatchErr
     let mut done: HashSet<String> = HashSet::new();
     let mut keep = Vec::with_capacity(existing.lines.len());
     let mut dropped = false;
-    for line in &existing.lines {
+    for (n, line) in existing.lines.iter().enumerate() {
         let info = &line.info;
+        check_made_with(info, made_with, path, Some(n + 1))?;
         let Some(clip) = wanted.get(&info.clip) else {
             // Another run's clip: not ours to judge, kept as it is.
             keep.push((line.start, line.len));
@@ -298,7 +397,11 @@ pub(super) fn plan_lines(clips: Vec<Clip>, path: &Path) -> Result<Plan, BatchErr
     })
 }
 
-pub(super) fn plan_dir(clips: Vec<Clip>, dir: &Path) -> Result<Plan, BatchError> {
+pub(super) fn plan_dir(
+    clips: Vec<Clip>,
+    dir: &Path,
+    made_with: Option<&MadeWith>,
+) -> Result<Plan, BatchError> {
     let mut seen: HashMap<PathBuf, &Path> = HashMap::new();
     for clip in &clips {
         if let Some(other) = seen.insert(record_path(dir, clip), &clip.path) {
@@ -321,6 +424,7 @@ pub(super) fn plan_dir(clips: Vec<Clip>, dir: &Path) -> Result<Plan, BatchError>
         let fresh = match existing_record(&path)? {
             None => false,
             Some(r) => {
+                check_made_with(&r, made_with, &path, None)?;
                 r.ok && r.clip == clip.name() && r.source.is_some() && {
                     r.source == fingerprint(&clip.path)
                 }
@@ -495,7 +599,7 @@ mod tests {
         .join("\n")
             + "\n";
         fs::write(&out, &text).unwrap();
-        let p = plan(clips.clone(), &Output::Lines(out.clone())).unwrap();
+        let p = plan(clips.clone(), &Output::Lines(out.clone()), None).unwrap();
         assert_eq!(p.skipped, 1);
         assert_eq!(names(&p.clips, root), ["b.mp4", "c.mp4", "d.mp4"]);
         let Repair::Rewrite(ranges) = &p.repair else {
@@ -515,12 +619,12 @@ mod tests {
         // Only a cut-off last line: truncated, nothing rewritten.
         let a = record(&name("a.mp4"), true, now("a.mp4"));
         fs::write(&out, format!("{a}\n{}", &a[..20])).unwrap();
-        let p = plan(clips.clone(), &Output::Lines(out.clone())).unwrap();
+        let p = plan(clips.clone(), &Output::Lines(out.clone()), None).unwrap();
         assert_eq!(p.repair, Repair::Truncate(a.len() as u64 + 1));
         assert_eq!(p.clips.len(), 3);
 
         // Nothing there yet.
-        let p = plan(clips, &Output::Lines(root.join("new.jsonl"))).unwrap();
+        let p = plan(clips, &Output::Lines(root.join("new.jsonl")), None).unwrap();
         assert_eq!((p.repair, p.skipped, p.clips.len()), (Repair::Create, 0, 4));
     }
 
@@ -531,7 +635,7 @@ mod tests {
         touch(&root.join("x/a.mp4"));
         touch(&root.join("y/a.mp4"));
         let clips = expand(&[root.join("x"), root.join("y")]).unwrap();
-        let err = plan(clips, &Output::Dir(root.join("out"))).unwrap_err();
+        let err = plan(clips, &Output::Dir(root.join("out")), None).unwrap_err();
         assert!(err.to_string().contains("both"), "{err}");
         assert_eq!(err.exit_code(), ExitCode::Usage);
     }
@@ -544,7 +648,7 @@ mod tests {
         touch(&root.join("in/x.mp4.json/y.mp4"));
         let clips = expand(&[root.join("in")]).unwrap();
         let out = root.join("out");
-        let err = plan(clips, &Output::Dir(out.clone())).unwrap_err();
+        let err = plan(clips, &Output::Dir(out.clone()), None).unwrap_err();
         assert!(
             err.to_string()
                 .contains("out/x.mp4.json: would be both the record of a clip and the folder"),
@@ -555,9 +659,9 @@ mod tests {
         touch(&root.join("in2/sub/a.mp4"));
         touch(&root.join("out2/sub"));
         let clips = expand(&[root.join("in2")]).unwrap();
-        let err = plan(clips.clone(), &Output::Dir(root.join("out2"))).unwrap_err();
+        let err = plan(clips.clone(), &Output::Dir(root.join("out2")), None).unwrap_err();
         assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
-        let err = plan(clips, &Output::Dir(root.join("out2/sub"))).unwrap_err();
+        let err = plan(clips, &Output::Dir(root.join("out2/sub")), None).unwrap_err();
         assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
     }
 
@@ -570,7 +674,7 @@ mod tests {
         let out = root.join("out");
         fs::create_dir_all(&out).unwrap();
         fs::write(out.join("a.mp4.json"), "my notes\n").unwrap();
-        let err = plan(clips.clone(), &Output::Dir(out.clone())).unwrap_err();
+        let err = plan(clips.clone(), &Output::Dir(out.clone()), None).unwrap_err();
         assert!(err.to_string().contains("not a batch record"), "{err}");
         assert_eq!(err.exit_code(), ExitCode::Usage);
         assert_eq!(
@@ -579,7 +683,66 @@ mod tests {
         );
         // A record of the clip is resumed (rescored here: it has no source).
         fs::write(out.join("a.mp4.json"), record(&clips[0].name(), true, None)).unwrap();
-        assert_eq!(plan(clips, &Output::Dir(out)).unwrap().clips.len(), 1);
+        assert_eq!(plan(clips, &Output::Dir(out), None).unwrap().clips.len(), 1);
+    }
+
+    #[test]
+    fn records_of_other_models_or_thresholds_are_not_resumed() {
+        let models = |sha: &str| {
+            serde_json::json!({
+                "importance": {"path": "a/i.onnx", "sha256": sha, "trained": true,
+                               "backend": "ort", "precision": "fp32"},
+                "detector": {"proposals": "p.json"}
+            })
+        };
+        let line = |sha: &str, threshold: f64| {
+            format!(
+                r#"{{"schema_version":1,"clip":"c.mp4","models":{},"threshold":{threshold},"objects":[]}}"#,
+                models(sha)
+            )
+        };
+        let made = parse_record(&line("aaaa", 0.5)).unwrap().made_with.unwrap();
+        // The models' paths do not matter, their content does.
+        let mut moved = models("aaaa");
+        moved["importance"]["path"] = "elsewhere/i.onnx".into();
+        assert_eq!(MadeWith::new(moved, 0.5), made);
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        touch(&root.join("c.mp4"));
+        let clips = expand(&[root.join("c.mp4")]).unwrap();
+        let out = root.join("r.jsonl");
+        let name = clips[0].name();
+        let record = line("aaaa", 0.5).replace("c.mp4", &name);
+        let error = format!(
+            r#"{{"schema_version":1,"clip":"{name}","error":{{"stage":"decode","message":"m"}}}}"#
+        );
+        fs::write(&out, format!("{error}\n{record}\n")).unwrap();
+        let output = Output::Lines(out.clone());
+        assert!(plan(clips.clone(), &output, Some(&made)).is_ok());
+        for (other, says) in [
+            (
+                MadeWith::new(models("bbbb"), 0.5),
+                "importance sha256 aaaa (this run: bbbb)",
+            ),
+            (
+                MadeWith::new(models("aaaa"), 0.7),
+                "threshold 0.5 (this run: 0.7)",
+            ),
+        ] {
+            let err = plan(clips.clone(), &output, Some(&other)).unwrap_err();
+            assert_eq!(err.exit_code(), ExitCode::Usage);
+            let text = err.to_string();
+            assert!(text.contains("line 2 ("), "{text}");
+            assert!(text.contains(says), "{text}");
+        }
+        // The same for --out-dir records.
+        let dir = root.join("out");
+        let at = record_path(&dir, &clips[0]);
+        fs::create_dir_all(at.parent().unwrap()).unwrap();
+        fs::write(at, &record).unwrap();
+        let other = MadeWith::new(models("bbbb"), 0.5);
+        assert!(plan(clips.clone(), &Output::Dir(dir.clone()), Some(&made)).is_ok());
+        assert!(plan(clips, &Output::Dir(dir), Some(&other)).is_err());
     }
 
     #[test]
