@@ -186,6 +186,7 @@ impl StreamArgs {
                 draw_dir: self.draw_dir.clone(),
                 render: self.render.clone(),
                 progress: io::stderr().is_terminal(),
+                stop: None,
             },
         }
     }

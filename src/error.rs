@@ -17,8 +17,10 @@ pub enum ExitCode {
     BadInput = 3,
     /// Model problem, a runtime library not found (or not built in) included.
     Model = 4,
-    /// Stopped by Ctrl-C (SIGINT), after flushing what was finished (`batch`).
+    /// Stopped by Ctrl-C (SIGINT), after flushing what was finished (`batch`, `stream`).
     Interrupted = 130,
+    /// Stopped by SIGTERM, likewise.
+    Terminated = 143,
 }
 
 impl ExitCode {

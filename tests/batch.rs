@@ -606,19 +606,46 @@ fn sigkill_mid_way_then_rerun_records_every_clip_once() {
     assert_eq!(order, expected);
 }
 
+/// Send `signal` (`INT`, `TERM`) to `child`.
+fn signal(child: &Child, signal: &str) {
+    let kill = std::process::Command::new("kill")
+        .args([&format!("-{signal}"), &child.id().to_string()])
+        .status()
+        .expect("cannot run kill");
+    assert!(kill.success());
+}
+
 #[test]
 fn ctrl_c_exits_130_with_only_whole_lines() {
+    stop_leaves_only_whole_lines(&["INT"], 130);
+}
+
+#[test]
+fn sigterm_exits_143_with_only_whole_lines() {
+    stop_leaves_only_whole_lines(&["TERM"], 143);
+}
+
+#[test]
+fn a_quick_second_ctrl_c_stops_at_once_without_false_error_records() {
+    // A second Ctrl-C used to run exit()'s handlers under a running inference, and the clip in
+    // hand got an error record ("GetElementType is not implemented").
+    stop_leaves_only_whole_lines(&["INT", "INT"], 130);
+}
+
+fn stop_leaves_only_whole_lines(signals: &[&str], code: i32) {
     let (dir, total) = (temp_dir(), 30);
     let (_, out, cli) = interruptible_batch(dir.path(), total);
     let mut child = spawn(&cli);
     wait_for_a_line(&mut child, &out);
-    let kill = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .expect("cannot run kill");
-    assert!(kill.success());
+    for name in signals {
+        signal(&child, name);
+    }
     let status = child.wait().unwrap();
-    assert_eq!(status.code(), Some(130), "{status:?}");
+    assert_eq!(status.code(), Some(code), "{status:?}");
+    assert!(
+        records(&out).iter().all(|r| r.get("error").is_none()),
+        "a healthy clip got an error record"
+    );
     let recs = records(&out); // every line whole, the last one terminated
     assert!(
         (1..total).contains(&recs.len()),

@@ -503,3 +503,48 @@ fn timings_are_in_every_line_with_the_flag() {
     let plain = stream(fixture(TEXTURED)).args(["--stride", "5"]).run();
     assert!(!plain.stdout.contains("timings_ms"));
 }
+
+#[test]
+fn ctrl_c_and_sigterm_keep_the_lines_and_leave_no_partial_video() {
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let dir = temp_dir();
+        let (lines_path, video) = (dir.path().join("s.jsonl"), dir.path().join("s.mp4"));
+        let mut child = stream(long_clip())
+            .args(["--stride", "30", "--threads", "1"])
+            .arg("--out")
+            .arg(&lines_path)
+            .arg("--render")
+            .arg(&video)
+            .command()
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("cannot start importance-cli");
+        let start = std::time::Instant::now();
+        while !std::fs::read(&lines_path).is_ok_and(|b| b.contains(&b'\n')) {
+            assert!(child.try_wait().unwrap().is_none(), "stream ended early");
+            assert!(start.elapsed().as_secs() < 120, "no line after 120 s");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let kill = Command::new("kill")
+            .args([&format!("-{signal}"), &child.id().to_string()])
+            .status()
+            .expect("cannot run kill");
+        assert!(kill.success());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(code), "SIG{signal}: {status:?}");
+        let text = std::fs::read_to_string(&lines_path).unwrap();
+        assert!(text.ends_with('\n'), "a cut-off line");
+        let n = text.lines().count();
+        assert!((1..60).contains(&n), "{n} of 60 records: not mid-way");
+        for line in text.lines() {
+            serde_json::from_str::<Value>(line).expect("a malformed line");
+        }
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|name| name != "s.jsonl")
+            .collect();
+        assert!(left.is_empty(), "SIG{signal} left {left:?}");
+    }
+}

@@ -8,5 +8,6 @@ pub mod bench;
 pub mod console;
 pub mod eval;
 pub mod score;
+pub mod signals;
 pub mod stream;
 pub mod version;

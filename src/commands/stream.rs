@@ -5,10 +5,13 @@
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 use crate::commands::console::{message, tell};
+use crate::commands::signals;
 use crate::error::{Error, ExitCode, Failure};
 use crate::pipeline::sliding::{StreamOptions, StreamScorer};
 use crate::pipeline::{Scorer, Settings};
@@ -25,20 +28,27 @@ pub struct StreamCommand {
     pub outputs: Outputs,
 }
 
-/// `stream` from end to end: load the models, then [`run`].
+/// `stream` from end to end: load the models, then [`run`]. Ctrl-C or SIGTERM stops it after
+/// the record in hand: its lines are kept, a video being rendered is removed, exit 130 or 143.
 pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
     let mut scorer = Scorer::new(&command.settings)?;
     tell(&scorer);
     if command.settings.pad_short {
         message("note: --pad-short has no effect with stream");
     }
-    run(
-        &mut scorer,
-        &command.clip,
-        &command.options,
-        &command.outputs,
-    )?;
-    Ok(ExitCode::Success)
+    let outputs = Outputs {
+        stop: Some(signals::install().unwrap_or_else(|e| {
+            message(&format!("note: Ctrl-C will not stop cleanly: {e}"));
+            Arc::new(AtomicBool::new(false))
+        })),
+        ..command.outputs.clone()
+    };
+    let summary = run(&mut scorer, &command.clip, &command.options, &outputs)?;
+    Ok(if summary.stopped {
+        signals::stop_exit_code()
+    } else {
+        ExitCode::Success
+    })
 }
 
 /// Where `stream` puts its results.
@@ -52,6 +62,8 @@ pub struct Outputs {
     pub render: Option<PathBuf>,
     /// A progress bar on stderr (the caller decides; only when stderr is a terminal).
     pub progress: bool,
+    /// Once set, stop after the record in hand (see [`Summary::stopped`]).
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// What a finished `stream` did.
@@ -61,6 +73,9 @@ pub struct Summary {
     pub records: u64,
     /// Frames read from the video.
     pub frames_read: u64,
+    /// Stopped on request ([`Outputs::stop`]) before the end: the lines written are kept, the
+    /// video of `render` is not written.
+    pub stopped: bool,
 }
 
 /// Why `stream` stopped: scoring (exit code of the [`Error`]), a picture or video that could not
@@ -127,7 +142,14 @@ pub fn run(
     let bar = progress_bar(outputs.progress, streamer.frames_expected());
     let mut renderer: Option<Renderer> = None;
 
-    let mut body = || -> std::result::Result<(), StreamError> {
+    // Ok(true): stopped on request.
+    let mut body = || -> std::result::Result<bool, StreamError> {
+        let stop_asked = || {
+            outputs
+                .stop
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::SeqCst))
+        };
         while let Some(scored) = streamer.next_scored()? {
             bar.set_position(streamer.position());
             bar.set_message(format!("{} scored", streamer.emitted()));
@@ -154,24 +176,35 @@ pub fn run(
                 };
                 video.push(&picture)?;
             }
+            if stop_asked() {
+                return Ok(true);
+            }
         }
-        Ok(())
+        Ok(false)
     };
     let result = body();
     bar.finish_and_clear();
     let records = streamer.emitted();
-    if let Err(e) = result {
-        if records == 0 {
-            lines.discard();
+    let stopped = match result {
+        Ok(stopped) => stopped,
+        Err(e) => {
+            if records == 0 {
+                lines.discard();
+            }
+            return Err(e);
         }
-        return Err(e);
-    }
-    if let Some(video) = renderer {
-        video.finish()?;
+    };
+    match renderer {
+        // Dropped unfinished, the renderer removes its temporary file.
+        Some(video) if !stopped => {
+            video.finish()?;
+        }
+        _ => {}
     }
     Ok(Summary {
         records,
         frames_read: streamer.position(),
+        stopped,
     })
 }
 

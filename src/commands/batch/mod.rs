@@ -27,7 +27,7 @@ pub mod sink;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 pub use crate::commands::batch::error::BatchError;
@@ -43,6 +43,7 @@ pub use crate::commands::batch::progress::Progress;
 pub use crate::commands::batch::run::{merge, run, Observer, Options, Silent, Summary};
 
 use crate::commands::console::{message, tell};
+use crate::commands::signals;
 use crate::error::ExitCode;
 use crate::pipeline::{Scorer, Settings};
 use crate::video::Target;
@@ -86,17 +87,13 @@ pub fn execute(command: &BatchCommand) -> Result<ExitCode, BatchError> {
     let made_with = MadeWith::new(models, scorer.threshold());
     let plan = plan(clips, &command.output, Some(&made_with))?;
 
-    // First Ctrl-C: finish and write the clip being scored, then stop (exit 130); a second one
-    // stops at once (whole lines only still: the next run drops a cut-off last line).
-    let cancel = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&cancel);
-    if let Err(e) = ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    }) {
+    // First Ctrl-C or SIGTERM: finish and write the clip being scored, then stop (exit 130 or
+    // 143); a second one stops at once (whole lines only still: the next run drops a cut-off
+    // last line).
+    let cancel = signals::install().unwrap_or_else(|e| {
         message(&format!("note: Ctrl-C will not stop cleanly: {e}"));
-    }
+        Arc::new(AtomicBool::new(false))
+    });
     let options = Options {
         jobs: command.jobs,
         target: command.target,

@@ -32,7 +32,7 @@ pub struct Options {
     pub target: Target,
     /// Stop after the first failed clip.
     pub fail_fast: bool,
-    /// Set (by a Ctrl-C handler) to stop after the clip being scored.
+    /// Set (by the handler of [`crate::commands::signals`]) to stop after the clip being scored.
     pub cancel: Arc<AtomicBool>,
 }
 
@@ -49,10 +49,10 @@ pub struct Summary {
 }
 
 impl Summary {
-    /// 130 after Ctrl-C, 1 if any clip failed, else 0 (see [`merge`]).
+    /// 130 after Ctrl-C (143 after SIGTERM), 1 if any clip failed, else 0 (see [`merge`]).
     pub fn exit_code(&self) -> ExitCode {
         let run = if self.interrupted {
-            ExitCode::Interrupted
+            crate::commands::signals::stop_exit_code()
         } else {
             ExitCode::Success
         };
@@ -83,11 +83,13 @@ impl Summary {
     }
 }
 
-/// Merge two outcomes into the batch's exit code: an interruption wins (130), then any failure
-/// (1: a clip's own code, e.g. 3 for bad input, is reported in its record, not here), else 0.
+/// Merge two outcomes into the batch's exit code: an interruption wins (130 or 143), then any
+/// failure (1: a clip's own code, e.g. 3 for bad input, is reported in its record, not here),
+/// else 0.
 pub fn merge(a: ExitCode, b: ExitCode) -> ExitCode {
     match (a, b) {
-        (ExitCode::Interrupted, _) | (_, ExitCode::Interrupted) => ExitCode::Interrupted,
+        (stop @ (ExitCode::Interrupted | ExitCode::Terminated), _)
+        | (_, stop @ (ExitCode::Interrupted | ExitCode::Terminated)) => stop,
         (ExitCode::Success, ExitCode::Success) => ExitCode::Success,
         _ => ExitCode::Failure,
     }
