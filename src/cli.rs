@@ -126,7 +126,8 @@ pub struct ScoreArgs {
     #[arg(long)]
     pub pretty: bool,
 
-    /// Also draw the target frame with every object's box and score into this PNG.
+    /// Also draw the target frame with every object's box and score into this picture: PNG, or
+    /// JPEG for a name ending in .jpg or .jpeg.
     #[arg(long, value_name = "OUT.png")]
     pub draw: Option<PathBuf>,
 }

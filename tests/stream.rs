@@ -375,6 +375,68 @@ fn draw_to_an_unwritable_place_fails_with_nothing_on_stdout() {
 }
 
 #[test]
+fn draw_writes_the_format_its_name_says_and_refuses_other_names() {
+    let dir = temp_dir();
+    let jpg = dir.path().join("x.jpg");
+    score(fixture(TEXTURED))
+        .arg("--draw")
+        .arg(&jpg)
+        .run()
+        .success();
+    let bytes = std::fs::read(&jpg).unwrap();
+    assert_eq!(&bytes[..3], [0xFF, 0xD8, 0xFF], "not a JPEG");
+    for bad in ["x.gif", "x"] {
+        score(fixture(TEXTURED))
+            .arg("--draw")
+            .arg(dir.path().join(bad))
+            .run()
+            .failure(2, &["--draw", ".png, .jpg or .jpeg"]);
+    }
+}
+
+#[test]
+fn outputs_that_are_inputs_are_refused_with_the_input_untouched() {
+    let dir = temp_dir();
+    let clip = dir.path().join("c.mp4");
+    std::fs::copy(fixture(TEXTURED), &clip).unwrap();
+    let before = std::fs::read(&clip).unwrap();
+    for flag in ["--out", "--render"] {
+        stream(&clip)
+            .arg(flag)
+            .arg(&clip)
+            .run()
+            .failure(2, &[flag, "that is the input"]);
+    }
+    stream(&clip)
+        .arg("--out")
+        .arg(fixture(IMPORTANCE_TINY))
+        .run()
+        .failure(2, &["--out", "that is the input"]);
+    score(clip.to_str().unwrap())
+        .arg("--draw")
+        .arg(dir.path().join("c.mp4.png"))
+        .run()
+        .success();
+    assert_eq!(std::fs::read(&clip).unwrap(), before);
+}
+
+#[test]
+fn stream_destinations_are_checked_before_the_first_record() {
+    let dir = temp_dir();
+    let file = write(dir.path(), "a-file", "x");
+    stream(fixture(TEXTURED))
+        .arg("--render")
+        .arg(dir.path().join("missing/v.mp4"))
+        .run()
+        .failure(1, &["render: ", "missing/v.mp4"]);
+    stream(fixture(TEXTURED))
+        .arg("--draw-dir")
+        .arg(&file)
+        .run()
+        .failure(1, &["draw: ", "a-file"]);
+}
+
+#[test]
 fn stream_draw_dir_has_one_png_per_record_showing_its_boxes() {
     let run = full_run();
     let mut names: Vec<String> = std::fs::read_dir(run.pngs())

@@ -7,6 +7,7 @@ pub mod batch;
 pub mod bench;
 pub mod console;
 pub mod eval;
+pub mod paths;
 pub mod score;
 pub mod signals;
 pub mod stream;

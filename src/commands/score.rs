@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use crate::commands::console::{print_stdout, tell, OutputError};
+use crate::commands::paths;
 use crate::error::{Error, ExitCode, Failure};
 use crate::pipeline::{Scorer, Settings};
 use crate::report::draw::{self, WriteError};
@@ -44,6 +45,14 @@ impl Failure for ScoreError {
 /// `score` from end to end. The JSON is rendered in full before the first byte is written, so
 /// no failure leaves partial JSON.
 pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
+    if let Some(path) = &options.draw {
+        paths::check_picture_name(path, "--draw")?;
+        paths::check_not_an_input(
+            path,
+            &paths::inputs(&options.settings, &options.clip),
+            "--draw",
+        )?;
+    }
     let mut scorer = Scorer::new(&options.settings)?;
     tell(&scorer);
     let prepared = scorer.preparer().prepare(&options.clip, options.target)?;
@@ -52,7 +61,8 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
     let json = json::to_json(&report, options.pretty).map_err(OutputError::Json)?;
     if let (Some(path), Some(frame)) = (&options.draw, frame) {
         let picture = draw::annotate(&frame, &report.objects, report.threshold);
-        draw::write_png(&picture, path)?;
+        let format = draw::picture_format(path).unwrap_or(image::ImageFormat::Png);
+        draw::write_picture(&picture, path, format)?;
     }
     print_stdout(&json)?;
     Ok(ExitCode::Success)

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 use crate::commands::console::{message, tell};
-use crate::commands::signals;
+use crate::commands::{paths, signals};
 use crate::error::{Error, ExitCode, Failure};
 use crate::pipeline::sliding::{StreamOptions, StreamScorer};
 use crate::pipeline::{Scorer, Settings};
@@ -31,6 +31,7 @@ pub struct StreamCommand {
 /// `stream` from end to end: load the models, then [`run`]. Ctrl-C or SIGTERM stops it after
 /// the record in hand: its lines are kept, a video being rendered is removed, exit 130 or 143.
 pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
+    check_outputs(command)?;
     let mut scorer = Scorer::new(&command.settings)?;
     tell(&scorer);
     if command.settings.pad_short {
@@ -49,6 +50,31 @@ pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
     } else {
         ExitCode::Success
     })
+}
+
+/// Before any work: no output may be an input, and the picture and video destinations must be
+/// writable (they are otherwise first written after the first records).
+fn check_outputs(command: &StreamCommand) -> Result<(), StreamError> {
+    let inputs = paths::inputs(&command.settings, &command.clip);
+    let outputs = &command.outputs;
+    for (path, flag) in [(&outputs.jsonl, "--out"), (&outputs.render, "--render")] {
+        if let Some(path) = path {
+            paths::check_not_an_input(path, &inputs, flag)?;
+        }
+    }
+    if let Some(dir) = &outputs.draw_dir {
+        std::fs::create_dir_all(dir)
+            .and_then(|()| paths::check_writable_dir(dir))
+            .map_err(|e| WriteError::new("draw", dir, e))?;
+    }
+    if let Some(path) = &outputs.render {
+        let parent = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        paths::check_writable_dir(parent).map_err(|e| WriteError::new("render", path, e))?;
+    }
+    Ok(())
 }
 
 /// Where `stream` puts its results.

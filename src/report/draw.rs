@@ -356,14 +356,34 @@ fn place_label(target: Rect, text: &str, s: u32, width: u32, height: u32, taken:
         .unwrap_or(candidates[0])
 }
 
-/// Write `frame` as a PNG: to a temporary name beside `path`, renamed when complete, so that a
-/// failure leaves nothing behind.
+/// The picture format a file name asks for: PNG for `.png`, JPEG for `.jpg` or `.jpeg` (any
+/// case); `None` for anything else.
+pub fn picture_format(path: &Path) -> Option<image::ImageFormat> {
+    let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+    match ext.as_str() {
+        "png" => Some(image::ImageFormat::Png),
+        "jpg" | "jpeg" => Some(image::ImageFormat::Jpeg),
+        _ => None,
+    }
+}
+
+/// Write `frame` as a PNG.
 pub fn write_png(frame: &Frame, path: &Path) -> Result<(), WriteError> {
+    write_picture(frame, path, image::ImageFormat::Png)
+}
+
+/// Write `frame` in `format`: to a temporary name beside `path`, renamed when complete, so that
+/// a failure leaves nothing behind.
+pub fn write_picture(
+    frame: &Frame,
+    path: &Path,
+    format: image::ImageFormat,
+) -> Result<(), WriteError> {
     let image = image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
         .ok_or_else(|| WriteError::new("draw", path, "the frame is not a whole RGB picture"))?;
     let temp = temp_path(path);
     let written = image
-        .save_with_format(&temp, image::ImageFormat::Png)
+        .save_with_format(&temp, format)
         .map_err(|e| WriteError::new("draw", path, e))
         .and_then(|()| std::fs::rename(&temp, path).map_err(|e| WriteError::new("draw", path, e)));
     if written.is_err() {
