@@ -13,12 +13,14 @@
 //! - [`runtime`]: the Session/Backend interface and the runtimes behind it (ONNX Runtime;
 //!   OpenVINO with the cargo feature `openvino`);
 //! - [`error`]: the typed errors and the exit codes they map to; [`locate`]: where the
-//!   runtime libraries and the default models are looked for.
+//!   runtime libraries and the default models are looked for; [`files`]: reading user files
+//!   with bounds.
 //!
 //! The library needs no command-line parsing: a caller builds [`Settings`] and scores clips.
 
 pub mod commands;
 pub mod error;
+pub mod files;
 pub mod locate;
 pub mod model;
 pub mod pipeline;

@@ -4,6 +4,7 @@
 mod util;
 
 use std::io::Read;
+use std::path::Path;
 use std::process::Stdio;
 
 use util::{fixture, score, temp_dir, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
@@ -90,6 +91,44 @@ fn bad_proposals_files_exit_3() {
             3,
             &["proposals: ", &missing.to_string_lossy(), "no such file"],
         );
+}
+
+#[test]
+fn devices_fifos_and_huge_files_are_refused_by_what_they_are() {
+    let dir = temp_dir();
+    let fifo = dir.path().join("f.mp4");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: mkfifo with a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    let fifo = fifo.to_str().unwrap();
+    for clip in ["/dev/zero", fifo] {
+        score(clip)
+            .timeout(std::time::Duration::from_secs(60))
+            .run()
+            .failure(3, &[clip, "a device, FIFO or socket"]);
+    }
+    for model in ["/dev/zero", fifo] {
+        Cli::new()
+            .args(["score", fixture(TEXTURED), "--importance-model", model])
+            .args(["--detector-model", fixture(DETECTOR_TINY)])
+            .timeout(std::time::Duration::from_secs(60))
+            .run()
+            .failure(4, &[model, "not a regular file"]);
+    }
+    // A proposals file above 16 MiB (sparse: no disk used) is refused unread.
+    let huge = dir.path().join("huge.json");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(17 << 20)
+        .unwrap();
+    for proposals in [Path::new("/dev/zero"), huge.as_path()] {
+        score(fixture(TEXTURED))
+            .arg("--proposals")
+            .arg(proposals)
+            .timeout(std::time::Duration::from_secs(60))
+            .run()
+            .failure(3, &["proposals: "]);
+    }
 }
 
 // --- model problems: exit 4 -------------------------------------------------------------------

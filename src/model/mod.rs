@@ -34,7 +34,7 @@ fn load(
     fixed_shapes: bool,
 ) -> Result<(Box<dyn Session>, ModelFile, Option<String>)> {
     let err = |source| Error::model("model", path, source);
-    let bytes = match std::fs::read(path) {
+    let bytes = match crate::files::read_bounded(path, crate::files::MODEL_LIMIT) {
         Ok(bytes) => bytes,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(err(ModelError::NotFound { flag }))

@@ -105,7 +105,7 @@ pub fn fill_slots(
 
 /// Read a `--proposals` file (see [`parse_proposals`]).
 pub fn read_proposals(path: &Path, labels: &Labels) -> Result<Vec<Proposal>> {
-    let text = match std::fs::read_to_string(path) {
+    let text = match crate::files::read_text_bounded(path, crate::files::SMALL_FILE_LIMIT) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Err(Error::proposals(path, "no such file"))

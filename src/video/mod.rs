@@ -103,6 +103,13 @@ pub fn read_window_traced(
         });
     }
     let meta = std::fs::metadata(path).map_err(|e| io_error(path, &e))?;
+    if !meta.is_dir() && !meta.is_file() {
+        // A FIFO or device reads as size 0 ("empty file") or blocks: say what it is.
+        return Err(VideoError::NotAVideo {
+            path: path.to_path_buf(),
+            reason: "a device, FIFO or socket, not a file".into(),
+        });
+    }
     if meta.is_dir() {
         let window = read_frame_dir(path, frames, target, pad_short)?;
         let decoded = window.frames.len() as u64;

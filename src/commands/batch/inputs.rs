@@ -104,7 +104,8 @@ pub(super) fn add_input(
     if meta.is_dir() {
         walk(path, path, clips, walked)
     } else if has_extension(path, &LIST_EXTENSIONS) {
-        let list = fs::read_to_string(path).map_err(|e| BatchError::input(path, io_reason(&e)))?;
+        let list = crate::files::read_text_bounded(path, crate::files::SMALL_FILE_LIMIT)
+            .map_err(|e| BatchError::input(path, io_reason(&e)))?;
         add_list(&list, clips, walked)
     } else {
         clips.push(Clip::named(path));

@@ -2,7 +2,6 @@
 //! and every error naming its file and line.
 
 use std::collections::HashMap;
-use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
@@ -67,9 +66,11 @@ pub(super) fn read_lines(
     path: &Path,
     what: &'static str,
 ) -> Result<Vec<(usize, String)>, EvalError> {
-    let bytes = fs::read(path).map_err(|error| EvalError::Read {
-        path: path.to_owned(),
-        error,
+    let bytes = crate::files::read_bounded(path, crate::files::EVAL_LIMIT).map_err(|error| {
+        EvalError::Read {
+            path: path.to_owned(),
+            error,
+        }
     })?;
     let mut lines = Vec::new();
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
