@@ -27,6 +27,25 @@ fn broken_clips_exit_3_naming_the_file() {
 }
 
 #[test]
+fn a_truncated_mkv_exits_3_like_a_truncated_mp4() {
+    // Cut at 90%: 26 of 30 frames decode, enough for the window, and FFmpeg only logs "File
+    // ended prematurely"; it used to be scored as if whole.
+    let dir = temp_dir();
+    let whole = std::fs::read(fixture("fixtures/clips/textured.mkv")).unwrap();
+    let cut = dir.path().join("cut.mkv");
+    std::fs::write(&cut, &whole[..whole.len() * 9 / 10]).unwrap();
+    score(cut.to_str().unwrap()).run().failure(
+        3,
+        &[
+            "decode: ",
+            "cut.mkv",
+            "truncated",
+            "Matroska segment ends at byte",
+        ],
+    );
+}
+
+#[test]
 fn missing_clip_exits_3() {
     let clip = "fixtures/clips/no-such-clip.mp4";
     score(clip)

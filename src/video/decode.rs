@@ -204,6 +204,61 @@ pub(super) struct VideoDecoder {
     pub(super) seeking: bool,
 }
 
+/// Bytes read from the start of a file to find a Matroska segment's size.
+const MATROSKA_HEAD: usize = 4096;
+
+/// A Matroska (MKV, WebM) file shorter than its segment says, from the first bytes of the file
+/// and its length: `Some(why)` when truncated. FFmpeg's demuxer only logs "File ended
+/// prematurely" and ends the stream, so a cut-off MKV would read as a shorter clip (an MP4 cut
+/// off fails to decode instead). A segment of unknown size (live streaming) is not judged.
+pub(crate) fn matroska_truncation(head: &[u8], file_len: u64) -> Option<String> {
+    const EBML: u64 = 0x1A45_DFA3;
+    const SEGMENT: u64 = 0x1853_8067;
+    let mut at = 0;
+    let (id, len) = ebml_vint(head.get(at..)?, true)?;
+    if id != EBML {
+        return None;
+    }
+    at += len;
+    let (header_size, len) = ebml_vint(head.get(at..)?, false)?;
+    at = at
+        .checked_add(len)?
+        .checked_add(usize::try_from(header_size).ok()?)?;
+    let (id, len) = ebml_vint(head.get(at..)?, true)?;
+    if id != SEGMENT {
+        return None;
+    }
+    at += len;
+    let rest = head.get(at..)?;
+    let (size, len) = ebml_vint(rest, false)?;
+    if size == (1u64 << (7 * len)) - 1 {
+        return None; // all ones: unknown size
+    }
+    let end = (at + len) as u64 + size;
+    (end > file_len).then(|| {
+        format!("the file has {file_len} bytes, but its Matroska segment ends at byte {end}")
+    })
+}
+
+/// An EBML variable-length integer at the start of `bytes`: (value, length). An element ID keeps
+/// its length marker (`keep_marker`), a size does not.
+fn ebml_vint(bytes: &[u8], keep_marker: bool) -> Option<(u64, usize)> {
+    let first = *bytes.first()?;
+    let len = first.leading_zeros() as usize + 1;
+    if len > 8 || bytes.len() < len {
+        return None;
+    }
+    let mut value = if keep_marker {
+        u64::from(first)
+    } else {
+        u64::from(first) & ((1u64 << (8 - len)) - 1)
+    };
+    for &b in &bytes[1..len] {
+        value = (value << 8) | u64::from(b);
+    }
+    Some((value, len))
+}
+
 impl VideoDecoder {
     pub(super) fn open(path: &Path, size: u64) -> Result<VideoDecoder, VideoError> {
         if size == 0 {
@@ -217,7 +272,19 @@ impl VideoDecoder {
             });
         };
         // Open it ourselves first so that permission problems read as such, not as "not a video".
-        std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
+        let mut file = std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
+        let mut head = Vec::with_capacity(MATROSKA_HEAD);
+        std::io::Read::read_to_end(
+            &mut std::io::Read::take(&mut file, MATROSKA_HEAD as u64),
+            &mut head,
+        )
+        .map_err(|e| io_error(path, &e))?;
+        if let Some(reason) = matroska_truncation(&head, size) {
+            return Err(VideoError::Corrupt {
+                path: path.to_path_buf(),
+                reason,
+            });
+        }
         init_ffmpeg();
 
         let input =
@@ -506,6 +573,33 @@ pub(super) fn frames_hint(frames: i64, stream_s: f64, container_s: f64, fps: f64
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// EBML header (empty body) and a Segment whose size is `size` (8-byte vint).
+    fn matroska_head(size: u64) -> Vec<u8> {
+        let mut head = vec![0x1A, 0x45, 0xDF, 0xA3, 0x80]; // EBML, size 0
+        head.extend([0x18, 0x53, 0x80, 0x67, 0x01]); // Segment, 8-byte size
+        head.extend(&size.to_be_bytes()[1..]);
+        head
+    }
+
+    #[test]
+    fn a_matroska_file_shorter_than_its_segment_is_truncated() {
+        let head = matroska_head(100); // the segment's data starts at byte 17: it ends at 117
+        assert_eq!(matroska_truncation(&head, 117), None);
+        let why = matroska_truncation(&head, 116).unwrap();
+        assert!(why.contains("ends at byte 117"), "{why}");
+        // Unknown size (all ones), another file type, too few bytes: not judged.
+        assert_eq!(matroska_truncation(&matroska_head((1 << 56) - 1), 20), None);
+        assert_eq!(matroska_truncation(b"\x00\x00\x00\x18ftypisom", 12), None);
+        assert_eq!(matroska_truncation(&head[..9], 9), None);
+        assert_eq!(ebml_vint(&[0x81], false), Some((1, 1)));
+        assert_eq!(ebml_vint(&[0x40, 0x02], false), Some((2, 2)));
+        assert_eq!(
+            ebml_vint(&[0x1A, 0x45, 0xDF, 0xA3], true),
+            Some((0x1A45_DFA3, 4))
+        );
+        assert_eq!(ebml_vint(&[0x00], false), None);
+    }
 
     #[test]
     fn frame_count_hint_prefers_the_container_count() {
