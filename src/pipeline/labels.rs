@@ -57,6 +57,11 @@ impl Labels {
             .unwrap_or_else(|| id.to_string())
     }
 
+    /// The id has a name.
+    pub fn knows(&self, id: i64) -> bool {
+        self.by_id.contains_key(&id)
+    }
+
     /// Id of a name (or of a number written as text).
     pub fn id(&self, name: &str) -> Option<i64> {
         self.by_id

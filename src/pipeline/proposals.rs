@@ -149,21 +149,24 @@ fn parse_one(item: &Value, labels: &Labels) -> std::result::Result<Proposal, Str
     if box_px[0] > box_px[2] || box_px[1] > box_px[3] {
         return Err("`box` must have x1 <= x2 and y1 <= y2".into());
     }
-    let (label_id, label) = match obj.get("label") {
-        Some(Value::String(name)) => {
-            let id = labels
-                .id(name)
-                .ok_or_else(|| format!("unknown label {name:?} (use a COCO name or an id)"))?;
-            (id, labels.name(id))
-        }
-        Some(v) => {
-            let id = v
-                .as_i64()
-                .ok_or("`label` must be a name or an integer id")?;
-            (id, labels.name(id))
-        }
+    // One rule for names and ids: the label must be a known class; any known class is kept
+    // (the road-class filter is for the detector's detections, not for boxes given by hand).
+    let label_id = match obj.get("label") {
+        Some(Value::String(name)) => labels.id(name),
+        Some(v) => Some(
+            v.as_i64()
+                .ok_or("`label` must be a name or an integer id")?,
+        ),
         None => return Err("missing `label`".into()),
-    };
+    }
+    .filter(|id| labels.knows(*id))
+    .ok_or_else(|| {
+        format!(
+            "unknown label {} (use a COCO name, e.g. \"car\", or its id, e.g. 3)",
+            obj.get("label").map_or_else(String::new, Value::to_string)
+        )
+    })?;
+    let label = labels.name(label_id);
     // An output's objects call it `detector_score`; accept that so they can be fed back.
     let score = obj
         .get("score")
@@ -297,6 +300,10 @@ mod tests {
             r#"[{"box": [5,0,1,1], "label": "car", "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": "spaceship", "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": 1.5, "score": 0.5}]"#,
+            // Unknown ids are refused like unknown names (12 is a gap in COCO's ids).
+            r#"[{"box": [0,0,1,1], "label": 999, "score": 0.5}]"#,
+            r#"[{"box": [0,0,1,1], "label": 12, "score": 0.5}]"#,
+            r#"[{"box": [0,0,1,1], "label": "999", "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": "car"}]"#,
         ] {
@@ -309,5 +316,19 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.starts_with("entry 1:"), "{err}");
+        let err =
+            parse_proposals(r#"[{"box": [0,0,1,1], "label": 999, "score": 0.5}]"#, &l).unwrap_err();
+        assert!(err.contains("unknown label 999"), "{err}");
+    }
+
+    #[test]
+    fn known_classes_off_the_road_are_kept_by_name_and_by_id() {
+        // One rule: "cell phone" (77) is known, so it is kept either way.
+        let text = r#"[{"box": [0,0,1,1], "label": 77, "score": 0.5},
+                       {"box": [0,0,1,1], "label": "cell phone", "score": 0.5}]"#;
+        let props = parse_proposals(text, &Labels::coco()).unwrap();
+        assert!(props
+            .iter()
+            .all(|p| p.label_id == 77 && p.label == "cell phone"));
     }
 }
