@@ -74,8 +74,57 @@ pub fn parse() -> Cli {
     if std::env::args_os().nth(1).is_some_and(|a| a == "--version") {
         command = command.long_version(version::report());
     }
-    let matches = command.get_matches();
-    Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    command
+        .try_get_matches()
+        .and_then(|matches| Cli::from_arg_matches(&matches))
+        .unwrap_or_else(|e| exit_on(e))
+}
+
+/// Help and version as clap prints them; a usage error as one line on stderr, exit 2.
+fn exit_on(e: clap::Error) -> ! {
+    use clap::error::ErrorKind;
+    match e.kind() {
+        ErrorKind::DisplayHelp
+        | ErrorKind::DisplayVersion
+        | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => e.exit(),
+        _ => {
+            console::message(&one_line_usage(&e.render().to_string()));
+            std::process::exit(2)
+        }
+    }
+}
+
+/// clap's multi-line usage error as one line: the error, its tips and the usage.
+/// `error: unexpected argument '--foo' found\n\n  tip: …\n\nUsage: importance-cli score …`
+/// becomes `usage: unexpected argument '--foo' found; tip: … (importance-cli score …; see --help)`.
+fn one_line_usage(rendered: &str) -> String {
+    let mut message = String::new();
+    let mut tips = Vec::new();
+    let mut usage = None;
+    for paragraph in rendered.split("\n\n") {
+        let text = paragraph
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect::<Vec<_>>()
+            .join(" ");
+        if let Some(rest) = text.strip_prefix("error: ") {
+            message = rest.to_string();
+        } else if text.starts_with("tip: ") {
+            tips.push(text);
+        } else if let Some(rest) = text.strip_prefix("Usage: ") {
+            usage = Some(rest.to_string());
+        }
+    }
+    let mut line = format!("usage: {message}");
+    for tip in tips {
+        line.push_str("; ");
+        line.push_str(&tip);
+    }
+    if let Some(usage) = usage {
+        line.push_str(&format!(" ({usage}; see --help)"));
+    }
+    line
 }
 
 /// The completion script for `shell`, without the hidden subcommands (clap_complete would
@@ -506,6 +555,24 @@ mod tests {
         assert_eq!(a.settings().boxes, BoxSource::Proposals("p.json".into()));
         assert_eq!(a.target(), Target::Frame(7));
         assert_eq!(a.settings().threads, Some(1));
+    }
+
+    #[test]
+    fn usage_errors_are_one_line() {
+        let rendered = "error: the following required arguments were not provided:\n  <CLIP>\n\n\
+                        Usage: importance-cli score <CLIP>\n\nFor more information, try '--help'.\n";
+        assert_eq!(
+            one_line_usage(rendered),
+            "usage: the following required arguments were not provided: <CLIP> \
+             (importance-cli score <CLIP>; see --help)"
+        );
+        let err = parse(&["c.mp4", "--thread", "2"]).unwrap_err();
+        let line = one_line_usage(&err.render().to_string());
+        assert!(!line.contains('\n'), "{line}");
+        assert!(
+            line.contains("tip: a similar argument exists: '--threads'"),
+            "{line}"
+        );
     }
 
     #[test]

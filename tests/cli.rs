@@ -304,9 +304,13 @@ fn missing_onnx_runtime_exits_4_saying_how_to_get_it() {
 
 #[test]
 fn bad_arguments_exit_2() {
+    // No subcommand at all: the help, on stderr, and exit 2.
+    let bare = Cli::new().run();
+    assert_eq!(bare.code, Some(2));
+    assert!(bare.stdout.is_empty() && bare.stderr.contains("Commands:"));
+    // Every usage error: one line.
     for args in [
-        &[][..],
-        &["score"],
+        &["score"][..],
         &["frobnicate"],
         &["score", TEXTURED, "--no-such-flag"],
         &["score", TEXTURED, "--threshold", "1.5"],

@@ -207,7 +207,7 @@ impl Outcome {
         self
     }
 
-    /// A clap usage error: exit 2, nothing on stdout.
+    /// A clap usage error: exit 2, nothing on stdout, one line on stderr.
     pub fn usage_error(&self) {
         self.no_panic();
         assert_eq!(
@@ -217,6 +217,17 @@ impl Outcome {
             self.context()
         );
         assert!(self.stdout.is_empty(), "stdout not empty{}", self.context());
+        assert_eq!(
+            self.stderr.lines().count(),
+            1,
+            "a usage error is one line{}",
+            self.context()
+        );
+        assert!(
+            self.stderr.starts_with("importance-cli: usage: "),
+            "{}",
+            self.context()
+        );
     }
 }
 
