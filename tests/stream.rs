@@ -610,3 +610,11 @@ fn ctrl_c_and_sigterm_keep_the_lines_and_leave_no_partial_video() {
         assert!(left.is_empty(), "SIG{signal} left {left:?}");
     }
 }
+
+#[test]
+fn pad_short_is_refused_by_stream_which_cannot_use_it() {
+    stream(fixture(TEXTURED))
+        .arg("--pad-short")
+        .run()
+        .failure(2, &["--pad-short does not apply to stream"]);
+}

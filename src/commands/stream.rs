@@ -31,12 +31,17 @@ pub struct StreamCommand {
 /// `stream` from end to end: load the models, then [`run`]. Ctrl-C or SIGTERM stops it after
 /// the record in hand: its lines are kept, a video being rendered is removed, exit 130 or 143.
 pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
+    if command.settings.pad_short {
+        return Err(Error::Settings(
+            "--pad-short does not apply to stream: its first window is the first T frames, and \
+             a video shorter than that has no target frame"
+                .into(),
+        )
+        .into());
+    }
     check_outputs(command)?;
     let mut scorer = Scorer::new(&command.settings)?;
     tell(&scorer);
-    if command.settings.pad_short {
-        message("note: --pad-short has no effect with stream");
-    }
     let outputs = Outputs {
         stop: Some(signals::install().unwrap_or_else(|e| {
             message(&format!("note: Ctrl-C will not stop cleanly: {e}"));
