@@ -141,10 +141,12 @@ fn parse_one(item: &Value, labels: &Labels) -> std::result::Result<Proposal, Str
         .ok_or("`box` must be [x1,y1,x2,y2]")?;
     let mut box_px = [0f32; 4];
     for (dst, v) in box_px.iter_mut().zip(b) {
+        // Finite as f32 too: 1e300 is a finite f64 but an infinite f32.
         *dst = v
             .as_f64()
+            .map(|x| x as f32)
             .filter(|x| x.is_finite())
-            .ok_or("`box` must hold four numbers")? as f32;
+            .ok_or("`box` must hold four finite numbers")?;
     }
     if box_px[0] > box_px[2] || box_px[1] > box_px[3] {
         return Err("`box` must have x1 <= x2 and y1 <= y2".into());
@@ -172,8 +174,9 @@ fn parse_one(item: &Value, labels: &Labels) -> std::result::Result<Proposal, Str
         .get("score")
         .or_else(|| obj.get("detector_score"))
         .and_then(Value::as_f64)
+        .map(|s| s as f32)
         .filter(|s| s.is_finite())
-        .ok_or("`score` (or `detector_score`) must be a number")? as f32;
+        .ok_or("`score` (or `detector_score`) must be a finite number")?;
     Ok(Proposal {
         box_px,
         label_id,
@@ -304,6 +307,9 @@ mod tests {
             r#"[{"box": [0,0,1,1], "label": 999, "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": 12, "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": "999", "score": 0.5}]"#,
+            // Finite as f64, infinite as f32 (found by tests/fuzz.rs).
+            r#"[{"box": [0,0,1,1], "label": "car", "score": 1e300}]"#,
+            r#"[{"box": [0,0,1,1e300], "label": "car", "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "score": 0.5}]"#,
             r#"[{"box": [0,0,1,1], "label": "car"}]"#,
         ] {
