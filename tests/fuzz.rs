@@ -126,7 +126,7 @@ fn check_proposals(bytes: &[u8]) -> Result<(), String> {
     if let Ok(proposals) = parse_proposals(text, &Labels::coco()) {
         for p in proposals {
             let [x1, y1, x2, y2] = p.box_px;
-            if !(x1 <= x2 && y1 <= y2) || !p.score.is_finite() {
+            if x1 > x2 || y1 > y2 || !p.score.is_finite() {
                 return Err(format!("accepted {:?} score {}", p.box_px, p.score));
             }
         }
