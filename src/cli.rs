@@ -28,9 +28,9 @@ use importance_cli::{BackendKind, BoxSource, Precision, Settings};
                   (ORT_DYLIB_PATH, OPENVINO_LIB_DIR, IMPORTANCE_CLI_MODELS); the install prefix \
                   of the executable (PREFIX/lib, PREFIX/share/importance-cli/models); the \
                   checkout it was built in. `importance-cli --version` says what it finds.\n\n\
-                  Exit codes: 0 success, 1 other failure, 2 usage, 3 bad input (clip or \
-                  proposals), 4 model problem (incl. ONNX Runtime or OpenVINO not found, or not \
-                  built in)."
+                  Exit codes: 0 success, 1 other failure (batch: some clips failed), 2 usage, 3 \
+                  bad input (clip or proposals), 4 model problem (incl. ONNX Runtime or OpenVINO \
+                  not found, or not built in), 130 stopped by Ctrl-C, 143 stopped by SIGTERM."
 )]
 pub struct Cli {
     #[command(subcommand)]

@@ -572,7 +572,19 @@ fn help_lists_the_exit_codes() {
         assert!(out.stdout.contains(flag), "help lacks {flag}");
     }
     let out = Cli::new().arg("--help").run();
-    assert!(out.stdout.contains("Exit codes"), "{}", out.stdout);
+    // Every code of the README's table, with its meaning.
+    let text = out.stdout.split_whitespace().collect::<Vec<_>>().join(" ");
+    for code in [
+        "Exit codes: 0 success",
+        "1 other failure",
+        "2 usage",
+        "3 bad input",
+        "4 model problem",
+        "130 stopped by Ctrl-C",
+        "143 stopped by SIGTERM",
+    ] {
+        assert!(text.contains(code), "help lacks {code:?}: {text}");
+    }
 }
 
 #[test]
@@ -587,18 +599,30 @@ fn detector_threshold_overrides_the_metadata() {
         count(&strict) < count(&default),
         "a stricter threshold keeps fewer objects"
     );
+    assert!(count(&strict) > 0, "nothing left to check");
     for o in strict["objects"].as_array().unwrap() {
         assert!(o["detector_score"].as_f64().unwrap() >= 0.999, "{o}");
     }
-    let none = score(fixture(TEXTURED))
-        .args(["--detector-threshold", "1"])
-        .run()
-        .success();
-    assert!(none["objects"]
+    // A threshold in the middle of the default run's scores keeps exactly those at or above it.
+    let mut scores: Vec<f64> = default["objects"]
         .as_array()
         .unwrap()
         .iter()
-        .all(|o| o["detector_score"] == 1.0));
+        .map(|o| o["detector_score"].as_f64().unwrap())
+        .collect();
+    scores.sort_by(|a, b| b.total_cmp(a));
+    assert!(scores.len() >= 3, "too few detections to test: {scores:?}");
+    let middle = scores[scores.len() / 2];
+    let kept = score(fixture(TEXTURED))
+        .args(["--detector-threshold", &middle.to_string()])
+        .run()
+        .success();
+    let expected = scores
+        .iter()
+        .filter(|&&s| s as f32 >= middle as f32)
+        .count();
+    assert_eq!(count(&kept), expected, "threshold {middle}: {scores:?}");
+    assert!(count(&kept) < scores.len());
 }
 
 #[test]
