@@ -53,6 +53,8 @@ args = argparse.Namespace(**json.load(open(sys.argv[1]))["args"])
 args.graph = getattr(args, "graph", "paper")  # runs from before the graph variants
 args.mask_padding = getattr(args, "mask_padding", False)
 args.graph_residual = getattr(args, "graph_residual", False)
+args.box_position = getattr(args, "box_position", False)  # runs from before the node cues
+args.frame_roi = getattr(args, "frame_roi", False)
 print(args.preset, " ".join(importance_model.variant_flags(importance_model.ablation_from_args(args))))
 EOF
 )

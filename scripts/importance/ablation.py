@@ -17,6 +17,12 @@ NAMES = {
     "no-graph": "without the interaction graph",
     "no-global": "without the global descriptor",
     "no-self": "without the self term (E = softmax(IS))",
+    "geometric-pos": "geometric graph, nodes with box position",
+    "no-graph-pos": "no graph, nodes with box position",
+    "pairwise-pos": "pairwise graph, nodes with box position",
+    "geometric-pos-roi": "geometric graph, nodes with box position and frame pixels",
+    "no-graph-pos-roi": "no graph, nodes with box position and frame pixels",
+    "pairwise-pos-roi": "pairwise graph, nodes with box position and frame pixels",
 }
 
 
