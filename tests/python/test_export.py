@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import urllib.error
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+import torchvision.models._api
 
 import export
 from importance import detector as detector_model
@@ -168,6 +170,12 @@ def test_resnet50_detector_exports_box_only(tmp_path) -> None:
 
 def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys, monkeypatch) -> None:
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch-home"))  # no cached weights
+
+    def offline(url: str, *args: object, **kwargs: object) -> None:
+        raise urllib.error.URLError(f"no network in this test ({url})")
+
+    # Offline for sure, also on a machine with network access (where the download would succeed).
+    monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", offline)
     out = tmp_path / "coco.onnx"
     assert export.main(["detector", "--arch", "maskrcnn_resnet50_fpn", "--weights", "coco", "--out", str(out)]) == 1
     err = capsys.readouterr().err

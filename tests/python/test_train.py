@@ -224,7 +224,10 @@ def test_train_command_runs_folds_and_writes_checkpoints(tmp_path: Path, tiny_se
         assert (out / name).exists(), name
     log = [json.loads(line) for name in ("fold0", "fold1") for line in (out / f"{name}.log.jsonl").open()]
     assert [r["fold"] for r in log] == ["fold0", "fold1"]
-    assert all(0.0 <= r["val_ap11"] <= 1.0 and r["loss"] > 0 for r in log)
+    assert all(r["loss"] > 0 and r["epoch"] == 1 for r in log)
+    # The logged validation AP is the AP of the checkpoint on the fold's validation clips.
+    summary = json.loads((out / "summary.json").read_text())
+    assert [f["best_val_ap11"] for f in summary["folds"]] == [r["val_ap11"] for r in log]
     model = im.build("tiny")
     im.load_checkpoint(model, str(out / "fold1.pt"))
 
@@ -238,7 +241,22 @@ def test_detector_training_step_and_export(tmp_path: Path) -> None:
     images, targets = zip(*(detector_training.to_target(item) for item in items), strict=True)
     losses = model(list(images), list(targets))
     assert set(losses) == {"loss_classifier", "loss_box_reg", "loss_objectness", "loss_rpn_box_reg"}
-    sum(losses.values()).backward()  # type: ignore[union-attr]
+
+    # Real optimizer steps on one batch lower its loss, measured with the same seeded sampling of
+    # anchors and RoIs before and after (the sampling alone moves the loss more than 5 steps do).
+    def seeded_loss() -> float:
+        torch.manual_seed(0)
+        with torch.no_grad():
+            return float(sum(model(list(images), list(targets)).values()))
+
+    before = seeded_loss()
+    optimizer = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.001)
+    for step in range(5):
+        torch.manual_seed(step)
+        optimizer.zero_grad()
+        sum(model(list(images), list(targets)).values()).backward()  # type: ignore[union-attr]
+        optimizer.step()
+    assert seeded_loss() < before
     checkpoint = tmp_path / "detector.pt"
     torch.save(model.state_dict(), checkpoint)
     out = tmp_path / "detector.onnx"
