@@ -88,6 +88,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             f" and {counts['missing']} with a missing image in their window"
         )
     print(summary, file=sys.stderr)
+    if counts["zero_area"]:
+        print(
+            f"toi_to_gt: {counts['zero_area']} boxes have zero width or height, {counts['zero_area_important']} of "
+            "them important: left out of the ground truth (no box can overlap one; eval leaves them out too)",
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -108,8 +108,15 @@ def layout_clip(window: Sequence[Path], clip_dir: Path, frames: Sequence[int], c
             target.symlink_to(source.resolve())
 
 
+def zero_area(box: Box) -> bool:
+    """No width or no height (TOI marks objects cut at the image edge so, e.g. `2 144 2 373`)."""
+    return box[2] <= box[0] or box[3] <= box[1]
+
+
 def gt_line(clip: str, objects: Sequence[TOIObject]) -> str:
-    boxes = [list(o.box) for o in objects if o.important]
+    """The clip's important boxes; those of zero area are left out, as `importance-cli eval` leaves
+    them out: no box can overlap one, so it could only ever count as a miss."""
+    boxes = [list(o.box) for o in objects if o.important and not zero_area(o.box)]
     return json.dumps({"clip": clip, "important": boxes}, separators=(",", ":"))
 
 
@@ -123,7 +130,7 @@ def convert(args: argparse.Namespace) -> tuple[list[str], dict[str, int]]:
     prefix = args.prefix if args.prefix is not None else (str(args.clips_dir) if args.clips_dir else None)
     before = args.frames - 1
     lines: list[str] = []
-    counts = {"drives": 0, "boxes": 0, "too_early": 0, "missing": 0}
+    counts = {"drives": 0, "boxes": 0, "too_early": 0, "missing": 0, "zero_area": 0, "zero_area_important": 0}
     for path in args.annotations:
         drive = path.stem
         frames = read_annotations(path)
@@ -141,5 +148,7 @@ def convert(args: argparse.Namespace) -> tuple[list[str], dict[str, int]]:
                 clip_dir = args.clips_dir / drive / f"{frame:06d}"
                 layout_clip([images[f] for f in window_frames], clip_dir, window_frames, args.copy)
             lines.append(gt_line(clip_name(prefix, drive, frame), objects))
-            counts["boxes"] += sum(o.important for o in objects)
+            counts["boxes"] += sum(o.important and not zero_area(o.box) for o in objects)
+            counts["zero_area"] += sum(zero_area(o.box) for o in objects)
+            counts["zero_area_important"] += sum(zero_area(o.box) and o.important for o in objects)
     return lines, counts

@@ -48,6 +48,17 @@ def test_one_clip_per_annotated_frame_with_its_important_boxes(tmp_path: Path) -
     ]
 
 
+def test_zero_area_boxes_are_left_out_and_counted(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ann = tmp_path / "0001.txt"
+    ann.write_text(DRIVE + "13 1 2 144 2 373 1\n13 4 5 5 9 5 0\n13 6 1 1 4 4 1\n")
+    out = tmp_path / "gt.jsonl"
+    assert toi_to_gt.main([str(ann), "--out", str(out)]) == 0
+    assert read_jsonl(out)[-1] == {"clip": "0001/000013", "important": [[1.0, 1.0, 4.0, 4.0]]}
+    err = capsys.readouterr().err
+    assert "4 important boxes" in err
+    assert "2 boxes have zero width or height, 1 of them important: left out" in err
+
+
 def test_several_drives_in_argument_order_and_prefix(tmp_path: Path) -> None:
     (tmp_path / "b.txt").write_text("0 1 0 0 1 1 1\n")
     (tmp_path / "a.txt").write_text("4 1 0 0 2 2 0\n")

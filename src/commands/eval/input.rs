@@ -18,6 +18,9 @@ pub(super) struct GtClip {
 pub(super) struct GroundTruth {
     pub(super) path: PathBuf,
     pub(super) clips: Vec<GtClip>,
+    /// Boxes of zero width or height, left out: no prediction can overlap one, so each would
+    /// only ever count as a miss (TOI has hundreds, objects cut at the image edge).
+    pub(super) zero_area: usize,
     /// Key → (index in `clips`, line).
     pub(super) index: HashMap<String, (usize, usize)>,
 }
@@ -155,16 +158,20 @@ pub(super) fn read_gt(path: &Path, key: ClipKey) -> Result<GroundTruth, EvalErro
     let mut gt = GroundTruth {
         path: path.to_owned(),
         clips: Vec::new(),
+        zero_area: 0,
         index: HashMap::new(),
     };
     for (line, text) in read_lines(path, "ground-truth clips")? {
         let record: GtLine = parse_line(path, line, &text)?;
-        let boxes = record
+        let mut boxes = record
             .important
             .into_iter()
             .enumerate()
             .map(|(i, b)| check_box(path, line, format!("important[{i}]"), b))
             .collect::<Result<Vec<_>, _>>()?;
+        let before = boxes.len();
+        boxes.retain(|b| b[2] > b[0] && b[3] > b[1]);
+        gt.zero_area += before - boxes.len();
         let clip_key = key.key(&record.clip);
         if let Some(&(_, first)) = gt.index.get(&clip_key) {
             return Err(EvalError::DuplicateClip {

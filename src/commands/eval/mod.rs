@@ -173,6 +173,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             threshold,
             key: opts.key,
             left_out,
+            gt_zero_area: gt.zero_area,
         },
         curves,
     })
@@ -320,6 +321,37 @@ mod tests {
         assert_eq!(report.curves.len(), 3);
         let table = report.table();
         assert!(table.contains("mean AP11 over 2 splits"), "{table}");
+    }
+
+    #[test]
+    fn zero_area_ground_truth_boxes_are_left_out_and_reported() {
+        let files = Files::new();
+        // Two degenerate boxes beside c1's two: a zero-width one (an object cut at the image
+        // edge, as in TOI) that a prediction sits on exactly, and a zero-height one.
+        let gt = GT.replace("[50,50,60,60]]", "[50,50,60,60],[2,144,2,373],[5,5,9,5]]");
+        let pred = PRED.replace(
+            r#"{"box":[100,100,110,110],"importance":0.6}"#,
+            r#"{"box":[100,100,110,110],"importance":0.6},{"box":[2,144,2,373],"importance":0.95}"#,
+        );
+        let opts = EvalOptions::new(files.write("p.jsonl", &pred), files.write("gt.jsonl", &gt));
+        let report = evaluate(&opts).unwrap();
+        let plain = evaluate(&EvalOptions::new(
+            files.write("p0.jsonl", PRED),
+            files.write("gt0.jsonl", GT),
+        ))
+        .unwrap();
+        // The same boxes count as without them; the prediction on the degenerate box is a false
+        // positive (it overlaps nothing), ranked first.
+        assert_eq!(report.all.num_gt, plain.all.num_gt);
+        assert_eq!(report.all.num_pred, plain.all.num_pred + 1);
+        assert!(report.all.ap11 < plain.all.ap11);
+        assert_eq!(report.info.gt_zero_area, 2);
+        let table = report.table();
+        assert!(
+            table.contains("2 ground-truth boxes have zero width or height: left out"),
+            "{table}"
+        );
+        assert!(!plain.table().contains("zero width"));
     }
 
     #[test]

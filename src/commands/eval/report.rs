@@ -62,6 +62,8 @@ pub struct EvalInfo {
     /// Splits without a ground-truth box (no important object): their AP is undefined, reported
     /// as 0 and left out of `mean_ap11`.
     pub left_out: Vec<String>,
+    /// Ground-truth boxes of zero width or height, left out of `num_gt` (never matchable).
+    pub gt_zero_area: usize,
 }
 
 /// The threshold precision, recall and F1 were taken at.
@@ -147,6 +149,14 @@ impl EvalReport {
                 out,
                 "eval: {} prediction records are errors; counted as clips with no predictions",
                 info.num_failed
+            );
+        }
+        if info.gt_zero_area > 0 {
+            let _ = writeln!(
+                out,
+                "eval: {} ground-truth boxes have zero width or height: left out (no box can \
+                 overlap one, so each could only count as a miss)",
+                info.gt_zero_area
             );
         }
         if self.all.num_gt == 0 {
