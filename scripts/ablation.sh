@@ -97,7 +97,7 @@ train_one() {
   # The summary is written last: a run killed mid-training (its best.pt partial) is trained again.
   [[ -f $dir/fold$fold.summary.json ]] || $py scripts/train.py train --data "$train_clips/data.jsonl" --out-dir "$dir" \
     --preset "$preset" --epochs "$epochs" --fold "$fold" --folds 3 --lr 3e-3 --threads 1 --workers 1 \
-    $(flags_of "$variant") >"$dir/fold$fold.log" 2>&1
+    $(flags_of "$variant") >"$dir/fold$fold.log" 2>&1 || { say "training $variant fold $fold failed (see $dir/fold$fold.log)"; return 1; }
   # shellcheck disable=SC2046
   $py scripts/train.py test --data "$test_clips/detected.jsonl" --checkpoint "$dir/fold$fold.best.pt" \
     --preset "$preset" --threads 1 --workers 1 $(flags_of "$variant") --out "$dir/fold$fold.test.json.part" \
