@@ -663,7 +663,8 @@ pub struct BatchArgs {
     #[arg(long, value_name = "DIR")]
     pub out_dir: Option<PathBuf>,
 
-    /// Decode workers preparing clips ahead of inference [default: CPUs, at most 4].
+    /// Decode workers preparing clips ahead of inference, at most the CPUs [default: CPUs, at
+    /// most 4].
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
     pub jobs: Option<u16>,
 
@@ -709,10 +710,11 @@ impl BatchArgs {
         }
     }
 
+    /// `--jobs`, at most the CPUs (more decode workers than cores only hold frames in memory).
     pub fn jobs(&self) -> usize {
         self.jobs.map_or_else(
             || std::thread::available_parallelism().map_or(2, |n| n.get().min(4)),
-            usize::from,
+            |n| importance_cli::runtime::capped_threads(usize::from(n)),
         )
     }
 }

@@ -437,6 +437,29 @@ fn out_dash_is_stdout_and_creates_no_file() {
 }
 
 #[test]
+fn out_dash_into_a_closed_pipe_ends_quietly() {
+    // `batch --out - | head -c 10`: the reader goes away after the first line.
+    use std::io::Read;
+    let dir = temp_dir();
+    copies(dir.path(), 6);
+    let mut child = batch()
+        .args(["--quiet", "--out", "-"])
+        .arg(dir.path())
+        .command()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cannot start importance-cli");
+    let mut head = [0u8; 10];
+    child.stdout.take().unwrap().read_exact(&mut head).unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    assert!(!stderr.contains("output"), "{stderr}");
+    assert_eq!(&head, b"{\"schema_v");
+}
+
+#[test]
 fn devices_and_fifos_as_out_are_refused_before_any_read() {
     let dir = temp_dir();
     copies(dir.path(), 1);

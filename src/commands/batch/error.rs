@@ -24,6 +24,9 @@ pub enum BatchError {
     /// Writing the output failed.
     #[error("output: {}: {reason}", path.display())]
     Output { path: PathBuf, reason: String },
+    /// `--out -` and the reader went away (`| head`): the batch stops, quietly.
+    #[error("output: stdout")]
+    StdoutClosed(#[source] io::Error),
     /// Loading the models (before any clip).
     #[error(transparent)]
     Scorer(#[from] Error),
@@ -41,7 +44,7 @@ impl BatchError {
             BatchError::Input { .. } | BatchError::NoClips(_) | BatchError::Refused { .. } => {
                 ExitCode::Usage
             }
-            BatchError::Output { .. } => ExitCode::Failure,
+            BatchError::Output { .. } | BatchError::StdoutClosed(_) => ExitCode::Failure,
             BatchError::Scorer(e) => e.exit_code(),
         }
     }

@@ -107,7 +107,10 @@ impl Sink {
                 let mut out = io::stdout().lock();
                 out.write_all(line.as_bytes())
                     .and_then(|()| out.flush())
-                    .map_err(|e| BatchError::output(Path::new("-"), io_reason(&e)))
+                    .map_err(|e| match e.kind() {
+                        io::ErrorKind::BrokenPipe => BatchError::StdoutClosed(e),
+                        _ => BatchError::output(Path::new("-"), io_reason(&e)),
+                    })
             }
             Sink::Dir(dir) => {
                 let path = record_path(dir, clip);
