@@ -11,7 +11,7 @@ use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use util::{fixture, root, score, temp_dir, Cli, Outcome, DETECTOR_TINY, IMPORTANCE_TINY};
+use util::{fixture, mkfifo, root, score, temp_dir, Cli, Outcome, DETECTOR_TINY, IMPORTANCE_TINY};
 
 /// Scores and timestamps of `batch` and `score` agree to this.
 const TOLERANCE: f64 = 1e-6;
@@ -464,9 +464,7 @@ fn devices_and_fifos_as_out_are_refused_before_any_read() {
     let dir = temp_dir();
     copies(dir.path(), 1);
     let fifo = dir.path().join("f.jsonl");
-    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
-    // SAFETY: mkfifo with a valid NUL-terminated path.
-    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    mkfifo(&fifo);
     for out in [
         Path::new("/dev/zero"),
         Path::new("/dev/full"),

@@ -7,7 +7,7 @@ use std::io::Read;
 use std::path::Path;
 use std::process::Stdio;
 
-use util::{fixture, score, temp_dir, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
+use util::{fixture, mkfifo, score, temp_dir, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
 
 const TEXTURED: &str = "fixtures/clips/textured.mp4";
 
@@ -116,9 +116,7 @@ fn bad_proposals_files_exit_3() {
 fn devices_fifos_and_huge_files_are_refused_by_what_they_are() {
     let dir = temp_dir();
     let fifo = dir.path().join("f.mp4");
-    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
-    // SAFETY: mkfifo with a valid NUL-terminated path.
-    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    mkfifo(&fifo);
     let fifo = fifo.to_str().unwrap();
     for clip in ["/dev/zero", fifo] {
         score(clip)

@@ -7,8 +7,6 @@
 
 use std::fs::{self, File, OpenOptions};
 use std::io;
-#[cfg(unix)]
-use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
 use crate::commands::batch::error::{io_reason, BatchError};
@@ -89,17 +87,12 @@ fn try_lock(_file: &File) -> io::Result<bool> {
     Ok(true)
 }
 
-#[cfg(unix)]
+/// `file` is still the file at `path` (where the platform cannot tell: assumed).
 fn same_file(file: &File, path: &Path) -> bool {
     match (file.metadata(), fs::metadata(path)) {
-        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        (Ok(a), Ok(b)) => crate::files::same_inode(&a, &b).unwrap_or(true),
         _ => false,
     }
-}
-
-#[cfg(not(unix))]
-fn same_file(_file: &File, _path: &Path) -> bool {
-    true
 }
 
 #[cfg(test)]
