@@ -15,6 +15,7 @@ use importance_cli::commands::stream::{Outputs, StreamCommand};
 use importance_cli::commands::version;
 use importance_cli::locate;
 use importance_cli::pipeline::sliding::StreamOptions;
+use importance_cli::runtime::CacheSetting;
 use importance_cli::video::Target;
 use importance_cli::{BackendKind, BoxSource, Precision, Settings};
 
@@ -325,6 +326,16 @@ pub struct ModelArgs {
     #[arg(long, value_name = "PATH")]
     pub openvino_lib: Option<PathBuf>,
 
+    /// Where the runtime keeps what it builds from a model (ONNX Runtime's optimized graph,
+    /// OpenVINO's compiled model), so that later processes skip building it [default:
+    /// $XDG_CACHE_HOME/importance-cli, else ~/.cache/importance-cli].
+    #[arg(long, value_name = "DIR", conflicts_with = "no_cache")]
+    pub cache_dir: Option<PathBuf>,
+
+    /// Build the models afresh in every process, and write no cache.
+    #[arg(long)]
+    pub no_cache: bool,
+
     /// Add `timings_ms` to each record: wall-clock milliseconds for decode, detect,
     /// preprocess, importance and the clip's total.
     #[arg(long)]
@@ -427,6 +438,11 @@ impl ModelArgs {
             },
             ort_lib: self.ort_lib.clone(),
             openvino_lib: self.openvino_lib.clone(),
+            cache: match (&self.cache_dir, self.no_cache) {
+                (_, true) => CacheSetting::Off,
+                (Some(dir), false) => CacheSetting::Dir(dir.clone()),
+                (None, false) => CacheSetting::Default,
+            },
             timings: self.timings,
         }
     }

@@ -10,7 +10,9 @@
 mod util;
 
 use serde_json::Value;
-use util::{fixture, root, score, temp_dir, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
+use util::{
+    fixture, root, score, temp_dir, test_cache_home, write, Cli, DETECTOR_TINY, IMPORTANCE_TINY,
+};
 
 /// Parity tolerances (issue 9): importance within 1e-4, boxes within 0.5 px.
 const SCORE_TOL: f64 = 1e-4;
@@ -445,4 +447,138 @@ fn paper_size_models_fp32_equal_onnx_runtime() {
     eprintln!("paper-size importance model on 12 shared boxes: {a:?}");
     assert_eq!((a.counts.1, a.matched), (12, 12), "{a:?}");
     assert!(a.max_importance <= SCORE_TOL, "{a:?}");
+}
+
+/// `bench-sessions` of the textured clip with `importance` and the tiny detector: whether each
+/// compiled model came from the cache (`importance`, `detector`).
+fn cached(importance: &std::path::Path, extra: &[&str]) -> (Value, Value) {
+    let times = with_openvino(
+        Cli::new().args(["bench-sessions", fixture(TEXTURED), "--repeat", "1"]),
+        "fp32",
+    )
+    .arg("--importance-model")
+    .arg(importance)
+    .args(["--detector-model", fixture(DETECTOR_TINY)])
+    .args(extra)
+    .run()
+    .success();
+    (
+        times["importance_from_cache"].clone(),
+        times["detector_from_cache"].clone(),
+    )
+}
+
+fn entries(cache: &std::path::Path) -> Vec<std::path::PathBuf> {
+    util::cache_entries(cache, "openvino")
+}
+
+#[test]
+fn the_compiled_model_cache_is_reused_and_a_changed_model_is_compiled_again() {
+    let dir = temp_dir();
+    let cache = dir.path().join("cache");
+    let cache_arg = ["--cache-dir", cache.to_str().expect("utf-8")];
+    let model = dir.path().join("importance.onnx");
+    std::fs::copy(root().join(IMPORTANCE_TINY), &model).unwrap();
+
+    assert_eq!(cached(&model, &cache_arg), (false.into(), false.into()));
+    let first = entries(&cache);
+    assert_eq!(first.len(), 2, "an entry per model: {first:?}");
+    assert_eq!(cached(&model, &cache_arg), (true.into(), true.into()));
+    assert_eq!(entries(&cache), first, "no new entry for the same models");
+
+    // The same path, other contents: compiled again, into an entry of its own.
+    let other = fixture("fixtures/models/synth/importance.onnx");
+    std::fs::copy(root().join(other), &model).unwrap();
+    assert_eq!(cached(&model, &cache_arg), (false.into(), true.into()));
+    assert_eq!(entries(&cache).len(), 3);
+    assert_eq!(cached(&model, &cache_arg), (true.into(), true.into()));
+    // And it scores as the new model does without any cache, not as the old one.
+    let scored = |extra: &[&str]| {
+        with_openvino(
+            Cli::new().args(["score", TEXTURED, "--detector-model", DETECTOR_TINY]),
+            "fp32",
+        )
+        .arg("--importance-model")
+        .arg(&model)
+        .args(extra)
+        .run()
+        .success()
+    };
+    let uncached = scored(&["--no-cache"]);
+    assert_eq!(scored(&cache_arg)["objects"], uncached["objects"]);
+    let old = with_openvino(score(TEXTURED), "fp32")
+        .arg("--no-cache")
+        .run()
+        .success();
+    assert_ne!(
+        old["objects"], uncached["objects"],
+        "the two models must differ"
+    );
+
+    // Another precision is another entry.
+    let bf16 = with_openvino(
+        Cli::new().args(["bench-sessions", TEXTURED, "--repeat", "1"]),
+        "bf16",
+    )
+    .args(["--detector-model", DETECTOR_TINY])
+    .arg("--importance-model")
+    .arg(&model)
+    .args(cache_arg)
+    .run()
+    .success();
+    assert_eq!(bf16["importance_from_cache"], false);
+    assert_eq!(entries(&cache).len(), 5);
+}
+
+#[test]
+fn the_cache_defaults_to_xdg_and_can_be_turned_off() {
+    let dir = temp_dir();
+    let xdg = dir.path().join("xdg");
+    let run = |extra: &[&str]| {
+        with_openvino(
+            Cli::new().args(["bench-sessions", fixture(TEXTURED), "--repeat", "1"]),
+            "fp32",
+        )
+        .args(["--importance-model", IMPORTANCE_TINY])
+        .args(["--detector-model", DETECTOR_TINY])
+        .args(extra)
+        .env("XDG_CACHE_HOME", &xdg)
+        .run()
+        .success()
+    };
+    let off = run(&["--no-cache"]);
+    assert_eq!(off["importance_from_cache"], Value::Null);
+    let ours = xdg.join("importance-cli");
+    assert!(!ours.exists(), "--no-cache wrote {}", ours.display());
+    assert_eq!(run(&[])["importance_from_cache"], false);
+    assert_eq!(entries(&xdg.join("importance-cli")).len(), 2);
+    assert_eq!(run(&[])["detector_from_cache"], true);
+    // The tests' own default is in the build tree.
+    assert!(test_cache_home().starts_with(env!("CARGO_TARGET_TMPDIR")));
+    Cli::new()
+        .args(["score", TEXTURED, "--cache-dir", "c", "--no-cache"])
+        .run()
+        .usage_error();
+}
+
+#[test]
+fn a_cache_folder_that_cannot_be_made_is_a_warning_not_a_failure() {
+    let dir = temp_dir();
+    let not_a_folder = write(dir.path(), "file", "");
+    let out = with_openvino(score(fixture(TEXTURED)), "fp32")
+        .arg("--cache-dir")
+        .arg(&not_a_folder)
+        .run();
+    let scored = out.success();
+    assert!(
+        out.stderr.contains("cannot create the cache folder")
+            && out.stderr.contains("without the cache"),
+        "{}",
+        out.stderr
+    );
+    let uncached = with_openvino(score(TEXTURED), "fp32")
+        .arg("--no-cache")
+        .run()
+        .success();
+    assert_eq!(scored["objects"], uncached["objects"]);
 }

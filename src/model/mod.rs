@@ -41,16 +41,24 @@ fn load(
         }
         Err(e) => return Err(err(ModelError::Unreadable(e.to_string()))),
     };
-    // Hashing a paper-size model takes about as long as a fifth of building its session,
-    // which runs mostly on one core: do it on the other.
-    let (session, sha256) = std::thread::scope(|scope| {
-        let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
-        let session = backend.load(&bytes, fixed_shapes, contract);
-        (session, hash.join())
-    });
+    let (session, sha256) = if backend.caches() {
+        // The hash is the cache entry's key: first.
+        let sha256 = format!("{:x}", Sha256::digest(&bytes));
+        let session = backend.load(&bytes, Some(&sha256), fixed_shapes, contract);
+        (session, sha256)
+    } else {
+        // Hashing a paper-size model takes about as long as a fifth of building its session,
+        // which runs mostly on one core: do it on the other.
+        let (session, sha256) = std::thread::scope(|scope| {
+            let hash = scope.spawn(|| format!("{:x}", Sha256::digest(&bytes)));
+            let session = backend.load(&bytes, None, fixed_shapes, contract);
+            (session, hash.join())
+        });
+        let sha256 =
+            sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
+        (session, sha256)
+    };
     let session = session.map_err(err)?;
-    let sha256 =
-        sha256.map_err(|_| Error::Internal(format!("{}: hashing failed", path.display())))?;
     // Read from the file itself rather than from the runtime, so that every backend sees the
     // same metadata; the runtime has already accepted the file, so this rarely fails.
     let metadata = onnx_metadata(&bytes, METADATA_KEY).map_err(|reason| {
@@ -64,6 +72,7 @@ fn load(
         sha256,
         backend: backend.kind(),
         precision: session.precision(),
+        from_cache: session.loaded_from_cache(),
     };
     Ok((session, file, metadata))
 }
@@ -132,6 +141,8 @@ pub struct ModelFile {
     pub backend: BackendKind,
     /// What the backend compiled the model for (a runtime may not honour a request).
     pub precision: Precision,
+    /// Whether the backend took the built model from its cache (`None`: it has none).
+    pub from_cache: Option<bool>,
 }
 
 /// A checked importance model; scored by [`crate::pipeline::importance::score`].

@@ -24,7 +24,7 @@ use crate::report::json::{
     Timings, WindowInfo, SCHEMA_VERSION,
 };
 use crate::runtime::session::{Backend, BackendKind, Precision};
-use crate::runtime::{self, BackendOptions};
+use crate::runtime::{self, BackendOptions, CacheSetting};
 use crate::video::{self, Frame, Target, Window};
 
 /// Where the boxes come from.
@@ -61,6 +61,8 @@ pub struct Settings {
     /// `--openvino-lib`; `None` searches the usual places (see
     /// [`crate::runtime::BackendOptions::openvino_lib`]).
     pub openvino_lib: Option<PathBuf>,
+    /// Where a backend keeps what it builds between processes (OpenVINO's compiled models).
+    pub cache: CacheSetting,
     /// Put each clip's [`Timings`] into its report.
     pub timings: bool,
 }
@@ -112,6 +114,7 @@ impl Scorer {
             threads: settings.threads,
             ort_lib: settings.ort_lib.clone(),
             openvino_lib: settings.openvino_lib.clone(),
+            cache: settings.cache.clone(),
         })?;
         let runtime = opened.as_ref();
         // Building a session is mostly single-threaded: the two models load side by side. The
@@ -364,6 +367,9 @@ pub struct SessionTimes {
     /// One entry per repeat; empty with `--proposals` (no detector).
     pub detect_ms: Vec<f64>,
     pub importance_ms: Vec<f64>,
+    /// Whether the backend took each compiled model from its cache (`null`: no cache).
+    pub importance_from_cache: Option<bool>,
+    pub detector_from_cache: Option<bool>,
 }
 
 impl Scorer {
@@ -375,13 +381,17 @@ impl Scorer {
     pub fn time_sessions(&mut self, prepared: &Prepared, repeats: usize) -> Result<SessionTimes> {
         let meta = self.importance.meta.clone();
         let last = &prepared.target;
-        let mut times = SessionTimes::default();
+        let mut times = SessionTimes {
+            importance_from_cache: self.importance.file.from_cache,
+            ..SessionTimes::default()
+        };
         let (image, candidates) = match &mut self.boxes {
             Boxes::Detector {
                 model,
                 labels,
                 threshold,
             } => {
+                times.detector_from_cache = model.file.from_cache;
                 let image = detect::image_tensor(last)?;
                 let t = Instant::now();
                 let all = detect::detect(model, &image, labels)?;

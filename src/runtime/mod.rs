@@ -3,6 +3,7 @@
 //! [`open`] finds and loads the one the settings choose; [`crate::model`] then builds sessions
 //! through it and checks them against the contract the same way for every backend.
 
+pub mod cache;
 #[cfg(feature = "openvino")]
 pub mod openvino_backend;
 pub mod ort_backend;
@@ -12,6 +13,7 @@ pub mod session;
 use std::path::PathBuf;
 
 use crate::error::{Error, Result};
+pub use crate::runtime::cache::CacheSetting;
 use crate::runtime::session::{Backend, BackendKind, Precision};
 
 /// Everything needed to open a backend.
@@ -25,6 +27,8 @@ pub struct BackendOptions {
     pub ort_lib: Option<PathBuf>,
     /// `--openvino-lib`: the folder of the OpenVINO libraries (or its `libopenvino_c.so`).
     pub openvino_lib: Option<PathBuf>,
+    /// `--cache-dir` / `--no-cache`: where the runtime keeps built models between processes.
+    pub cache: CacheSetting,
 }
 /// The most threads a session gets: the CPUs this process may use. More never helps, and
 /// thousands of them made ONNX Runtime's exit hang (`--threads 5000`).
@@ -59,6 +63,7 @@ pub fn open(options: &BackendOptions) -> Result<Box<dyn Backend>> {
             Ok(Box::new(crate::runtime::ort_backend::OrtRuntime::load(
                 &lib,
                 options.threads,
+                options.cache.root(),
             )?))
         }
         BackendKind::OpenVino => open_openvino(options),
@@ -73,6 +78,7 @@ fn open_openvino(options: &BackendOptions) -> Result<Box<dyn Backend>> {
             &lib,
             options.precision,
             options.threads,
+            options.cache.root(),
         )?,
     ))
 }

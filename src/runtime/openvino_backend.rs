@@ -6,6 +6,7 @@
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use ndarray::ArrayViewD;
 use openvino::{
@@ -15,6 +16,7 @@ use openvino::{
 
 use crate::error::{Error, ModelError, Result};
 use crate::locate::{self, Source};
+use crate::runtime::cache;
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
     one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
@@ -29,6 +31,8 @@ const HOW_TO_GET: &str = "get them with scripts/fetch_openvino.sh (or scripts/se
     scripts/install.sh puts them in PREFIX/lib), or point --openvino-lib or OPENVINO_LIB_DIR at \
     the folder of libopenvino_c.so; or use --backend ort";
 const TITLE: &str = "OpenVINO";
+/// The compiled model's property that says whether it was imported from the cache.
+const LOADED_FROM_CACHE: &str = "LOADED_FROM_CACHE";
 
 // ---------------------------------------------------------------------------------------------
 // Finding and loading OpenVINO
@@ -118,7 +122,13 @@ pub struct OpenVinoRuntime {
     threads: Option<usize>,
     /// The CPU as OpenVINO names it.
     cpu: String,
+    /// OpenVINO's build number, part of every cache key.
+    version: String,
+    /// The root of the compiled-model cache; `None`: off.
+    cache_root: Option<PathBuf>,
     warnings: Vec<String>,
+    /// Warnings of model loads (a cache folder that cannot be made), which run side by side.
+    load_warnings: Mutex<Vec<String>>,
 }
 
 impl OpenVinoRuntime {
@@ -129,6 +139,7 @@ impl OpenVinoRuntime {
         lib: &Path,
         precision: Precision,
         threads: Option<usize>,
+        cache_root: Option<PathBuf>,
     ) -> Result<OpenVinoRuntime> {
         let lib_err = |reason: String| Error::OpenVino {
             path: lib.to_path_buf(),
@@ -169,7 +180,10 @@ impl OpenVinoRuntime {
             precision,
             threads,
             cpu,
+            version: openvino::version().build_number,
+            cache_root,
             warnings,
+            load_warnings: Mutex::new(Vec::new()),
         })
     }
 
@@ -181,26 +195,58 @@ impl OpenVinoRuntime {
         &self.cpu
     }
 
+    /// The precision's name as OpenVINO's inference-precision hint spells it.
+    fn precision_hint(&self) -> &'static str {
+        match self.precision {
+            Precision::Fp32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+
+    /// The cache folder for the model with this hash, made if need be; `None` without a cache
+    /// or when the folder cannot be made (then with a warning: the model still loads).
+    fn cache_folder(&self, sha256: Option<&str>) -> Option<PathBuf> {
+        let (root, sha256) = (self.cache_root.as_ref()?, sha256?);
+        cache::EntryKey {
+            backend: BackendKind::OpenVino.name(),
+            runtime_version: &self.version,
+            model_sha256: sha256,
+            precision: self.precision_hint(),
+            threads: self.threads,
+            cpu: &self.cpu,
+        }
+        .prepare(root)
+        .map_err(|reason| self.warn(format!("{reason}; compiling without the cache")))
+        .ok()
+    }
+
+    fn warn(&self, warning: String) {
+        if let Ok(mut warnings) = self.load_warnings.lock() {
+            warnings.push(warning);
+        }
+    }
+
     /// A Core for one model. In the 0.11 bindings properties are set on the Core and hold for
     /// every model it compiles later; a Core per model also lets the two models compile side by
     /// side (the bindings need `&mut Core` to compile).
-    fn core(&self) -> Result<Core, String> {
+    fn core(&self, cache_folder: Option<&Path>) -> Result<Core, String> {
         let mut core = Core::new().map_err(|e| e.to_string())?;
         let mut set = |key: RwPropertyKey, value: &str| {
             core.set_property(&DeviceType::CPU, &key, value)
                 .map_err(|e| e.to_string())
         };
         // Explicit both ways: on a CPU with AMX, OpenVINO's default is bf16, not fp32.
-        let precision = match self.precision {
-            Precision::Fp32 => "f32",
-            Precision::Bf16 => "bf16",
-        };
-        set(RwPropertyKey::HintInferencePrecision, precision)?;
+        set(RwPropertyKey::HintInferencePrecision, self.precision_hint())?;
         // One clip at a time: one stream, all its threads on that request.
         set(RwPropertyKey::HintPerformanceMode, "LATENCY")?;
         set(RwPropertyKey::NumStreams, "1")?;
         if let Some(n) = self.threads {
             set(RwPropertyKey::InferenceNumThreads, &n.to_string())?;
+        }
+        if let Some(folder) = cache_folder {
+            // OpenVINO writes the compiled blob there, and reads it back in the next process
+            // (after checking its own hash of the model and properties too).
+            set(RwPropertyKey::CacheDir, &folder.to_string_lossy())?;
         }
         Ok(core)
     }
@@ -214,6 +260,7 @@ impl Backend for OpenVinoRuntime {
     fn load(
         &self,
         onnx: &[u8],
+        sha256: Option<&str>,
         _fixed_shapes: bool,
         contract: &'static str,
     ) -> Result<Box<dyn Session>, ModelError> {
@@ -222,16 +269,33 @@ impl Backend for OpenVinoRuntime {
             reason: one_line(&e.to_string()),
             contract,
         };
-        let mut core = self
-            .core()
-            .map_err(|e| ModelError::Inference(format!("{TITLE}: {}", one_line(&e))))?;
+        let core_for = |folder: Option<&Path>| {
+            self.core(folder)
+                .map_err(|e| ModelError::Inference(format!("{TITLE}: {}", one_line(&e))))
+        };
+        let mut cache_folder = self.cache_folder(sha256);
+        let mut core = core_for(cache_folder.as_deref())?;
         let model = core
             .read_model_from_buffer(onnx, None)
             .map_err(unreadable)?;
         let signature = signature_of(&model).map_err(unreadable)?;
-        let mut compiled = core
-            .compile_model(&model, DeviceType::CPU)
-            .map_err(unreadable)?;
+        let mut compiled = match (core.compile_model(&model, DeviceType::CPU), &cache_folder) {
+            (Ok(compiled), _) => compiled,
+            // OpenVINO recompiles a damaged blob by itself; anything else the cache folder
+            // causes (a disk that is full, a folder it may not write) must not stop the run.
+            (Err(e), Some(folder)) => {
+                self.warn(format!(
+                    "{TITLE} failed with the cache folder {}: {}; compiling without the cache",
+                    folder.display(),
+                    one_line(&e.to_string())
+                ));
+                cache_folder = None;
+                core = core_for(None)?;
+                core.compile_model(&model, DeviceType::CPU)
+                    .map_err(unreadable)?
+            }
+            (Err(e), None) => return Err(unreadable(e)),
+        };
         drop(model);
         // What the plugin settled on, which the output reports.
         let precision = match compiled
@@ -242,6 +306,11 @@ impl Backend for OpenVinoRuntime {
             Ok("f32") => Precision::Fp32,
             _ => self.precision,
         };
+        let from_cache = cache_folder.map(|_| {
+            compiled
+                .get_property(&PropertyKey::Other(LOADED_FROM_CACHE.into()))
+                .is_ok_and(|value| value.eq_ignore_ascii_case("yes") || value == "true")
+        });
         let request = compiled.create_infer_request().map_err(unreadable)?;
         Ok(Box::new(OvSession {
             request,
@@ -249,11 +318,20 @@ impl Backend for OpenVinoRuntime {
             _core: core,
             signature,
             precision,
+            from_cache,
         }))
     }
 
+    fn caches(&self) -> bool {
+        self.cache_root.is_some()
+    }
+
     fn warnings(&self) -> Vec<String> {
-        self.warnings.clone()
+        let mut warnings = self.warnings.clone();
+        if let Ok(loads) = self.load_warnings.lock() {
+            warnings.extend(loads.iter().cloned());
+        }
+        warnings
     }
 }
 
@@ -302,6 +380,7 @@ struct OvSession {
     _core: Core,
     signature: Signature,
     precision: Precision,
+    from_cache: Option<bool>,
 }
 
 impl Session for OvSession {
@@ -311,6 +390,10 @@ impl Session for OvSession {
 
     fn precision(&self) -> Precision {
         self.precision
+    }
+
+    fn loaded_from_cache(&self) -> Option<bool> {
+        self.from_cache
     }
 
     fn run(

@@ -8,12 +8,13 @@ use std::sync::Mutex;
 
 use ndarray::ArrayViewD;
 use ort::environment::Environment;
-use ort::session::builder::GraphOptimizationLevel;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 use ort::session::{Session as OrtSession, SessionInputValue};
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
 use crate::error::{Error, ModelError, Result};
 use crate::locate::{self, Source};
+use crate::runtime::cache;
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
     one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
@@ -117,12 +118,39 @@ pub struct OrtRuntime {
     env: Environment,
     lib: PathBuf,
     threads: Option<usize>,
+    /// The root of the model cache (optimized graphs); `None`: off.
+    cache_root: Option<PathBuf>,
+    /// The library's version, part of every cache key.
+    version: String,
+    /// Warnings of model loads (a cache entry that cannot be used), which run side by side.
+    load_warnings: Mutex<Vec<String>>,
+}
+
+/// The file of a cache entry: the graph as ONNX Runtime optimized it for this CPU.
+const OPTIMIZED_MODEL: &str = "optimized.onnx";
+
+/// The CPU for cache keys: its model name and instruction-set flags, which decide the layouts
+/// ONNX Runtime's optimizer picks (the saved graph is only valid on such a CPU).
+fn cpu_identity() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|line| line.starts_with(name))
+            .and_then(|line| line.split_once(':'))
+            .map_or("", |(_, value)| value.trim())
+            .to_string()
+    };
+    format!("{} [{}]", field("model name"), field("flags"))
 }
 
 impl OrtRuntime {
     /// Load the library at `lib` (once per process; later calls reuse the first library) and
     /// create the environment. `threads` limits each session's intra-op thread pool.
-    pub fn load(lib: &Path, threads: Option<usize>) -> Result<OrtRuntime> {
+    pub fn load(
+        lib: &Path,
+        threads: Option<usize>,
+        cache_root: Option<PathBuf>,
+    ) -> Result<OrtRuntime> {
         let runtime_err = |reason: String| Error::Runtime {
             path: lib.to_path_buf(),
             reason,
@@ -148,11 +176,113 @@ impl OrtRuntime {
                 env
             }
         };
+        // Without a version there is no safe key: then no cache.
+        let version = library_version(lib).ok();
         Ok(OrtRuntime {
             env,
             lib: lib.to_path_buf(),
             threads,
+            cache_root: cache_root.filter(|_| version.is_some()),
+            version: version.unwrap_or_default(),
+            load_warnings: Mutex::new(Vec::new()),
         })
+    }
+
+    fn warn(&self, warning: String) {
+        if let Ok(mut warnings) = self.load_warnings.lock() {
+            warnings.push(warning);
+        }
+    }
+
+    /// The cache entry's folder for the model with this hash, made if need be.
+    fn cache_folder(&self, sha256: Option<&str>) -> Option<PathBuf> {
+        let (root, sha256) = (self.cache_root.as_ref()?, sha256?);
+        cache::EntryKey {
+            backend: BackendKind::Ort.name(),
+            runtime_version: &self.version,
+            model_sha256: sha256,
+            precision: Precision::Fp32.name(),
+            // The optimized graph does not depend on the thread count: one entry for all.
+            threads: None,
+            cpu: &cpu_identity(),
+        }
+        .prepare(root)
+        .map_err(|reason| self.warn(format!("{reason}; optimizing the model without the cache")))
+        .ok()
+    }
+
+    /// A session builder with this runtime's options at optimization `level`.
+    fn builder(
+        &self,
+        fixed_shapes: bool,
+        level: GraphOptimizationLevel,
+    ) -> Result<SessionBuilder, ModelError> {
+        // ort's builder errors carry the builder and are not Send/Sync: turn them into text here.
+        let mut builder = OrtSession::builder(&self.env)
+            .map_err(|e| ModelError::Inference(one_line(&e.to_string())))?;
+        let builder_err = |e: ort::Error<_>| ModelError::Inference(one_line(&e.to_string()));
+        if let Some(n) = self.threads {
+            builder = builder.with_intra_threads(n).map_err(builder_err)?;
+            builder = builder.with_inter_threads(1).map_err(builder_err)?;
+        }
+        builder = builder
+            .with_optimization_level(level)
+            .map_err(builder_err)?;
+        // Idle pool threads sleep instead of spinning: the two sessions' pools (and batch's
+        // decode workers, and anything else on the machine) then stop taking cores from the one
+        // that is running. Measured here: importance 5% and detector 2% faster alone, 10% and
+        // 6% faster beside a busy process (docs/benchmarks.md).
+        builder = builder.with_intra_op_spinning(false).map_err(builder_err)?;
+        // The detector's tensors change shape with every image and every set of detections, so
+        // ONNX Runtime's memory pattern (planned per shape) only piles up plans: off, about 300 MB
+        // less peak RSS in `batch` at the same speed.
+        if !fixed_shapes {
+            builder = builder.with_memory_pattern(false).map_err(builder_err)?;
+        }
+        Ok(builder)
+    }
+
+    /// The session from the cache entry in `folder`; else built from `onnx` with its optimized
+    /// graph saved there for the next process. `None` when neither works (the caller then
+    /// builds without the cache, and reports the model's own problem if it has one).
+    fn load_cached(
+        &self,
+        onnx: &[u8],
+        folder: &Path,
+        fixed_shapes: bool,
+    ) -> Option<(OrtSession, bool)> {
+        let saved = folder.join(OPTIMIZED_MODEL);
+        if saved.is_file() {
+            // Optimized already (every optimisation, for this CPU): optimizing it again would
+            // only cost time, and gives the same graph (checked in tests/cli.rs).
+            let session = self
+                .builder(fixed_shapes, GraphOptimizationLevel::Disable)
+                .ok()?
+                .commit_from_file(&saved);
+            match session {
+                Ok(session) => return Some((session, true)),
+                Err(e) => self.warn(format!(
+                    "the cached model {} is unusable ({}); optimizing the model again",
+                    saved.display(),
+                    one_line(&e.to_string())
+                )),
+            }
+        }
+        // Written under a name of its own, then renamed: a process reading the entry meanwhile,
+        // or a kill, never finds half a file.
+        let partial = folder.join(format!("{OPTIMIZED_MODEL}.{}.partial", std::process::id()));
+        // Every graph optimisation (ONNX Runtime's default too; said here so that it stays).
+        let session = self
+            .builder(fixed_shapes, GraphOptimizationLevel::All)
+            .ok()?
+            .with_optimized_model_path(&partial)
+            .ok()?
+            .commit_from_memory(onnx);
+        let saved_it = session.is_ok() && std::fs::rename(&partial, &saved).is_ok();
+        if !saved_it {
+            let _ = std::fs::remove_file(&partial);
+        }
+        session.ok().map(|session| (session, false))
     }
 
     pub fn library(&self) -> &Path {
@@ -168,45 +298,49 @@ impl Backend for OrtRuntime {
     fn load(
         &self,
         onnx: &[u8],
+        sha256: Option<&str>,
         fixed_shapes: bool,
         contract: &'static str,
     ) -> Result<Box<dyn Session>, ModelError> {
-        // ort's builder errors carry the builder and are not Send/Sync: turn them into text here.
-        let mut builder = OrtSession::builder(&self.env)
-            .map_err(|e| ModelError::Inference(one_line(&e.to_string())))?;
-        let builder_err = |e: ort::Error<_>| ModelError::Inference(one_line(&e.to_string()));
-        if let Some(n) = self.threads {
-            builder = builder.with_intra_threads(n).map_err(builder_err)?;
-            builder = builder.with_inter_threads(1).map_err(builder_err)?;
+        if let Some(folder) = self.cache_folder(sha256) {
+            if let Some((session, from_cache)) = self.load_cached(onnx, &folder, fixed_shapes) {
+                return Ok(Box::new(Ort {
+                    session,
+                    from_cache: Some(from_cache),
+                }));
+            }
         }
         // Every graph optimisation (ONNX Runtime's default too; said here so that it stays).
-        builder = builder
-            .with_optimization_level(GraphOptimizationLevel::All)
-            .map_err(builder_err)?;
-        // Idle pool threads sleep instead of spinning: the two sessions' pools (and batch's
-        // decode workers, and anything else on the machine) then stop taking cores from the one
-        // that is running. Measured here: importance 5% and detector 2% faster alone, 10% and
-        // 6% faster beside a busy process (docs/benchmarks.md).
-        builder = builder.with_intra_op_spinning(false).map_err(builder_err)?;
-        // The detector's tensors change shape with every image and every set of detections, so
-        // ONNX Runtime's memory pattern (planned per shape) only piles up plans: off, about 300 MB
-        // less peak RSS in `batch` at the same speed.
-        if !fixed_shapes {
-            builder = builder.with_memory_pattern(false).map_err(builder_err)?;
-        }
-        let session = builder
+        let session = self
+            .builder(fixed_shapes, GraphOptimizationLevel::All)?
             .commit_from_memory(onnx)
             .map_err(|e| ModelError::NotOnnx {
                 reason: one_line(&e.to_string()),
                 contract,
             })?;
-        Ok(Box::new(Ort { session }))
+        Ok(Box::new(Ort {
+            session,
+            from_cache: None,
+        }))
+    }
+
+    fn caches(&self) -> bool {
+        self.cache_root.is_some()
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        self.load_warnings
+            .lock()
+            .map(|warnings| warnings.clone())
+            .unwrap_or_default()
     }
 }
 
 /// One ONNX Runtime session.
 struct Ort {
     session: OrtSession,
+    /// `Some` when built through the cache (`true`: from a saved entry).
+    from_cache: Option<bool>,
 }
 
 fn elem(ty: &TensorElementType) -> Elem {
@@ -238,6 +372,10 @@ impl Session for Ort {
 
     fn precision(&self) -> Precision {
         Precision::Fp32
+    }
+
+    fn loaded_from_cache(&self) -> Option<bool> {
+        self.from_cache
     }
 
     fn run(

@@ -96,6 +96,12 @@ pub trait Session: Send {
     /// The precision the runtime actually compiled the model for.
     fn precision(&self) -> Precision;
 
+    /// Whether the runtime took the built model from its cache rather than building it; `None`
+    /// for a backend without a cache.
+    fn loaded_from_cache(&self) -> Option<bool> {
+        None
+    }
+
     /// Run the model on `inputs` (all `f32`) and return `outputs` in that order, `None` for a
     /// name the model does not have. An output of another element type than `f32` or `i64` is an
     /// error.
@@ -111,15 +117,24 @@ pub trait Session: Send {
 pub trait Backend: Sync {
     fn kind(&self) -> BackendKind;
 
-    /// Build a session from the bytes of an ONNX file. `fixed_shapes`: every run has the same
-    /// input and output shapes (the importance model; not the detector). `contract` is what the
-    /// model should have been, for the message when the runtime cannot read it.
+    /// Build a session from the bytes of an ONNX file. `sha256`: the file's hex SHA-256, given
+    /// when [`Backend::caches`] says so (the key of its cache entry). `fixed_shapes`: every run
+    /// has the same input and output shapes (the importance model; not the detector).
+    /// `contract` is what the model should have been, for the message when the runtime cannot
+    /// read it.
     fn load(
         &self,
         onnx: &[u8],
+        sha256: Option<&str>,
         fixed_shapes: bool,
         contract: &'static str,
     ) -> Result<Box<dyn Session>, ModelError>;
+
+    /// Whether [`Backend::load`] keeps what it builds in a cache between processes, and so
+    /// needs the file's hash before it starts.
+    fn caches(&self) -> bool {
+        false
+    }
 
     /// Things the user should be warned about (e.g. bf16 on a CPU without native bf16).
     fn warnings(&self) -> Vec<String> {

@@ -1,8 +1,10 @@
-"""Shared fixtures: the paper-size importance model, exported once per test session, and torch's
-thread count restored after every test."""
+"""Shared fixtures: the paper-size importance model, exported once per test session, torch's
+thread count restored after every test, and a cache folder of the session's own for the
+importance-cli runs (OpenVINO's compiled models go there, not into the home folder)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -10,6 +12,19 @@ import pytest
 import torch
 
 import export
+
+
+@pytest.fixture(scope="session", autouse=True)
+def cache_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """XDG_CACHE_HOME of every importance-cli the tests run."""
+    before = os.environ.get("XDG_CACHE_HOME")
+    home = tmp_path_factory.mktemp("xdg-cache")
+    os.environ["XDG_CACHE_HOME"] = str(home)
+    yield home
+    if before is None:
+        del os.environ["XDG_CACHE_HOME"]
+    else:
+        os.environ["XDG_CACHE_HOME"] = before
 
 
 @pytest.fixture(autouse=True)

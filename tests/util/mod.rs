@@ -35,6 +35,20 @@ pub fn score(clip: &str) -> Cli {
         .args(["--detector-model", fixture(DETECTOR_TINY)])
 }
 
+/// The entries' folders of one backend in a model cache (`CACHE/BACKEND/KEY`), sorted.
+pub fn cache_entries(cache: &Path, backend: &str) -> Vec<PathBuf> {
+    let mut found: Vec<_> = std::fs::read_dir(cache.join(backend))
+        .map(|dir| dir.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    found.sort();
+    found
+}
+
+/// `XDG_CACHE_HOME` of every command the tests run.
+pub fn test_cache_home() -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR")).join("xdg-cache")
+}
+
 /// A command line to run; built up, then [`Cli::run`].
 #[derive(Debug, Clone, Default)]
 pub struct Cli {
@@ -101,7 +115,10 @@ impl Cli {
             .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_importance-cli")));
         let mut cmd = std::process::Command::new(program);
         cmd.current_dir(self.cwd.as_deref().unwrap_or(root()))
-            .args(&self.args);
+            .args(&self.args)
+            // The default cache folder of the OpenVINO backend: in the build tree, never the
+            // home folder of whoever runs the tests (a test may still set its own).
+            .env("XDG_CACHE_HOME", test_cache_home());
         for (k, v) in &self.env {
             match v {
                 Some(v) => cmd.env(k, v),
