@@ -11,7 +11,8 @@ Mask R-CNN R50-FPN box-only at min size 512). Then measures, on the same clips, 
   (a)  PyTorch eager: scripts/torch_pipeline.py, the same models in torch, loaded once
   (b)  scripts/reference.py's steps (Python + onnxruntime), sessions loaded once
   (b2) scripts/reference.py as a command, one process per clip
-  (c)  importance-cli score, one process per clip
+  (c)  importance-cli score, one process per clip, with --no-cache (every session built afresh)
+  (cw) the same with a warm model cache (the default: sessions from the cache of an earlier run)
   (d)  importance-cli batch, per clip (interval between consecutive records)
   (e)  the two sessions alone in the Rust process (importance-cli bench-sessions)
   (f)  the fp32 GEMM rate (numpy and torch, 2048x2048 matmul, as many threads as ONNX Runtime)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -25,6 +26,8 @@ from importance import onnx_export
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / ".cache" / "bench"
+# The model cache of the warm-cache rows, emptied at the start of each.
+MODEL_CACHE = CACHE / "model-cache"
 BINARY = REPO / "target" / "release" / "importance-cli"
 SCRIPTS = REPO / "scripts"
 IMPORTANCE = CACHE / "importance-paper.onnx"
@@ -117,6 +120,8 @@ def median(values: Sequence[float]) -> float:
 def environment() -> dict[str, str]:
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", str(REPO / ".ort" / "lib" / "libonnxruntime.so"))
+    # The default model cache of the rows that do not choose one: in .cache/bench, not the home folder.
+    env["XDG_CACHE_HOME"] = str(CACHE / "xdg")
     return env
 
 
@@ -316,11 +321,20 @@ def bench_reference_cli(clips: list[Path]) -> Row:
                max(p.peak_rss_kib for p in procs), "incl. model loading")  # fmt: skip
 
 
-def bench_score(clips: list[Path], variant: Variant) -> Row:
-    procs = [run([str(BINARY), "score", str(clip), *MODELS, "--timings", *variant.args]) for clip in clips]
+def bench_score(clips: list[Path], variant: Variant, warm: bool) -> Row:
+    """One process per clip: with `warm`, every process finds the model cache (MODEL_CACHE) that
+    an untimed first run filled; else `--no-cache`, so each builds its sessions afresh."""
+    if warm:
+        shutil.rmtree(MODEL_CACHE, ignore_errors=True)
+        cache = ["--cache-dir", str(MODEL_CACHE)]
+        run([str(BINARY), "score", str(clips[0]), *MODELS, *cache, *variant.args])  # fills the cache
+    else:
+        cache = ["--no-cache"]
+    procs = [run([str(BINARY), "score", str(clip), *MODELS, "--timings", *cache, *variant.args]) for clip in clips]
     timings = [json.loads(p.stdout)["timings_ms"] for p in procs]
-    label = f"importance-cli score, one process per clip ({variant.label})"
-    return Row("c" + variant.suffix, label, median([p.wall_s for p in procs]),
+    how = "warm model cache" if warm else "no model cache"
+    label = f"importance-cli score, one process per clip ({variant.label}, {how})"
+    return Row(("cw" if warm else "c") + variant.suffix, label, median([p.wall_s for p in procs]),
                stage_medians(timings), max(p.peak_rss_kib for p in procs), "incl. model loading")  # fmt: skip
 
 
@@ -615,6 +629,26 @@ def report(results: dict[str, object]) -> str:
     if checks:
         out.append("Performance targets of the OpenVINO backend: " + "; ".join(checks) + ".")
         out.append("")
+    checks = []
+    ort_warm, ov_warm = by_key.get("cw"), by_key.get("cw-ov16")
+    if ov_warm and ort_warm:
+        checks.append(f"OpenVINO bf16 score, warm cache ÷ ONNX Runtime score, warm cache = "
+                      f"{ov_warm.per_clip_s / ort_warm.per_clip_s:.2f} (target ≤ 0.6)")  # fmt: skip
+    if ov_warm and "c" in by_key:
+        checks.append(f"OpenVINO bf16 score, warm cache ÷ ONNX Runtime score, no cache = "
+                      f"{ov_warm.per_clip_s / by_key['c'].per_clip_s:.2f}")  # fmt: skip
+    if ort_warm and d:
+        ratio = ort_warm.per_clip_s / d.per_clip_s
+        checks.append(f"ONNX Runtime score, warm cache ÷ batch = {ratio:.2f} (target ≤ 1.4)")
+    if "c" in by_key and d:
+        checks.append(f"ONNX Runtime score, no cache ÷ batch = {by_key['c'].per_clip_s / d.per_clip_s:.2f}")
+    for suffix in ("", "-ov32", "-ov16"):
+        cold, warm = by_key.get("c" + suffix), by_key.get("cw" + suffix)
+        if cold and warm:
+            checks.append(f"(c{suffix}) ÷ (cw{suffix}) = {cold.per_clip_s / warm.per_clip_s:.2f}")
+    if checks:
+        out.append("Start-up (issue 17; the model cache is `score`'s default): " + "; ".join(checks) + ".")
+        out.append("")
     for agreement in results.get("agreement", []):  # type: ignore[union-attr]
         share = agreement["matched"] / max(agreement["total"], 1)
         out.append(
@@ -685,7 +719,8 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
         if variant.openvino and not openvino:
             continue
         if "c" in only:
-            steps.append(("c", lambda v=variant: rows.append(bench_score(samples, v))))
+            steps.append(("c", lambda v=variant: rows.append(bench_score(samples, v, warm=False))))
+            steps.append(("cw", lambda v=variant: rows.append(bench_score(samples, v, warm=True))))
         if "d" in only:
             steps.append(("d", lambda v=variant: rows.append(bench_batch(clips, v))))
         if "e" in only:
