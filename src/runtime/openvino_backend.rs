@@ -10,8 +10,8 @@ use std::sync::Mutex;
 
 use ndarray::ArrayViewD;
 use openvino::{
-    CompiledModel, Core, DeviceType, ElementType, InferRequest, InferenceError, Model, PropertyKey,
-    RwPropertyKey, Shape,
+    CompiledModel, Core, DeviceType, ElementType, InferRequest, InferenceError, Model,
+    PartialShape, PropertyKey, RwPropertyKey, Shape,
 };
 
 use crate::error::{Error, ModelError, Result};
@@ -261,7 +261,7 @@ impl Backend for OpenVinoRuntime {
         &self,
         onnx: &[u8],
         sha256: Option<&str>,
-        _fixed_shapes: bool,
+        fixed_shapes: bool,
         contract: &'static str,
     ) -> Result<Box<dyn Session>, ModelError> {
         let unreadable = |e: InferenceError| ModelError::Backend {
@@ -275,10 +275,13 @@ impl Backend for OpenVinoRuntime {
         };
         let mut cache_folder = self.cache_folder(sha256);
         let mut core = core_for(cache_folder.as_deref())?;
-        let model = core
+        let mut model = core
             .read_model_from_buffer(onnx, None)
             .map_err(unreadable)?;
         let signature = signature_of(&model).map_err(unreadable)?;
+        if fixed_shapes {
+            pin_batch_to_one(&mut model, &signature);
+        }
         let mut compiled = match (core.compile_model(&model, DeviceType::CPU), &cache_folder) {
             (Ok(compiled), _) => compiled,
             // OpenVINO recompiles a damaged blob by itself; anything else the cache folder
@@ -370,6 +373,39 @@ fn signature_of(model: &Model) -> Result<Signature, InferenceError> {
         .map(|i| model.get_output_by_index(i).and_then(spec))
         .collect::<Result<_, _>>()?;
     Ok(Signature { inputs, outputs })
+}
+
+/// Fix a dynamic batch dimension (the first, when it is the only dynamic one) of every input
+/// at 1, the batch every run of a fixed-shape model has: OpenVINO then compiles its kernels for
+/// the final shapes once, rather than again at the first inference of every process (measured:
+/// the paper-size importance model's first run took 2.4× a later one with the batch dynamic).
+/// A model it does not fit, or that OpenVINO cannot reshape, stays as it is.
+fn pin_batch_to_one(model: &mut Model, signature: &Signature) {
+    let pinned: Option<Vec<(String, PartialShape)>> = signature
+        .inputs
+        .iter()
+        .map(|input| {
+            let dims = &input.dims;
+            let only_batch_dynamic =
+                dims.first() == Some(&-1) && dims.iter().skip(1).all(|&d| d > 0);
+            if !only_batch_dynamic {
+                return None;
+            }
+            let fixed: Vec<i64> = std::iter::once(1)
+                .chain(dims[1..].iter().copied())
+                .collect();
+            let rank = i64::try_from(fixed.len()).ok()?;
+            PartialShape::new_static(rank, &fixed)
+                .ok()
+                .map(|shape| (input.name.clone(), shape))
+        })
+        .collect();
+    if let Some(pinned) = pinned {
+        let shapes: Vec<(&str, &PartialShape)> =
+            pinned.iter().map(|(n, s)| (n.as_str(), s)).collect();
+        // A failure leaves the model dynamic, which runs as before.
+        let _ = model.reshape(&shapes);
+    }
 }
 
 /// One compiled model and its infer request.
