@@ -23,7 +23,9 @@ and writes it to docs/benchmarks.md. A benchmark, not a test: nothing here asser
 
 (c), (d) and (e) run once per backend: ONNX Runtime, then, when scripts/fetch_openvino.sh has
 installed the OpenVINO libraries (the binary is then built with `--features openvino`), OpenVINO
-in fp32 and in bf16 (rows (c-ov32), (c-ov16), ...). For each OpenVINO precision, the agreement
+in fp32, in bf16 and with an int8 importance model (rows (c-ov32), (c-ov16), (c-ov8), ...; the
+int8 model is export.py quantize's copy of the paper-size one, calibrated on synth.py clips made in
+.cache/bench/calibration). For each OpenVINO precision, the agreement
 with ONNX Runtime fp32 is printed too: on the bundled demo models and clips, the share of boxes
 matched within 2 px and the largest importance difference; on the paper-size importance model, the
 largest difference on fixed boxes. `--no-openvino` leaves those rows out.

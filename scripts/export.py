@@ -6,6 +6,8 @@
   export.py detector   --arch maskrcnn_resnet50_fpn_v2|maskrcnn_resnet50_fpn|tiny
                        --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
+  export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
+                       --out INT8.onnx   (an int8 copy of an importance model, for --precision int8)
 
 Each export is verified against PyTorch with ONNX Runtime and fails (exit 1) on a mismatch.
 """
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from importance import detector as detector_model
 from importance import model as importance_model
-from importance import onnx_export
+from importance import onnx_export, quantize
 from importance.onnx_export import ExportError
 
 
@@ -64,6 +66,16 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     cmd_detector(detector_args)
 
 
+def cmd_quantize(args: argparse.Namespace) -> None:
+    started = time.perf_counter()
+    out = Path(args.out)
+    check = quantize.quantize_importance(Path(args.model), out, Path(args.clips), args.calibration_clips,
+                                         args.check_clips)["check"]  # fmt: skip
+    print(f"{args.out}: {out.stat().st_size / 1e6:.1f} MB int8, max |int8 - float| = {check['max_abs_diff']:.3g} "  # type: ignore[index]
+          f"(mean {check['mean_abs_diff']:.3g}) on {args.check_clips} held-out clips, "  # type: ignore[index]
+          f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -98,6 +110,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     fix = sub.add_parser("fixtures", help="regenerate the committed tiny fixture models")
     fix.add_argument("--out-dir", default=str(Path(__file__).resolve().parent.parent / "fixtures" / "models"))
     fix.set_defaults(func=cmd_fixtures)
+
+    quant = sub.add_parser("quantize", help="an int8 copy of an importance model (post-training, static)")
+    quant.add_argument("--model", required=True, help="the float importance model (an export.py ONNX file)")
+    quant.add_argument("--clips", required=True, help="a synth.py output folder (clips and labels.jsonl)")
+    quant.add_argument("--calibration-clips", type=int, default=32, help="clips that set the activation ranges")
+    tolerance = quantize.INT8_TOLERANCE
+    quant.add_argument("--check-clips", type=int, default=16,
+                       help=f"the next clips, on which int8 must stay within {tolerance} of float")  # fmt: skip
+    quant.add_argument("--out", required=True)
+    quant.set_defaults(func=cmd_quantize)
     return parser.parse_args(argv)
 
 
@@ -105,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         args.func(args)
-    except (ExportError, importance_model.CheckpointError, detector_model.WeightsUnavailable, OSError) as error:
+    except (ExportError, importance_model.CheckpointError, detector_model.WeightsUnavailable, quantize.QuantizeError,
+            OSError) as error:  # fmt: skip
         print(f"export.py: {args.command}: {error}", file=sys.stderr)
         return 1
     return 0

@@ -310,8 +310,9 @@ pub struct ModelArgs {
     #[arg(long, value_name = "NAME", value_enum, default_value_t = BackendArg::Ort)]
     pub backend: BackendArg,
 
-    /// Compute precision inside the runtime; bf16 needs --backend openvino (inputs and outputs
-    /// stay float32; results differ slightly from fp32).
+    /// Compute precision inside the runtime; bf16 and int8 need --backend openvino (inputs and
+    /// outputs stay float32; results differ slightly from fp32); int8 runs an int8 importance
+    /// model made by scripts/export.py quantize.
     #[arg(long, value_name = "P", value_enum, default_value_t = PrecisionArg::Fp32)]
     pub precision: PrecisionArg,
 
@@ -354,6 +355,8 @@ pub enum BackendArg {
 pub enum PrecisionArg {
     Fp32,
     Bf16,
+    /// An int8 importance model (scripts/export.py quantize); the detector in fp32.
+    Int8,
 }
 
 /// Which window of a clip is scored.
@@ -435,6 +438,7 @@ impl ModelArgs {
             precision: match self.precision {
                 PrecisionArg::Fp32 => Precision::Fp32,
                 PrecisionArg::Bf16 => Precision::Bf16,
+                PrecisionArg::Int8 => Precision::Int8,
             },
             ort_lib: self.ort_lib.clone(),
             openvino_lib: self.openvino_lib.clone(),

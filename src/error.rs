@@ -72,6 +72,9 @@ pub enum ModelError {
     },
     #[error("inference failed: {0}")]
     Inference(String),
+    /// The model and `--precision` do not go together (an int8 model, or int8 asked of a float one).
+    #[error("{0}")]
+    Precision(String),
 }
 
 /// What went wrong with a clip (stage `decode`).

@@ -325,6 +325,37 @@ fn bad_arguments_exit_2() {
 }
 
 #[test]
+fn int8_with_onnx_runtime_is_a_usage_error() {
+    Cli::new()
+        .args(["score", fixture(TEXTURED), "--precision", "int8"])
+        .args([
+            "--importance-model",
+            "fixtures/models/synth/importance-int8.onnx",
+        ])
+        .run()
+        .failure(2, &["--precision int8 needs --backend openvino"]);
+}
+
+#[test]
+fn an_int8_model_needs_precision_int8() {
+    Cli::new()
+        .args(["score", fixture(TEXTURED)])
+        .args([
+            "--importance-model",
+            fixture("fixtures/models/synth/importance-int8.onnx"),
+        ])
+        .run()
+        .failure(
+            4,
+            &[
+                "importance-int8.onnx",
+                "is an int8 model",
+                "--precision int8",
+            ],
+        );
+}
+
+#[test]
 fn bf16_with_onnx_runtime_is_a_usage_error() {
     let needles = ["--precision bf16 needs --backend openvino"];
     score(fixture(TEXTURED))

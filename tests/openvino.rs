@@ -582,3 +582,75 @@ fn a_cache_folder_that_cannot_be_made_is_a_warning_not_a_failure() {
         .success();
     assert_eq!(scored["objects"], uncached["objects"]);
 }
+
+const DEMO: &str = "fixtures/models/synth/importance.onnx";
+const DEMO_INT8: &str = "fixtures/models/synth/importance-int8.onnx";
+const SYNTH_CLIPS: [&str; 3] = [
+    "fixtures/synth/crossing/clip_00001.mp4",
+    "fixtures/synth/lead_and_crossing/clip_00000.mp4",
+    "fixtures/synth/parked/clip_00000.mp4",
+];
+
+/// The int8 demo model against the float one, both in OpenVINO, on the same boxes (the float
+/// model's objects as proposals): the export's check (docs/openvino.md) allows 0.1.
+#[test]
+fn int8_runs_the_int8_demo_model_near_the_float_one() {
+    let mut worst = 0.0f64;
+    for clip in SYNTH_CLIPS {
+        let float = with_openvino(Cli::new().args(["score", fixture(clip)]), "fp32")
+            .args([
+                "--importance-model",
+                DEMO,
+                "--detector-model",
+                "models/detector.onnx",
+            ])
+            .run()
+            .success();
+        let dir = temp_dir();
+        let proposals = write(dir.path(), "p.json", &float["objects"].to_string());
+        let on_boxes = |model: &str, precision: &str| {
+            with_openvino(Cli::new().args(["score", clip]), precision)
+                .args(["--importance-model", model])
+                .arg("--proposals")
+                .arg(&proposals)
+                .run()
+                .success()
+        };
+        let (f, q) = (on_boxes(DEMO, "fp32"), on_boxes(fixture(DEMO_INT8), "int8"));
+        assert_eq!(q["models"]["importance"]["precision"], "int8");
+        assert_eq!(f["models"]["importance"]["precision"], "fp32");
+        let a = agreement(&f, &q, 1e-3);
+        assert!(a.counts.0 > 0, "{clip}: no objects");
+        assert_eq!(a.matched, a.counts.0, "{clip}: {a:?}");
+        assert!(a.max_importance <= 0.1, "{clip}: {a:?}");
+        worst = worst.max(a.max_importance);
+    }
+    eprintln!(
+        "int8 against fp32 on the synth fixture clips: largest importance difference {worst:.2e}"
+    );
+    // With a detector the int8 importance model is the only int8 model: the detector runs fp32.
+    let whole = with_openvino(Cli::new().args(["score", fixture(SYNTH_CLIPS[0])]), "int8")
+        .args(["--importance-model", DEMO_INT8])
+        .run();
+    let report = whole.success();
+    assert_eq!(report["models"]["detector"]["precision"], "fp32");
+    assert!(
+        whole.stderr.is_empty(),
+        "no warning about the detector: {}",
+        whole.stderr
+    );
+}
+
+#[test]
+fn int8_of_a_float_model_exits_4() {
+    with_openvino(score(fixture(TEXTURED)), "int8")
+        .run()
+        .failure(
+            4,
+            &[
+                "importance-tiny.onnx",
+                "is a float model",
+                "export.py quantize",
+            ],
+        );
+}

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import onnx
 
-from importance import onnx_export
+from importance import onnx_export, synth
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / ".cache" / "bench"
@@ -56,22 +56,36 @@ STAGES = ("decode", "detect", "preprocess", "importance")
 PAPER_GFLOP = 72.4
 GEMM_SIZE = 2048
 MODELS = ["--importance-model", str(IMPORTANCE), "--detector-model", str(DETECTOR)]
+# The int8 copy of IMPORTANCE (export.py quantize), calibrated on synth.py clips made here.
+IMPORTANCE_INT8 = CACHE / "importance-paper-int8.onnx"
+CALIBRATION = CACHE / "calibration"
+CALIBRATION_CLIPS, CHECK_CLIPS = 32, 16
+DEMO_INT8 = "fixtures/models/synth/importance-int8.onnx"
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One way of running the CLI: a label, the options that select it, and a suffix for its rows' keys."""
+    """One way of running the CLI: a label, the options that select it, a suffix for its rows' keys,
+    and for int8 the importance models it runs instead of the float ones (paper-size, demo)."""
 
     label: str
     args: tuple[str, ...] = ()
     suffix: str = ""
     openvino: bool = False
+    importance: Path | None = None
+    demo_importance: str | None = None
+
+    def models(self) -> list[str]:
+        """The paper-size model options of this variant."""
+        return ["--importance-model", str(self.importance or IMPORTANCE), "--detector-model", str(DETECTOR)]
 
 
 ORT = Variant("ONNX Runtime")
 OPENVINO_FP32 = Variant("OpenVINO fp32", ("--backend", "openvino", "--precision", "fp32"), "-ov32", openvino=True)
 OPENVINO_BF16 = Variant("OpenVINO bf16", ("--backend", "openvino", "--precision", "bf16"), "-ov16", openvino=True)
-VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16]
+OPENVINO_INT8 = Variant("OpenVINO int8 importance, fp32 detector", ("--backend", "openvino", "--precision", "int8"),
+                        "-ov8", openvino=True, importance=IMPORTANCE_INT8, demo_importance=DEMO_INT8)  # fmt: skip
+VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8]
 OPENVINO_LIBS = REPO / ".openvino" / "lib"
 # Clips and models of the bf16 agreement check: the demo models on the bundled synthetic clips.
 AGREEMENT_CLIPS = [
@@ -237,6 +251,23 @@ def prepare_models() -> None:
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
 
 
+def prepare_int8_model() -> None:
+    """IMPORTANCE_INT8 from IMPORTANCE (again when IMPORTANCE changed), calibrated on synth.py clips."""
+    if IMPORTANCE_INT8.exists():
+        props = {e.key: e.value for e in onnx.load(str(IMPORTANCE_INT8), load_external_data=False).metadata_props}
+        source = json.loads(props.get(onnx_export.METADATA_KEY, "{}")).get("quantization", {}).get("from_sha256")
+        if source == onnx_export.sha256_of(IMPORTANCE):
+            return
+    if not (CALIBRATION / "labels.jsonl").exists():
+        log(f"making {CALIBRATION_CLIPS + CHECK_CLIPS} calibration clips (synth.py, a minute or two)")
+        synth.generate(CALIBRATION, CALIBRATION_CLIPS + CHECK_CLIPS, seed=4242, scenario="mixed", fmt="mp4",
+                       width=640, height=360, frames=30)  # fmt: skip
+    log(f"quantizing {IMPORTANCE.name} (export.py quantize)")
+    run([sys.executable, str(SCRIPTS / "export.py"), "quantize", "--model", str(IMPORTANCE), "--clips",
+         str(CALIBRATION), "--calibration-clips", str(CALIBRATION_CLIPS), "--check-clips", str(CHECK_CLIPS),
+         "--out", str(IMPORTANCE_INT8)])  # fmt: skip
+
+
 def build_binary(openvino: bool) -> None:
     """The release binary; with the OpenVINO backend when its libraries are installed."""
     features = ["--features", "openvino"] if openvino else []
@@ -327,10 +358,11 @@ def bench_score(clips: list[Path], variant: Variant, warm: bool) -> Row:
     if warm:
         shutil.rmtree(MODEL_CACHE, ignore_errors=True)
         cache = ["--cache-dir", str(MODEL_CACHE)]
-        run([str(BINARY), "score", str(clips[0]), *MODELS, *cache, *variant.args])  # fills the cache
+        run([str(BINARY), "score", str(clips[0]), *variant.models(), *cache, *variant.args])  # fills the cache
     else:
         cache = ["--no-cache"]
-    procs = [run([str(BINARY), "score", str(clip), *MODELS, "--timings", *cache, *variant.args]) for clip in clips]
+    procs = [run([str(BINARY), "score", str(clip), *variant.models(), "--timings", *cache, *variant.args])
+             for clip in clips]  # fmt: skip
     timings = [json.loads(p.stdout)["timings_ms"] for p in procs]
     how = "warm model cache" if warm else "no model cache"
     label = f"importance-cli score, one process per clip ({variant.label}, {how})"
@@ -349,7 +381,8 @@ def bench_batch(clips: list[Path], variant: Variant) -> Row:
             link.symlink_to(clip)
             inputs.append(str(link))
         out = folder / "out.jsonl"
-        cmd = [str(BINARY), "batch", *inputs, "--out", str(out), "--quiet", *MODELS, "--timings", *variant.args]
+        cmd = [str(BINARY), "batch", *inputs, "--out", str(out), "--quiet", *variant.models(), "--timings",
+               *variant.args]  # fmt: skip
         proc, arrivals = run_watching(cmd, out)
         records = [json.loads(line) for line in out.read_text().splitlines()]
         if len(records) != len(clips) or any("error" in r for r in records):
@@ -366,7 +399,7 @@ def bench_batch(clips: list[Path], variant: Variant) -> Row:
 
 
 def bench_sessions(clip: Path, repeat: int, variant: Variant) -> Row:
-    proc = run([str(BINARY), "bench-sessions", str(clip), *MODELS, "--repeat", str(repeat), *variant.args])
+    proc = run([str(BINARY), "bench-sessions", str(clip), *variant.models(), "--repeat", str(repeat), *variant.args])
     times = json.loads(proc.stdout)
     detect, importance = median(times["detect_ms"]) / 1e3, median(times["importance_ms"]) / 1e3
     note = f"first runs {times['first_detect_ms'] / 1e3:.2f} + {times['first_importance_ms'] / 1e3:.2f} s"
@@ -492,7 +525,8 @@ def bench_agreement(variant: Variant, paper_clip: Path) -> dict[str, object]:
     worst = 0.0
     for clip in AGREEMENT_CLIPS:
         base = json.loads(run([str(BINARY), "score", clip]).stdout)["objects"]
-        other = json.loads(run([str(BINARY), "score", clip, *variant.args]).stdout)["objects"]
+        demo = ["--importance-model", variant.demo_importance] if variant.demo_importance else []
+        other = json.loads(run([str(BINARY), "score", clip, *demo, *variant.args]).stdout)["objects"]
         pairs = matched_pairs(base, other, AGREEMENT_PX)
         matched += 2 * len(pairs)
         total += len(base) + len(other)
@@ -502,9 +536,10 @@ def bench_agreement(variant: Variant, paper_clip: Path) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         proposals = Path(tmp) / "boxes.json"
         proposals.write_text(json.dumps(boxes))
-        fixed = ["score", str(paper_clip), "--importance-model", str(IMPORTANCE), "--proposals", str(proposals)]
-        base = json.loads(run([str(BINARY), *fixed]).stdout)["objects"]
-        other = json.loads(run([str(BINARY), *fixed, *variant.args]).stdout)["objects"]
+        fixed = ["score", str(paper_clip), "--proposals", str(proposals)]
+        base = json.loads(run([str(BINARY), *fixed, "--importance-model", str(IMPORTANCE)]).stdout)["objects"]
+        paper = str(variant.importance or IMPORTANCE)
+        other = json.loads(run([str(BINARY), *fixed, "--importance-model", paper, *variant.args]).stdout)["objects"]
     paper_worst = max(abs(a["importance"] - b["importance"]) for a, b in zip(base, other, strict=True))
     return {"label": variant.label, "matched": matched, "total": total, "worst": worst, "paper_worst": paper_worst,
             "paper_clip": paper_clip.name}  # fmt: skip
@@ -630,6 +665,15 @@ def report(results: dict[str, object]) -> str:
         out.append("Performance targets of the OpenVINO backend: " + "; ".join(checks) + ".")
         out.append("")
     checks = []
+    for key in ("e", "d"):
+        bf16, int8 = by_key.get(key + "-ov16"), by_key.get(key + "-ov8")
+        if bf16 and int8 and "importance" in bf16.stages and "importance" in int8.stages:
+            ratio = bf16.stages["importance"] / int8.stages["importance"]
+            checks.append(f"({key}) importance OpenVINO bf16 ÷ int8 = {ratio:.2f} (target ≥ 1.5)")
+    if checks:
+        out.append("int8 (issue 17): " + "; ".join(checks) + ".")
+        out.append("")
+    checks = []
     ort_warm, ov_warm = by_key.get("cw"), by_key.get("cw-ov16")
     if ov_warm and ort_warm:
         checks.append(f"OpenVINO bf16 score, warm cache ÷ ONNX Runtime score, warm cache = "
@@ -697,6 +741,8 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             f"no {OPENVINO_LIBS}/libopenvino_c.so: run scripts/fetch_openvino.sh") + ")")  # fmt: skip
     build_binary(openvino)
     prepare_models()
+    if openvino:
+        prepare_int8_model()
     # (d) gets one clip more: its first record only starts the intervals.
     clips = prepare_clips(min(repeat + 1, len(CLIP_SOURCES)))
     samples = clips[:repeat]

@@ -61,7 +61,7 @@ def _onnx_bytes(module: torch.nn.Module, args: tuple[torch.Tensor, ...], **kwarg
     return buffer.getvalue()
 
 
-def _write_with_metadata(model_bytes: bytes, metadata: dict[str, object], out: Path) -> None:
+def write_with_metadata(model_bytes: bytes, metadata: dict[str, object], out: Path) -> None:
     model = onnx.load_from_string(model_bytes)
     del model.metadata_props[:]
     entry = model.metadata_props.add()
@@ -124,7 +124,7 @@ def export_importance(
         "torch": torch.__version__,
         **provenance,
     }
-    _write_with_metadata(data, metadata, out)
+    write_with_metadata(data, metadata, out)
     session = _session(out)
     worst = 0.0
     for batch in (1, 2, 3):
@@ -212,7 +212,7 @@ def export_detector(
         "torch": torch.__version__,
         **provenance,
     }
-    _write_with_metadata(data, metadata, out)
+    write_with_metadata(data, metadata, out)
     session = _session(out)
     compared = 0
     for image in images:

@@ -47,6 +47,8 @@ pub struct ImportanceMeta {
     /// `importance_threshold`: the threshold for `important` that the model's trainer chose
     /// (e.g. on validation data); `None` when absent.
     pub importance_threshold: Option<f64>,
+    /// `precision: "int8"`: quantized by `export.py quantize`, to be run with `--precision int8`.
+    pub int8: bool,
     /// False when the model had no metadata and the paper defaults were used.
     pub from_metadata: bool,
 }
@@ -146,6 +148,17 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
             }
             let importance_threshold = optional_probability(obj, "importance_threshold")
                 .map_err(|reason| bad(reason, contract))?;
+            let int8 = match obj.get("precision") {
+                None | Some(Value::Null) => false,
+                Some(p) if p.as_str() == Some("int8") => true,
+                Some(p) if p.as_str() == Some("fp32") => false,
+                Some(p) => {
+                    return Err(bad(
+                        format!("`precision` {p} is not supported (\"int8\" or \"fp32\")"),
+                        contract,
+                    ))
+                }
+            };
             Ok(Metadata::Importance(ImportanceMeta {
                 frames,
                 height,
@@ -154,6 +167,7 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 hood_box,
                 trained: obj.get("trained").and_then(Value::as_bool),
                 importance_threshold,
+                int8,
                 from_metadata: true,
             }))
         }
@@ -312,6 +326,7 @@ impl ImportanceMeta {
             hood_box: PAPER_HOOD_BOX,
             trained: None,
             importance_threshold: None,
+            int8: false,
             from_metadata: false,
         })
     }
@@ -523,6 +538,22 @@ mod tests {
             assert!(
                 err.to_string()
                     .contains("`importance_threshold` must be a number in [0,1]"),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_precision_in_the_metadata_marks_an_int8_model() {
+        assert!(!importance(GOOD_IMPORTANCE).int8);
+        let with = |value: &str| with_key(GOOD_IMPORTANCE, "precision", Some(value));
+        assert!(importance(&with("\"int8\"")).int8);
+        assert!(!importance(&with("\"fp32\"")).int8);
+        assert!(!importance(&with("null")).int8);
+        for bad in ["\"fp16\"", "8", "true"] {
+            let err = parse_metadata(&with(bad)).expect_err("an unknown precision is refused");
+            assert!(
+                err.to_string().contains("`precision`") && err.to_string().contains("int8"),
                 "{err}"
             );
         }

@@ -96,6 +96,25 @@ pub fn load_importance(backend: &dyn Backend, path: &Path) -> Result<ImportanceM
         None => ImportanceMeta::from_shapes(&io).map_err(err)?,
     };
     check_importance(&meta, &io).map_err(err)?;
+    let mut file = file;
+    match (backend.precision() == Precision::Int8, meta.int8) {
+        (true, true) => file.precision = Precision::Int8,
+        (false, false) => {}
+        (true, false) => {
+            return Err(err(ModelError::Precision(
+                "is a float model; --precision int8 needs an int8 model made by \
+                 `scripts/export.py quantize`"
+                    .into(),
+            )))
+        }
+        (false, true) => {
+            return Err(err(ModelError::Precision(
+                "is an int8 model (scripts/export.py quantize): run it with --backend openvino \
+                 --precision int8"
+                    .into(),
+            )))
+        }
+    }
     Ok(ImportanceModel {
         session,
         file,

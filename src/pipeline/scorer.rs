@@ -161,7 +161,12 @@ impl Scorer {
         let boxes = match (&settings.boxes, detector) {
             (BoxSource::Detector(path), Some(model)) => {
                 let model = model?;
-                if model.file.precision != settings.precision {
+                // int8 is for the importance model only; the detector runs in fp32 then.
+                let expected = match settings.precision {
+                    Precision::Int8 => Precision::Fp32,
+                    other => other,
+                };
+                if model.file.precision != expected {
                     warnings.push(format!(
                         "{} compiled {} for {} instead of the requested {}",
                         settings.backend.title(),

@@ -198,7 +198,9 @@ impl OpenVinoRuntime {
     /// The precision's name as OpenVINO's inference-precision hint spells it.
     fn precision_hint(&self) -> &'static str {
         match self.precision {
-            Precision::Fp32 => "f32",
+            // An int8 model's quantized operations run in int8 whatever the hint; the hint is
+            // for the rest of it (and for the detector).
+            Precision::Fp32 | Precision::Int8 => "f32",
             Precision::Bf16 => "bf16",
         }
     }
@@ -211,7 +213,7 @@ impl OpenVinoRuntime {
             backend: BackendKind::OpenVino.name(),
             runtime_version: &self.version,
             model_sha256: sha256,
-            precision: self.precision_hint(),
+            precision: self.precision.name(),
             threads: self.threads,
             cpu: &self.cpu,
         }
@@ -255,6 +257,10 @@ impl OpenVinoRuntime {
 impl Backend for OpenVinoRuntime {
     fn kind(&self) -> BackendKind {
         BackendKind::OpenVino
+    }
+
+    fn precision(&self) -> Precision {
+        self.precision
     }
 
     fn load(

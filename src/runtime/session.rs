@@ -47,6 +47,10 @@ pub enum Precision {
     /// bfloat16 inside the runtime (inputs and outputs stay float32); OpenVINO only.
     #[serde(rename = "bf16")]
     Bf16,
+    /// The quantized operations of an int8 importance model (`export.py quantize`) in int8, the
+    /// rest in float32; OpenVINO only. The detector runs in float32.
+    #[serde(rename = "int8")]
+    Int8,
 }
 
 impl Precision {
@@ -54,6 +58,7 @@ impl Precision {
         match self {
             Precision::Fp32 => "fp32",
             Precision::Bf16 => "bf16",
+            Precision::Int8 => "int8",
         }
     }
 }
@@ -116,6 +121,11 @@ pub trait Session: Send {
 /// models side by side.
 pub trait Backend: Sync {
     fn kind(&self) -> BackendKind;
+
+    /// The precision it was opened for (`--precision`).
+    fn precision(&self) -> Precision {
+        Precision::Fp32
+    }
 
     /// Build a session from the bytes of an ONNX file. `sha256`: the file's hex SHA-256, given
     /// when [`Backend::caches`] says so (the key of its cache entry). `fixed_shapes`: every run

@@ -1,0 +1,139 @@
+"""Post-training int8 quantization of an exported importance model (`export.py quantize`).
+
+Static quantization with onnxruntime.quantization: every Conv, MatMul and Gemm gets symmetric
+int8 weights (per output channel) and symmetric int8 activations, as QuantizeLinear /
+DequantizeLinear pairs around the float ops (QDQ). The result is still an ONNX file under contract
+v1 (float inputs and outputs), which OpenVINO compiles to int8 kernels (AMX or VNNI where the CPU
+has them); symmetric activations because OpenVINO's int8 convolutions take those.
+
+Calibration and the check use synth.py clips (a folder with labels.jsonl): each clip's window as
+the CLI packs it, and its labelled boxes as the proposals (the hood box fills the other slots).
+The first clips calibrate the activation ranges, the next ones (never seen by the calibration)
+are the check: the int8 model's scores against the float model's.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+from importance import onnx_export, reference
+
+# Largest |int8 score - float score| over the check clips' boxes before the export is refused.
+INT8_TOLERANCE = 0.1
+QUANTIZED_OPS = ["Conv", "MatMul", "Gemm"]
+
+
+class QuantizeError(RuntimeError):
+    """A bad input or a quantized model too far from the float one."""
+
+
+def model_metadata(path: Path) -> dict[str, object]:
+    """The importance-cli metadata of an ONNX file."""
+    model = onnx.load(str(path), load_external_data=False)
+    props = {entry.key: entry.value for entry in model.metadata_props}
+    if onnx_export.METADATA_KEY not in props:
+        raise QuantizeError(f"{path}: no {onnx_export.METADATA_KEY} metadata (not an export.py model)")
+    meta = json.loads(props[onnx_export.METADATA_KEY])
+    if meta.get("kind") != "importance":
+        raise QuantizeError(f"{path}: kind {meta.get('kind')!r}, not an importance model")
+    if meta.get("precision") == "int8":
+        raise QuantizeError(f"{path}: already quantized")
+    return meta
+
+
+def clip_inputs(folder: Path, meta: dict[str, object], first: int, count: int) -> list[dict[str, np.ndarray]]:
+    """Model inputs of `count` clips of a synth.py folder from record `first`: the last window of
+    each clip, resized and scaled as the CLI does, with its labelled boxes as proposals."""
+    labels = folder / "labels.jsonl"
+    if not labels.is_file():
+        raise QuantizeError(f"{labels}: not found (a synth.py output folder has it)")
+    records = [json.loads(line) for line in labels.read_text().splitlines() if line.strip()]
+    if len(records) < first + count:
+        raise QuantizeError(f"{labels}: {len(records)} clips, {first + count} needed")
+    frames, height, width, slots = (int(meta[k]) for k in ("frames", "height", "width", "proposals"))  # type: ignore[call-overload]
+    hood = np.asarray(meta["hood_box"], np.float32)
+    inputs = []
+    for record in records[first : first + count]:
+        window, _ = reference.read_window(folder / record["clip"], frames, None, pad_short=True)
+        frame_h, frame_w = window[-1].rgb.shape[:2]
+        boxes = np.tile(hood, (1, slots, 1))
+        for slot, obj in enumerate(record["objects"][:slots]):
+            x1, y1, x2, y2 = obj["box"]
+            boxes[0, slot] = np.clip([x1 / frame_w, y1 / frame_h, x2 / frame_w, y2 / frame_h], 0.0, 1.0)
+        packed = np.stack([reference.resize_bilinear(f.rgb, height, width) for f in window])
+        tensor = (packed / np.float32(127.5) - np.float32(1.0)).transpose(3, 0, 1, 2)[None].astype(np.float32)
+        inputs.append({"clip": np.ascontiguousarray(tensor), "boxes": boxes})
+    return inputs
+
+
+class _Reader(CalibrationDataReader):
+    def __init__(self, inputs: list[dict[str, np.ndarray]]) -> None:
+        self._items: Iterator[dict[str, np.ndarray]] = iter(inputs)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        return next(self._items, None)
+
+
+def _session(path: Path) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def score_difference(
+    float_model: Path, int8_model: Path, inputs: list[dict[str, np.ndarray]], hood: Sequence[float]
+) -> tuple[float, float]:
+    """(largest, mean) |int8 - float| over every real box (not the hood padding) of `inputs`."""
+    reference_session, quantized = _session(float_model), _session(int8_model)
+    differences = []
+    for feed in inputs:
+        (expected,) = reference_session.run(["scores"], feed)
+        (got,) = quantized.run(["scores"], feed)
+        real = ~np.all(np.isclose(feed["boxes"][0], np.asarray(hood, np.float32)), axis=1)
+        differences.append(np.abs(got - expected)[0][real])
+    every = np.concatenate(differences) if differences else np.zeros(0)
+    if every.size == 0:
+        raise QuantizeError("the check clips have no labelled boxes")
+    return float(every.max()), float(every.mean())
+
+
+def quantize_importance(
+    source: Path, out: Path, clips: Path, calibration_clips: int, check_clips: int
+) -> dict[str, object]:
+    """Quantize `source` into `out` (written only when the check passes); returns the provenance
+    it records in the metadata."""
+    meta = model_metadata(source)
+    if calibration_clips < 1 or check_clips < 1:
+        raise QuantizeError("--calibration-clips and --check-clips must be at least 1")
+    calibration = clip_inputs(clips, meta, 0, calibration_clips)
+    check = clip_inputs(clips, meta, calibration_clips, check_clips)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        staged = Path(tmp) / "int8.onnx"
+        quantize_static(
+            str(source), str(staged), _Reader(calibration), quant_format=QuantFormat.QDQ, per_channel=True,
+            weight_type=QuantType.QInt8, activation_type=QuantType.QInt8, op_types_to_quantize=QUANTIZED_OPS,
+            extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
+        )  # fmt: skip
+        worst, mean = score_difference(source, staged, check, meta["hood_box"])  # type: ignore[arg-type]
+        if worst > INT8_TOLERANCE:
+            raise QuantizeError(f"int8 scores differ from the float model's by up to {worst:.3g} > {INT8_TOLERANCE}")
+        provenance: dict[str, object] = {
+            "from_sha256": onnx_export.sha256_of(source),
+            "method": "onnxruntime.quantization static QDQ: symmetric int8 weights per channel and activations",
+            "ops": QUANTIZED_OPS,
+            "calibration": {"clips": str(clips), "first": 0, "count": calibration_clips},
+            "check": {"first": calibration_clips, "count": check_clips, "max_abs_diff": worst, "mean_abs_diff": mean},
+            "onnxruntime": ort.__version__,
+        }
+        metadata = {**meta, "precision": "int8", "quantization": provenance}
+        onnx_export.write_with_metadata(Path(staged).read_bytes(), metadata, out)
+    return provenance
