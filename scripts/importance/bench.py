@@ -441,12 +441,13 @@ def bench_gemm(threads: int) -> dict[str, float]:
     return {"numpy": numpy_rate, "torch": torch_rate}
 
 
-def count_flops(path: Path) -> dict[str, float]:
-    """FLOPs of the Conv, MatMul and Gemm nodes for one clip (a multiply-add is 2).
+def count_flops(path: Path, feeds: dict[str, object] | None = None) -> dict[str, float]:
+    """FLOPs of the Conv, MatMul and Gemm nodes for one run (a multiply-add is 2).
 
     The I3D "SAME" padding is computed inside the graph, so ONNX shape inference cannot follow
     it; instead every operand of those nodes becomes a graph output, and one ONNX Runtime run
-    (no graph optimisation) on a zero clip gives their actual shapes."""
+    (no graph optimisation) gives their actual shapes: on `feeds`, else on zero inputs (the
+    importance model: a zero clip, every box the hood box)."""
     import numpy as np
     import onnx
     import onnxruntime as ort
@@ -463,12 +464,13 @@ def count_flops(path: Path) -> dict[str, float]:
     options.log_severity_level = 3
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
     session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
-    feeds = {}
-    for tensor in session.get_inputs():
-        shape = [d if isinstance(d, int) else 1 for d in tensor.shape]
-        feeds[tensor.name] = np.zeros(shape, np.float32)
-    if "boxes" in feeds:
-        feeds["boxes"][...] = [0.07, 0.91, 0.97, 1.0]
+    if feeds is None:
+        feeds = {}
+        for tensor in session.get_inputs():
+            shape = [d if isinstance(d, int) else 1 for d in tensor.shape]
+            feeds[tensor.name] = np.zeros(shape, np.float32)
+        if "boxes" in feeds:
+            feeds["boxes"][...] = [0.07, 0.91, 0.97, 1.0]  # type: ignore[index]
     shapes = dict(known)
     shapes.update({name: list(value.shape) for name, value in zip(wanted, session.run(wanted, feeds), strict=True)})
     totals = {"Conv": 0.0, "MatMul": 0.0, "Gemm": 0.0}
@@ -482,6 +484,17 @@ def count_flops(path: Path) -> dict[str, float]:
             trans_a = any(att.name == "transA" and att.i for att in node.attribute)
             totals["Gemm"] += 2.0 * float(np.prod(out)) * (a[0] if trans_a else a[-1])
     return totals
+
+
+def detector_flops(clip: Path) -> dict[str, float]:
+    """The detector's FLOPs on the last frame of `clip` (its input image as the CLI makes it)."""
+    import numpy as np
+
+    from importance import reference
+
+    window, _ = reference.read_window(clip, 1, None, pad_short=False)
+    image = (window[-1].rgb.astype(np.float32) / 255.0).transpose(2, 0, 1)
+    return count_flops(DETECTOR, {"image": np.ascontiguousarray(image)})
 
 
 def bench_long(clip: Path, long: Path, repeat: int, variant: Variant) -> dict[str, float]:
@@ -620,6 +633,20 @@ def report(results: dict[str, object]) -> str:
             if row and "importance" in row.stages:
                 share = floor / row.stages["importance"]
                 out.append(f"- ({key}) importance {row.stages['importance']:.3f} s = {share:.0%} of the floor")
+        detector: dict[str, float] | None = results.get("detector_flops")  # type: ignore[assignment]
+        if detector:
+            det_total = sum(detector.values())
+            det_floor = det_total / (rate * 1e9)
+            out.append(
+                f"Detector: {det_total / 1e9:.1f} GFLOP on the first benchmark clip's last frame, counted the same way "
+                f"(Conv {detector['Conv'] / 1e9:.1f}, MatMul {detector['MatMul'] / 1e9:.2f}, Gemm "
+                f"{detector['Gemm'] / 1e9:.2f}), fp32 floor {det_floor:.3f} s."
+            )
+            for key in ("d", "e"):
+                row = by_key.get(key)
+                if row and "detect" in row.stages:
+                    share = det_floor / row.stages["detect"]
+                    out.append(f"- ({key}) detect {row.stages['detect']:.3f} s = {share:.0%} of the floor")
         out.append("")
     long: dict[str, float] | None = results.get("long")  # type: ignore[assignment]
     if long:
@@ -777,6 +804,7 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             steps.append(("agreement", lambda v=variant: agreements.append(bench_agreement(v, samples[0]))))
     steps.append(("f", lambda: gemm_runs.append(bench_gemm(ort_threads()))))
     steps.append(("flops", lambda: results.update(flops=count_flops(IMPORTANCE))))
+    steps.append(("detector flops", lambda: results.update(detector_flops=detector_flops(samples[0]))))
     if "a" in only:
         check = [sys.executable, str(SCRIPTS / "torch_pipeline.py"), str(samples[0]), *MODELS,
                  "--cache", str(CACHE), "--check"]  # fmt: skip
