@@ -9,7 +9,8 @@
 # - the importance model: `export.py importance` of DIR/foldK.best.pt (scripts/train.py,
 #   fold K of 3 on the 600 training clips of scripts/ablation.sh), with `importance_threshold` set
 #   to the threshold that maximises F1 on fold K's own validation clips (scored by `batch` with the
-#   detector above): the test clips and the bundled fixture clips play no part in any choice.
+#   detector above): the test clips and the bundled fixture clips play no part in any choice;
+# - its int8 copy (`export.py quantize`), calibrated on the first 32 of the training clips.
 # The preset and the variant flags (--graph ..., --no-graph, ...) of the run are read from its summary.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -102,4 +103,7 @@ echo "demo_models: importance threshold $threshold (F1 ${best% *} on fold $fold'
 # shellcheck disable=SC2086
 $py scripts/export.py importance --preset "$preset" --checkpoint "$run/fold$fold.best.pt" $flags \
   --provenance "data=$data" --importance-threshold "$threshold" --out "$out_dir/importance.onnx"
-echo "demo_models: wrote $out_dir/detector.onnx and $out_dir/importance.onnx" >&2
+# Its int8 copy (--precision int8), calibrated on the first 32 training clips, checked on the next 16.
+$py scripts/export.py quantize --model "$out_dir/importance.onnx" --clips "$clips" --calibration-clips 32 \
+  --check-clips 16 --out "$out_dir/importance-int8.onnx"
+echo "demo_models: wrote $out_dir/detector.onnx, $out_dir/importance.onnx and $out_dir/importance-int8.onnx" >&2

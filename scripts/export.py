@@ -7,7 +7,7 @@
                        --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
   export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
-                       --out INT8.onnx   (an int8 copy of an importance model, for --precision int8)
+                       [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
 
 Each export is verified against PyTorch with ONNX Runtime and fails (exit 1) on a mismatch.
 """
@@ -70,7 +70,7 @@ def cmd_quantize(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     out = Path(args.out)
     check = quantize.quantize_importance(Path(args.model), out, Path(args.clips), args.calibration_clips,
-                                         args.check_clips)["check"]  # fmt: skip
+                                         args.check_clips, args.tolerance)["check"]  # fmt: skip
     print(f"{args.out}: {out.stat().st_size / 1e6:.1f} MB int8, max |int8 - float| = {check['max_abs_diff']:.3g} "  # type: ignore[index]
           f"(mean {check['mean_abs_diff']:.3g}) on {args.check_clips} held-out clips, "  # type: ignore[index]
           f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
@@ -115,9 +115,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     quant.add_argument("--model", required=True, help="the float importance model (an export.py ONNX file)")
     quant.add_argument("--clips", required=True, help="a synth.py output folder (clips and labels.jsonl)")
     quant.add_argument("--calibration-clips", type=int, default=32, help="clips that set the activation ranges")
-    tolerance = quantize.INT8_TOLERANCE
     quant.add_argument("--check-clips", type=int, default=16,
-                       help=f"the next clips, on which int8 must stay within {tolerance} of float")  # fmt: skip
+                       help="the next clips, on which int8 must stay within --tolerance of float")  # fmt: skip
+    quant.add_argument("--tolerance", type=float, default=quantize.INT8_TOLERANCE,
+                       help="largest |int8 - float| score allowed on the check clips (default %(default)s; "
+                            "untrained models, which nothing relies on, may need more)")  # fmt: skip
     quant.add_argument("--out", required=True)
     quant.set_defaults(func=cmd_quantize)
     return parser.parse_args(argv)

@@ -262,10 +262,11 @@ def prepare_int8_model() -> None:
         log(f"making {CALIBRATION_CLIPS + CHECK_CLIPS} calibration clips (synth.py, a minute or two)")
         synth.generate(CALIBRATION, CALIBRATION_CLIPS + CHECK_CLIPS, seed=4242, scenario="mixed", fmt="mp4",
                        width=640, height=360, frames=30)  # fmt: skip
+    # Random weights: the scores mean nothing, so neither does the check (the speed is what is measured).
     log(f"quantizing {IMPORTANCE.name} (export.py quantize)")
     run([sys.executable, str(SCRIPTS / "export.py"), "quantize", "--model", str(IMPORTANCE), "--clips",
          str(CALIBRATION), "--calibration-clips", str(CALIBRATION_CLIPS), "--check-clips", str(CHECK_CLIPS),
-         "--out", str(IMPORTANCE_INT8)])  # fmt: skip
+         "--tolerance", "1", "--out", str(IMPORTANCE_INT8)])  # fmt: skip
 
 
 def build_binary(openvino: bool) -> None:

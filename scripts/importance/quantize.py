@@ -26,7 +26,8 @@ from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantTy
 
 from importance import onnx_export, reference
 
-# Largest |int8 score - float score| over the check clips' boxes before the export is refused.
+# Largest |int8 score - float score| over the check clips' boxes before the export is refused
+# (the default of --tolerance).
 INT8_TOLERANCE = 0.1
 QUANTIZED_OPS = ["Conv", "MatMul", "Gemm"]
 
@@ -106,10 +107,11 @@ def score_difference(
 
 
 def quantize_importance(
-    source: Path, out: Path, clips: Path, calibration_clips: int, check_clips: int
+    source: Path, out: Path, clips: Path, calibration_clips: int, check_clips: int, tolerance: float | None = None
 ) -> dict[str, object]:
-    """Quantize `source` into `out` (written only when the check passes); returns the provenance
-    it records in the metadata."""
+    """Quantize `source` into `out` (written only when the check passes, within `tolerance`,
+    default INT8_TOLERANCE); returns the provenance it records in the metadata."""
+    tolerance = INT8_TOLERANCE if tolerance is None else tolerance
     meta = model_metadata(source)
     if calibration_clips < 1 or check_clips < 1:
         raise QuantizeError("--calibration-clips and --check-clips must be at least 1")
@@ -124,14 +126,20 @@ def quantize_importance(
             extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
         )  # fmt: skip
         worst, mean = score_difference(source, staged, check, meta["hood_box"])  # type: ignore[arg-type]
-        if worst > INT8_TOLERANCE:
-            raise QuantizeError(f"int8 scores differ from the float model's by up to {worst:.3g} > {INT8_TOLERANCE}")
+        if worst > tolerance:
+            raise QuantizeError(f"int8 scores differ from the float model's by up to {worst:.3g} > {tolerance}")
         provenance: dict[str, object] = {
             "from_sha256": onnx_export.sha256_of(source),
             "method": "onnxruntime.quantization static QDQ: symmetric int8 weights per channel and activations",
             "ops": QUANTIZED_OPS,
             "calibration": {"clips": str(clips), "first": 0, "count": calibration_clips},
-            "check": {"first": calibration_clips, "count": check_clips, "max_abs_diff": worst, "mean_abs_diff": mean},
+            "check": {
+                "first": calibration_clips,
+                "count": check_clips,
+                "max_abs_diff": worst,
+                "mean_abs_diff": mean,
+                "tolerance": tolerance,
+            },
             "onnxruntime": ort.__version__,
         }
         metadata = {**meta, "precision": "int8", "quantization": provenance}

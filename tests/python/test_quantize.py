@@ -46,7 +46,7 @@ def test_quantize_writes_an_int8_copy_within_tolerance(tmp_path: Path, clips: Pa
     assert provenance["from_sha256"] == onnx_export.sha256_of(DEMO)  # type: ignore[index]
     assert provenance["calibration"] == {"clips": str(clips), "first": 0, "count": 8}  # type: ignore[index]
     check = provenance["check"]  # type: ignore[index]
-    assert check["first"] == 8 and check["count"] == 4
+    assert check["first"] == 8 and check["count"] == 4 and check["tolerance"] == quantize.INT8_TOLERANCE
     # The recorded check is what the two models really give on those held-out clips.
     held_out = quantize.clip_inputs(clips, source, 8, 4)
     worst, mean = quantize.score_difference(DEMO, out, held_out, source["hood_box"])  # type: ignore[arg-type]
@@ -74,11 +74,10 @@ def test_clip_inputs_pack_the_labelled_boxes_and_pad_with_the_hood(clips: Path) 
     assert np.allclose(feed["boxes"][0, len(objects) :], meta["hood_box"])
 
 
-def test_an_int8_model_too_far_from_float_is_not_written(tmp_path: Path, clips: Path, monkeypatch, capsys) -> None:
-    monkeypatch.setattr(quantize, "INT8_TOLERANCE", 0.0)
+def test_an_int8_model_too_far_from_float_is_not_written(tmp_path: Path, clips: Path, capsys) -> None:
     out = tmp_path / "int8.onnx"
     args = ["quantize", "--model", str(DEMO), "--clips", str(clips), "--calibration-clips", "4", "--check-clips", "2"]
-    assert export.main([*args, "--out", str(out)]) == 1
+    assert export.main([*args, "--tolerance", "0", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("export.py: quantize: int8 scores differ from the float model's by up to")
     assert not out.exists() and list(tmp_path.iterdir()) == []
