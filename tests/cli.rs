@@ -658,9 +658,11 @@ fn detector_threshold_overrides_the_metadata() {
 fn timings_are_milliseconds_per_stage_at_the_end() {
     let plain = score(fixture("fixtures/clips/textured.mp4")).run();
     assert!(!plain.stdout.contains("timings_ms"), "only with --timings");
+    let started = std::time::Instant::now();
     let out = score(fixture("fixtures/clips/textured.mp4"))
         .arg("--timings")
         .run();
+    let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     let v = out.success();
     // The last field on the wire, its keys in this order.
     let at = out.stdout.find(r#","timings_ms":{"decode":"#);
@@ -683,6 +685,13 @@ fn timings_are_milliseconds_per_stage_at_the_end() {
     // The total spans every stage (a statement about the bookkeeping, not about speed).
     let stages = ms("decode") + ms("detect") + ms("preprocess") + ms("importance");
     assert!(ms("total") >= stages, "{t:?}");
+    // Milliseconds, not seconds or microseconds: within the process's own lifetime as this test
+    // saw it, and more than a millisecond (decoding 30 frames and running two models take more).
+    assert!(
+        ms("total") <= wall_ms,
+        "{t:?} against {wall_ms} ms of wall-clock time"
+    );
+    assert!(ms("total") >= 1.0 && ms("decode") > 0.0, "{t:?}");
     // Without a detector there is no detect stage.
     let dir = temp_dir();
     let proposals = write(
