@@ -324,6 +324,25 @@ fn bad_arguments_exit_2() {
     }
 }
 
+/// `score` decodes the clip while the models load; what it reports stays as without the overlap.
+#[test]
+fn a_model_problem_is_reported_before_a_clip_problem_and_a_clip_problem_alone_exits_3() {
+    let dir = temp_dir();
+    let not_a_clip = write(dir.path(), "clip.mp4", "not a video");
+    let not_a_model = write(dir.path(), "model.onnx", "not a model");
+    Cli::new()
+        .arg("score")
+        .arg(&not_a_clip)
+        .arg("--importance-model")
+        .arg(&not_a_model)
+        .args(["--detector-model", DETECTOR_TINY])
+        .run()
+        .failure(4, &["model.onnx", "not an ONNX model"]);
+    score(not_a_clip.to_str().expect("utf-8"))
+        .run()
+        .failure(3, &["clip.mp4"]);
+}
+
 #[test]
 fn int8_with_onnx_runtime_is_a_usage_error() {
     Cli::new()

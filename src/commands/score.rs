@@ -2,13 +2,16 @@
 
 use std::path::PathBuf;
 
+use std::time::Instant;
+
 use crate::commands::console::{print_stdout, tell, OutputError};
 use crate::commands::paths;
-use crate::error::{Error, ExitCode, Failure};
+use crate::error::{Error, ExitCode, Failure, VideoError};
+use crate::model;
 use crate::pipeline::{Scorer, Settings};
 use crate::report::draw::{self, WriteError};
-use crate::report::json;
-use crate::video::Target;
+use crate::report::json::{self, elapsed_ms};
+use crate::video::{self, Target, Window};
 
 /// What `score` was asked to do; the binary fills it from its flags.
 #[derive(Debug, Clone)]
@@ -42,6 +45,28 @@ impl Failure for ScoreError {
     }
 }
 
+/// A window decoded beside the models' loading: its length T, the window, the decoding time.
+type Decoded = (usize, Result<Window, VideoError>, f64);
+
+/// The models, loaded while another thread decodes the clip's window (its length T read from the
+/// importance model's metadata): on two cores the clip is ready when the models are. A model
+/// problem is reported before a clip problem, as without the overlap.
+fn load_while_decoding(options: &ScoreOptions) -> (Result<Scorer, Error>, Option<Decoded>) {
+    let settings = &options.settings;
+    std::thread::scope(|scope| {
+        let decoding = scope.spawn(|| {
+            let frames = model::peek_window_frames(&settings.importance_model)?;
+            let started = Instant::now();
+            let window =
+                video::read_window(&options.clip, frames, options.target, settings.pad_short);
+            Some((frames, window, elapsed_ms(started)))
+        });
+        let scorer = Scorer::new(settings);
+        // A panic in the decoder thread: decode again on this one, where it is reported.
+        (scorer, decoding.join().ok().flatten())
+    })
+}
+
 /// `score` from end to end. The JSON is rendered in full before the first byte is written, so
 /// no failure leaves partial JSON.
 pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
@@ -53,9 +78,17 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
             "--draw",
         )?;
     }
-    let mut scorer = Scorer::new(&options.settings)?;
+    let (scorer, decoded) = load_while_decoding(options);
+    let mut scorer = scorer?;
     tell(&scorer);
-    let prepared = scorer.preparer().prepare(&options.clip, options.target)?;
+    let preparer = scorer.preparer();
+    let prepared = match decoded {
+        // Decoded for the window the model really has (the metadata and the model agree).
+        Some((frames, window, decode_ms)) if frames == preparer.frames() => {
+            preparer.prepare_decoded(&options.clip, window.map_err(Error::from)?, decode_ms)?
+        }
+        _ => preparer.prepare(&options.clip, options.target)?,
+    };
     let frame = options.draw.as_ref().map(|_| prepared.target.clone());
     let report = scorer.score_prepared(prepared)?;
     let json = json::to_json(&report, options.pretty).map_err(OutputError::Json)?;

@@ -77,6 +77,17 @@ fn load(
     Ok((session, file, metadata))
 }
 
+/// The window length T that the importance model at `path` declares in its metadata, read
+/// without loading it (so that a clip can be decoded while the model loads); `None` when the
+/// file or its metadata cannot say (loading it then reports why, or finds T from its shapes).
+pub fn peek_window_frames(path: &Path) -> Option<usize> {
+    let bytes = crate::files::read_bounded(path, crate::files::MODEL_LIMIT).ok()?;
+    match parse_metadata(&onnx_metadata(&bytes, METADATA_KEY).ok()??).ok()? {
+        Metadata::Importance(meta) => Some(meta.frames),
+        Metadata::Detector(_) => None,
+    }
+}
+
 /// Load an importance model and check it against the contract and its own metadata.
 pub fn load_importance(backend: &dyn Backend, path: &Path) -> Result<ImportanceModel> {
     let (session, file, metadata) =
@@ -180,6 +191,16 @@ pub struct DetectorModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_window_length_is_peeked_from_an_importance_models_metadata_only() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let peek = |rel: &str| peek_window_frames(&root.join(rel));
+        assert_eq!(peek("fixtures/models/importance-tiny.onnx"), Some(16));
+        assert_eq!(peek("fixtures/models/detector-tiny.onnx"), None);
+        assert_eq!(peek("fixtures/models/missing.onnx"), None);
+        assert_eq!(peek("fixtures/clips/textured.mp4"), None);
+    }
 
     #[test]
     fn fixture_models_carry_their_metadata() {

@@ -467,10 +467,14 @@ impl Preparer {
     pub fn prepare(&self, clip: &Path, target: Target) -> Result<Prepared> {
         let started = Instant::now();
         let window = video::read_window(clip, self.frames, target, self.pad_short)?;
-        let decode = elapsed_ms(started);
+        self.prepare_decoded(clip, window, elapsed_ms(started))
+    }
+
+    /// Pack a window that took `decode_ms` to decode elsewhere (another thread, a stream).
+    pub fn prepare_decoded(&self, clip: &Path, window: Window, decode_ms: f64) -> Result<Prepared> {
         let mut prepared = self.prepare_window(clip, window)?;
-        prepared.timings.decode = decode;
-        prepared.timings.total = elapsed_ms(started);
+        prepared.timings.decode = decode_ms;
+        prepared.timings.total += decode_ms;
         Ok(prepared)
     }
 

@@ -258,9 +258,9 @@ impl<'s> StreamScorer<'s> {
             first_index,
             padded: false,
         };
-        let mut prepared = self.preparer.prepare_window(&self.clip, window)?;
-        prepared.timings.decode = decode_ms;
-        prepared.timings.total += decode_ms;
+        let prepared = self
+            .preparer
+            .prepare_decoded(&self.clip, window, decode_ms)?;
         let frame = prepared.target.clone();
         let report = self.scorer.score_prepared(prepared)?;
         self.emitted += 1;
