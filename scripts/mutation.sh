@@ -23,8 +23,9 @@ FILES[eval]="src/commands/eval/metric.rs src/commands/eval/accuracy.rs src/comma
 TESTS[eval]="--lib --test eval --test eval_cli"
 FILES[accuracy]="src/commands/eval/accuracy.rs";    TESTS[accuracy]="--lib --test eval"
 FILES[batch]="src/commands/batch/plan.rs src/commands/batch/sink.rs"; TESTS[batch]="--lib --test batch"
+FILES[sink]="src/commands/batch/sink.rs";            TESTS[sink]="--lib --test batch"
 FILES[contract]="src/model/contract.rs";             TESTS[contract]="--lib --test cli"
-ALL=(proposals preprocess window output eval batch contract)  # accuracy: a part of eval, for a quick run
+ALL=(proposals preprocess window output eval batch contract)  # accuracy, sink: parts of eval, batch, for quick runs
 
 modules=()
 table_only=
@@ -66,7 +67,7 @@ done
 {
   echo "| module | files | tests | mutants | caught | missed | timeout | unviable | score |"
   echo "|---|---|---|---:|---:|---:|---:|---:|---:|"
-  for m in "${ALL[@]}" accuracy; do
+  for m in "${ALL[@]}" accuracy sink; do
     dir=$out/$m/mutants.out
     [[ -d $dir ]] || continue
     count() { if [[ -s $dir/$1.txt ]]; then grep -c . "$dir/$1.txt"; else echo 0; fi; }

@@ -1,6 +1,5 @@
 //! The JSON result, schema v1 (docs/cli.md, "Output"). Field order here is the order on the wire.
 
-use std::io::{self, Write};
 
 use serde::Serialize;
 
@@ -126,13 +125,6 @@ pub fn to_json(report: &Report, pretty: bool) -> serde_json::Result<String> {
     };
     text.push('\n');
     Ok(text)
-}
-
-/// Write the whole document at once, so that a failure never leaves partial JSON behind us.
-pub fn write_json(report: &Report, pretty: bool, mut out: impl Write) -> io::Result<()> {
-    let text = to_json(report, pretty).map_err(io::Error::other)?;
-    out.write_all(text.as_bytes())?;
-    out.flush()
 }
 
 /// A clip that could not be scored, as `batch` records it:
