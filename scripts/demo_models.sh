@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Make the bundled demo models (fixtures/models/synth/, which models/ points at) from training runs:
 #
-#   scripts/demo_models.sh --run DIR --fold K [--detector-checkpoint DIR/detector.pt] [--out-dir fixtures/models/synth]
+#   scripts/demo_models.sh --run DIR --fold K [--name NAME] [--final] [--data TEXT] [--detector-checkpoint DIR/detector.pt]
+#                          [--out-dir fixtures/models/synth]
 #
 # - the detector: `export.py detector --arch small` of the checkpoint (scripts/train_detector.py),
 #   at the score threshold (of 0.2 0.3 0.4 0.5) that gives the best AP11 of the whole pipeline on
@@ -12,6 +13,11 @@
 #   detector above): the test clips and the bundled fixture clips play no part in any choice;
 # - its int8 copy (`export.py quantize`), calibrated on the first 32 of the training clips.
 # The preset and the variant flags (--graph ..., --no-graph, ...) of the run are read from its summary.
+# --name: the run's checkpoint and summary are DIR/NAME.best.pt and DIR/NAME.summary.json (default
+# foldK; `model` for a `train.py --folds 1 --val` run validated on fold K's clips, whose summary is
+# DIR/summary.json); --final: DIR/NAME.pt, the last epoch, instead of the best epoch by validation
+# AP11 with the run's proposals; --data: what it was trained on, for the provenance (default: the
+# 600 training clips).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,23 +25,32 @@ out_dir=fixtures/models/synth
 detector_checkpoint=
 run=
 fold=
+name=
+checkpoint_suffix=.best.pt
+data="synth.py --count 600 --seed 1000 (640x360, 30 frames)"
 while (($#)); do
   case $1 in
     --detector-checkpoint) detector_checkpoint=$2; shift 2 ;;
     --run) run=$2; shift 2 ;;
     --fold) fold=$2; shift 2 ;;
+    --name) name=$2; shift 2 ;;
+    --data) data=$2; shift 2 ;;
+    --final) checkpoint_suffix=.pt; shift ;;
     --out-dir) out_dir=$2; shift 2 ;;
     *) echo "demo_models: unknown option $1" >&2; exit 2 ;;
   esac
 done
 [[ -n $run && -n $fold ]] || { echo "demo_models: need --run and --fold" >&2; exit 2; }
+name=${name:-fold$fold}
+summary=$run/$name.summary.json
+[[ -f $summary ]] || summary=$run/summary.json
+checkpoint=$run/$name$checkpoint_suffix
 [[ -n $detector_checkpoint || -f $out_dir/detector.onnx ]] ||
   { echo "demo_models: $out_dir/detector.onnx is missing: pass --detector-checkpoint" >&2; exit 2; }
 
 py=.venv/bin/python
 bin=${IMPORTANCE_CLI:-target/release/importance-cli}
 clips=.cache/train/synth600
-data="synth.py --count 600 --seed 1000 (640x360, 30 frames)"
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 mkdir -p "$out_dir"
@@ -51,7 +66,7 @@ export_detector() {  # THRESHOLD OUT
 [[ -z $detector_checkpoint ]] || export_detector 0.5 "$tmp/detector.onnx"
 
 # The run's preset and variant flags (--graph ..., --no-graph, ...), from the arguments in its summary.
-read -r preset flags < <($py - "$run/fold$fold.summary.json" <<'EOF'
+read -r preset flags < <($py - "$summary" <<'EOF'
 import argparse, json, sys
 sys.path.insert(0, "scripts")
 from importance import model as importance_model
@@ -65,7 +80,7 @@ print(args.preset, " ".join(importance_model.variant_flags(importance_model.abla
 EOF
 )
 # shellcheck disable=SC2086 # $flags: zero or more flags
-$py scripts/export.py importance --preset "$preset" --checkpoint "$run/fold$fold.best.pt" $flags \
+$py scripts/export.py importance --preset "$preset" --checkpoint "$checkpoint" $flags \
   --provenance "data=$data" --out "$tmp/importance.onnx"
 
 # Fold K validates on the K-th third of the clips, in file order (train.py's fold_indices).
@@ -101,7 +116,7 @@ threshold=${best#* }
 echo "demo_models: importance threshold $threshold (F1 ${best% *} on fold $fold's validation clips)" >&2
 
 # shellcheck disable=SC2086
-$py scripts/export.py importance --preset "$preset" --checkpoint "$run/fold$fold.best.pt" $flags \
+$py scripts/export.py importance --preset "$preset" --checkpoint "$checkpoint" $flags \
   --provenance "data=$data" --importance-threshold "$threshold" --out "$out_dir/importance.onnx"
 # Its int8 copy (--precision int8), calibrated on the first 32 training clips, checked on the next 16.
 $py scripts/export.py quantize --model "$out_dir/importance.onnx" --clips "$clips" --calibration-clips 32 \
