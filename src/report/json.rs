@@ -1,6 +1,5 @@
 //! The JSON result, schema v1 (docs/cli.md, "Output"). Field order here is the order on the wire.
 
-
 use serde::Serialize;
 
 use crate::error::Error;

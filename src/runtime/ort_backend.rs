@@ -254,7 +254,7 @@ impl OrtRuntime {
         let saved = folder.join(OPTIMIZED_MODEL);
         if saved.is_file() {
             // Optimized already (every optimisation, for this CPU): optimizing it again would
-            // only cost time, and gives the same graph (checked in tests/cli.rs).
+            // only cost time, and gives the same scores (checked in tests/cache.rs).
             let session = self
                 .builder(fixed_shapes, GraphOptimizationLevel::Disable)
                 .ok()?
