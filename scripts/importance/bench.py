@@ -232,10 +232,15 @@ def prepare_long_video() -> Path:
     return LONG_VIDEO
 
 
+def model_metadata(model: Path) -> dict[str, object]:
+    """A model's importance-cli metadata ({} without any)."""
+    props = {entry.key: entry.value for entry in onnx.load(str(model), load_external_data=False).metadata_props}
+    return json.loads(props.get(onnx_export.METADATA_KEY, "{}"))
+
+
 def exporter_version(model: Path) -> str | None:
     """The exporter version in a model's metadata: older exports lack later graph rewrites."""
-    props = {entry.key: entry.value for entry in onnx.load(str(model), load_external_data=False).metadata_props}
-    return json.loads(props.get(onnx_export.METADATA_KEY, "{}")).get("exporter_version")
+    return model_metadata(model).get("exporter_version")  # type: ignore[return-value]
 
 
 def prepare_models() -> None:
@@ -254,9 +259,8 @@ def prepare_models() -> None:
 def prepare_int8_model() -> None:
     """IMPORTANCE_INT8 from IMPORTANCE (again when IMPORTANCE changed), calibrated on synth.py clips."""
     if IMPORTANCE_INT8.exists():
-        props = {e.key: e.value for e in onnx.load(str(IMPORTANCE_INT8), load_external_data=False).metadata_props}
-        source = json.loads(props.get(onnx_export.METADATA_KEY, "{}")).get("quantization", {}).get("from_sha256")
-        if source == onnx_export.sha256_of(IMPORTANCE):
+        quantization = model_metadata(IMPORTANCE_INT8).get("quantization", {})
+        if quantization.get("from_sha256") == onnx_export.sha256_of(IMPORTANCE):  # type: ignore[union-attr]
             return
     if not (CALIBRATION / "labels.jsonl").exists():
         log(f"making {CALIBRATION_CLIPS + CHECK_CLIPS} calibration clips (synth.py, a minute or two)")

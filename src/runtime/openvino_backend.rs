@@ -6,7 +6,6 @@
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 use ndarray::ArrayViewD;
 use openvino::{
@@ -19,8 +18,8 @@ use crate::locate::{self, Source};
 use crate::runtime::cache;
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
-    one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
-    TensorSpec,
+    one_line, Backend, BackendKind, Elem, LoadWarnings, Precision, Session, Signature, Tensor,
+    TensorData, TensorSpec,
 };
 
 /// Where `scripts/fetch_openvino.sh` puts the libraries in the checkout, fixed at compile time
@@ -128,7 +127,7 @@ pub struct OpenVinoRuntime {
     cache_root: Option<PathBuf>,
     warnings: Vec<String>,
     /// Warnings of model loads (a cache folder that cannot be made), which run side by side.
-    load_warnings: Mutex<Vec<String>>,
+    load_warnings: LoadWarnings,
 }
 
 impl OpenVinoRuntime {
@@ -183,7 +182,7 @@ impl OpenVinoRuntime {
             version: openvino::version().build_number,
             cache_root,
             warnings,
-            load_warnings: Mutex::new(Vec::new()),
+            load_warnings: LoadWarnings::default(),
         })
     }
 
@@ -218,14 +217,11 @@ impl OpenVinoRuntime {
             cpu: &self.cpu,
         }
         .prepare(root)
-        .map_err(|reason| self.warn(format!("{reason}; compiling without the cache")))
+        .map_err(|reason| {
+            self.load_warnings
+                .push(format!("{reason}; compiling without the cache"))
+        })
         .ok()
-    }
-
-    fn warn(&self, warning: String) {
-        if let Ok(mut warnings) = self.load_warnings.lock() {
-            warnings.push(warning);
-        }
     }
 
     /// A Core for one model. In the 0.11 bindings properties are set on the Core and hold for
@@ -293,7 +289,7 @@ impl Backend for OpenVinoRuntime {
             // OpenVINO recompiles a damaged blob by itself; anything else the cache folder
             // causes (a disk that is full, a folder it may not write) must not stop the run.
             (Err(e), Some(folder)) => {
-                self.warn(format!(
+                self.load_warnings.push(format!(
                     "{TITLE} failed with the cache folder {}: {}; compiling without the cache",
                     folder.display(),
                     one_line(&e.to_string())
@@ -336,11 +332,7 @@ impl Backend for OpenVinoRuntime {
     }
 
     fn warnings(&self) -> Vec<String> {
-        let mut warnings = self.warnings.clone();
-        if let Ok(loads) = self.load_warnings.lock() {
-            warnings.extend(loads.iter().cloned());
-        }
-        warnings
+        [self.warnings.clone(), self.load_warnings.all()].concat()
     }
 }
 

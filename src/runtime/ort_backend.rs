@@ -17,8 +17,8 @@ use crate::locate::{self, Source};
 use crate::runtime::cache;
 use crate::runtime::search::LibrarySearch;
 use crate::runtime::session::{
-    one_line, Backend, BackendKind, Elem, Precision, Session, Signature, Tensor, TensorData,
-    TensorSpec,
+    one_line, Backend, BackendKind, Elem, LoadWarnings, Precision, Session, Signature, Tensor,
+    TensorData, TensorSpec,
 };
 
 /// Where `scripts/fetch_ort.sh` puts the library in the checkout, fixed at compile time so that
@@ -123,7 +123,7 @@ pub struct OrtRuntime {
     /// The library's version, part of every cache key.
     version: String,
     /// Warnings of model loads (a cache entry that cannot be used), which run side by side.
-    load_warnings: Mutex<Vec<String>>,
+    load_warnings: LoadWarnings,
 }
 
 /// The file of a cache entry: the graph as ONNX Runtime optimized it for this CPU.
@@ -184,14 +184,8 @@ impl OrtRuntime {
             threads,
             cache_root: cache_root.filter(|_| version.is_some()),
             version: version.unwrap_or_default(),
-            load_warnings: Mutex::new(Vec::new()),
+            load_warnings: LoadWarnings::default(),
         })
-    }
-
-    fn warn(&self, warning: String) {
-        if let Ok(mut warnings) = self.load_warnings.lock() {
-            warnings.push(warning);
-        }
     }
 
     /// The cache entry's folder for the model with this hash, made if need be.
@@ -207,7 +201,10 @@ impl OrtRuntime {
             cpu: &cpu_identity(),
         }
         .prepare(root)
-        .map_err(|reason| self.warn(format!("{reason}; optimizing the model without the cache")))
+        .map_err(|reason| {
+            self.load_warnings
+                .push(format!("{reason}; optimizing the model without the cache"))
+        })
         .ok()
     }
 
@@ -261,7 +258,7 @@ impl OrtRuntime {
                 .commit_from_file(&saved);
             match session {
                 Ok(session) => return Some((session, true)),
-                Err(e) => self.warn(format!(
+                Err(e) => self.load_warnings.push(format!(
                     "the cached model {} is unusable ({}); optimizing the model again",
                     saved.display(),
                     one_line(&e.to_string())
@@ -329,10 +326,7 @@ impl Backend for OrtRuntime {
     }
 
     fn warnings(&self) -> Vec<String> {
-        self.load_warnings
-            .lock()
-            .map(|warnings| warnings.clone())
-            .unwrap_or_default()
+        self.load_warnings.all()
     }
 }
 

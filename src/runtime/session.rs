@@ -117,6 +117,23 @@ pub trait Session: Send {
     ) -> Result<Vec<Option<Tensor>>, ModelError>;
 }
 
+/// Warnings a backend collects while the two models load side by side (a cache entry it could
+/// not use), for [`Backend::warnings`].
+#[derive(Debug, Default)]
+pub struct LoadWarnings(std::sync::Mutex<Vec<String>>);
+
+impl LoadWarnings {
+    pub fn push(&self, warning: String) {
+        if let Ok(mut warnings) = self.0.lock() {
+            warnings.push(warning);
+        }
+    }
+
+    pub fn all(&self) -> Vec<String> {
+        self.0.lock().map(|w| w.clone()).unwrap_or_default()
+    }
+}
+
 /// A runtime that turns model files into [`Session`]s; shared by the threads that load the two
 /// models side by side.
 pub trait Backend: Sync {
