@@ -4,9 +4,10 @@
 #   scripts/demo_models.sh --run DIR --fold K [--name NAME] [--final] [--data TEXT] [--detector-checkpoint DIR/detector.pt]
 #                          [--out-dir fixtures/models/synth]
 #
-# - the detector: `export.py detector --arch small` of the checkpoint (scripts/train_detector.py),
-#   at the score threshold (of 0.2 0.3 0.4 0.5) that gives the best AP11 of the whole pipeline on
-#   fold K's validation clips (without --detector-checkpoint, the detector in --out-dir stays);
+# - the detector: `export.py detector --arch ARCH` of the checkpoint (scripts/train_detector.py; ARCH
+#   from the summary.json beside it), at the score threshold (of 0.2 0.3 0.4 0.5) that gives the
+#   best AP11 of the whole pipeline on fold K's validation clips (without --detector-checkpoint,
+#   the detector in --out-dir stays);
 # - the importance model: `export.py importance` of DIR/foldK.best.pt (scripts/train.py,
 #   fold K of 3 on the 600 training clips of scripts/ablation.sh), with `importance_threshold` set
 #   to the threshold that maximises F1 on fold K's own validation clips (scored by `batch` with the
@@ -57,11 +58,11 @@ mkdir -p "$out_dir"
 
 # Without --detector-checkpoint the detector already in --out-dir is kept.
 export_detector() {  # THRESHOLD OUT
-  local args
-  args=$($py -c 'import json, sys; a = json.load(open(sys.argv[1]))["args"]; print(a.get("scenario", "random"), a["seed"])' \
-    "$(dirname "$detector_checkpoint")/summary.json")
-  $py scripts/export.py detector --arch small --weights "$detector_checkpoint" --score-threshold "$1" \
-    --provenance "data=synth.py --scenario ${args% *} --seed ${args#* } frames (scripts/train_detector.py)" --out "$2"
+  local arch scenario seed
+  read -r arch scenario seed < <($py -c 'import json, sys; a = json.load(open(sys.argv[1]))["args"]
+print(a["arch"], a.get("scenario", "random"), a["seed"])' "$(dirname "$detector_checkpoint")/summary.json")
+  $py scripts/export.py detector --arch "$arch" --weights "$detector_checkpoint" --score-threshold "$1" \
+    --provenance "data=synth.py --scenario $scenario --seed $seed frames (scripts/train_detector.py)" --out "$2"
 }
 [[ -z $detector_checkpoint ]] || export_detector 0.5 "$tmp/detector.onnx"
 

@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
-"""Train a small detector (importance.detector.build_tiny or build_small) on synthetic frames, and export it.
+"""Train a small detector (importance.detector.build_synthetic) on synthetic frames, and export it.
 
-  train_detector.py train --out-dir DIR [--arch tiny|small] [--images 1500] [--val-images 200] [--seed 0]
+  train_detector.py train --out-dir DIR [--arch tiny|small|small-fpn] [--images 1500] [--val-images 200] [--seed 0]
                           [--scenario random|mixed|FAMILY] [--device auto|cpu|cuda] [--amp off|bf16|fp16]
   train_detector.py train --resume DIR [--threads N] [--device D]
                           [--epochs 8] [--batch-size 4] [--lr 0.01] [--threads N] [--arch-seed 3]
-  train_detector.py export --checkpoint DIR/detector.pt --out detector.onnx [--arch tiny|small]
+                          [--init-from CHECKPOINT]
+  train_detector.py export --checkpoint DIR/detector.pt --out detector.onnx [--arch tiny|small|small-fpn]
                            [--score-threshold P] [--arch-seed 3]
 
 Training images are the last frames of synth.py clips (seed --seed, scenario --scenario, 640x360),
@@ -15,7 +16,9 @@ car 3, truck 8, traffic light 10). The architecture is exactly
 `importance.detector.build_synthetic(arch)` (its random weights as the start, the classifier
 re-initialised), so the state_dict loads there; only training-time knobs (RPN proposals and RoI
 samples per image) are lowered for speed. `small` (a 1/8-resolution backbone with anchors from
-12 px) finds pedestrians far better than `tiny`.
+12 px) finds pedestrians far better than `tiny`; `small-fpn` adds a 1/4-resolution level for the
+objects under 20 px. `--init-from` starts from another run's detector.pt: every weight of the same
+name and shape is taken (all of `small`'s in `small-fpn`), the rest keep their initialisation.
 Validation: per-class box AP (11-point, IoU > 0.5) on held-out frames, and the recall of the
 important objects at the score threshold.
 
@@ -92,14 +95,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     fit.add_argument("--lr", type=float, default=0.01)
     fit.add_argument("--score-threshold", type=float, default=0.5, help="for the important-recall figure")
     fit.add_argument("--threads", type=int, default=0)
-    fit.add_argument("--arch", choices=["tiny", "small"], default="tiny")
+    fit.add_argument("--arch", choices=detector_training.ARCHS, default="tiny")
     fit.add_argument("--arch-seed", type=int, default=detector_training.DEFAULT_ARCH_SEED)
+    fit.add_argument("--init-from", metavar="CHECKPOINT", help="start from this detector.pt (see above)")
     fit.set_defaults(func=cmd_train)
     exp = sub.add_parser("export")
     exp.add_argument("--checkpoint", required=True)
     exp.add_argument("--out", required=True)
     exp.add_argument("--score-threshold", type=float, default=0.5)
-    exp.add_argument("--arch", choices=["tiny", "small"], default="tiny")
+    exp.add_argument("--arch", choices=detector_training.ARCHS, default="tiny")
     exp.add_argument("--arch-seed", type=int, default=detector_training.DEFAULT_ARCH_SEED)
     exp.set_defaults(func=cmd_export)
     return parser.parse_args(argv)

@@ -7,6 +7,7 @@ head is a large share of the cost.
 from __future__ import annotations
 
 import contextlib
+from collections import OrderedDict
 from collections.abc import Iterator
 
 import torch
@@ -124,13 +125,14 @@ class SmallBackbone(nn.Sequential):
     wide pedestrian 20 m ahead spans more than one cell there, against less than one at 1/16."""
 
     SPEC = ((3, 16, 2, 1), (16, 32, 2, 1), (32, 32, 1, 1), (32, 48, 2, 1), (48, 48, 1, 1), (48, 64, 1, 2))
+    OUT_CHANNELS = 64
 
     def __init__(self) -> None:
         layers: list[nn.Module] = []
         for cin, cout, stride, dilation in self.SPEC:
             layers += [nn.Conv2d(cin, cout, 3, stride=stride, padding=dilation, dilation=dilation), nn.ReLU()]
         super().__init__(*layers)
-        self.out_channels = 64
+        self.out_channels = self.OUT_CHANNELS
 
 
 def build_small(seed: int) -> detection.FasterRCNN:
@@ -138,15 +140,19 @@ def build_small(seed: int) -> detection.FasterRCNN:
     SmallBackbone, anchors from 12 px with tall ratios for pedestrians and traffic lights, at the
     frame's own resolution for 640x360 (min size 360, max size 640)."""
     torch.manual_seed(seed)
-    backbone = SmallBackbone()
     anchors = AnchorGenerator(sizes=((12, 24, 48, 96, 192),), aspect_ratios=((0.5, 1.0, 2.0, 3.5),))
+    return _small_faster_rcnn(SmallBackbone(), anchors, ["0"])
+
+
+def _small_faster_rcnn(backbone: nn.Module, anchors: AnchorGenerator, levels: list[str]) -> detection.FasterRCNN:
+    """The Faster R-CNN around the small backbones: RoIAlign 7x7 on `levels`, a 128-wide box head."""
     return detection.FasterRCNN(
         backbone,
         min_size=360,
         max_size=640,
         rpn_anchor_generator=anchors,
-        box_roi_pool=MultiScaleRoIAlign(featmap_names=["0"], output_size=7, sampling_ratio=2),
-        box_head=TwoMLPHead(backbone.out_channels * 7 * 7, 128),
+        box_roi_pool=MultiScaleRoIAlign(featmap_names=levels, output_size=7, sampling_ratio=2),
+        box_head=TwoMLPHead(SmallBackbone.OUT_CHANNELS * 7 * 7, 128),
         box_predictor=FastRCNNPredictor(128, len(COCO_LABELS)),
         rpn_pre_nms_top_n_test=300,
         rpn_post_nms_top_n_test=100,
@@ -155,15 +161,54 @@ def build_small(seed: int) -> detection.FasterRCNN:
     ).eval()
 
 
-SYNTHETIC_ARCHS = ("tiny", "small")
+class SmallFpnBackbone(SmallBackbone):
+    """SmallBackbone (the same layers, so its trained weights load) with a second output at 1/4
+    resolution: the stride-4 features through a 1x1 lateral convolution plus the 1/8 map upsampled,
+    as in an FPN. A 6-18 px wide pedestrian or traffic light covers two to four cells there.
+    The lateral convolution starts at zero, so the 1/4 level starts as the 1/8 map upsampled."""
+
+    STRIDE_4_LAYERS = 6  # three convolutions with their ReLUs: strides 2, 2, 1
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lateral = nn.Conv2d(self.SPEC[2][1], self.out_channels, 1)
+        nn.init.zeros_(self.lateral.weight)
+        nn.init.zeros_(self.lateral.bias)
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        layers = list(self.children())[: 2 * len(self.SPEC)]  # not the lateral convolution
+        fine = image
+        for layer in layers[: self.STRIDE_4_LAYERS]:
+            fine = layer(fine)
+        coarse = fine
+        for layer in layers[self.STRIDE_4_LAYERS :]:
+            coarse = layer(coarse)
+        upsampled = nn.functional.interpolate(coarse, size=fine.shape[-2:], mode="nearest")
+        return OrderedDict([("0", self.lateral(fine) + upsampled), ("1", coarse)])
+
+
+def build_small_fpn(seed: int) -> detection.FasterRCNN:
+    """build_small with SmallFpnBackbone: anchors of 6-24 px on the 1/4 level and 12-192 px (those
+    of `small`) on the 1/8 level; RoIs under 112 px pool from the 1/4 level (torchvision's rule)."""
+    torch.manual_seed(seed)
+    anchors = AnchorGenerator(
+        sizes=((6, 9, 12, 18, 24), (12, 24, 48, 96, 192)), aspect_ratios=((0.5, 1.0, 2.0, 3.5),) * 2
+    )
+    return _small_faster_rcnn(SmallFpnBackbone(), anchors, ["0", "1"])
+
+
+SYNTHETIC_ARCHS = ("tiny", "small", "small-fpn")
 
 
 def build_synthetic(arch: str, seed: int) -> detection.FasterRCNN:
-    """The small detectors trained on synth.py frames: `tiny` (build_tiny) or `small` (build_small)."""
+    """The small detectors trained on synth.py frames: `tiny` (build_tiny), `small` (build_small) or
+    `small-fpn` (build_small_fpn)."""
     if arch == "tiny":
         return build_tiny(seed)
     if arch == "small":
         return build_small(seed)
+    if arch == "small-fpn":
+        return build_small_fpn(seed)
     raise ValueError(f"unknown detector arch {arch!r}; choose from {', '.join(SYNTHETIC_ARCHS)}")
 
 

@@ -25,6 +25,7 @@ from importance.metrics import ap11, iou, precision_recall
 
 ROAD_LABELS = (1, 3, 8, 10)
 DEFAULT_ARCH_SEED = 3  # onnx_export.FIXTURE_DETECTOR_SEED: the same start as the fixture detector
+ARCHS = detector_model.SYNTHETIC_ARCHS
 
 
 def encode_roundtrip(frames: list[np.ndarray], fps: float = 30.0) -> list[np.ndarray]:
@@ -66,6 +67,18 @@ def to_target(item: dict[str, object]) -> tuple[torch.Tensor, dict[str, torch.Te
 def build(arch: str, arch_seed: int) -> FasterRCNN:
     """`tiny`: detector_model.build_tiny (its state_dict loads there); `small`: build_small."""
     return detector_model.build_synthetic(arch, arch_seed)
+
+
+def load_matching_weights(model: FasterRCNN, checkpoint: Path) -> list[str]:
+    """Copy every weight of `checkpoint` (a detector.pt) whose name and shape `model` has; returns
+    the names of the model's weights left as they were."""
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    own = model.state_dict()
+    matching = {name: value for name, value in state.items() if name in own and own[name].shape == value.shape}
+    if not matching:
+        raise ValueError(f"{checkpoint}: no weight matches the detector's names and shapes")
+    model.load_state_dict(matching, strict=False)
+    return [name for name in own if name not in matching]
 
 
 def prepare_for_training(model: FasterRCNN) -> None:
@@ -124,6 +137,9 @@ def fit(
     torch.manual_seed(args.seed)
     model = build(args.arch, args.arch_seed)
     prepare_for_training(model)
+    if getattr(args, "init_from", None):
+        kept = load_matching_weights(model, Path(args.init_from))
+        log(f"started from {args.init_from}; initialised afresh: {', '.join(kept) or 'nothing'}")
     model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=args.lr, momentum=0.9, weight_decay=1e-4)

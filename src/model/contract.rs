@@ -604,6 +604,21 @@ mod tests {
     }
 
     #[test]
+    fn a_detectors_metadata_errors_name_the_detector_contract() {
+        for json in [
+            with_key(GOOD_DETECTOR, "contract", None),
+            with_key(GOOD_DETECTOR, "contract", Some("2")),
+        ] {
+            let msg = parse_metadata(&json).unwrap_err().to_string();
+            assert!(msg.ends_with(DETECTOR_CONTRACT), "{msg}");
+        }
+        let msg = parse_metadata(&with_key(GOOD_IMPORTANCE, "contract", None))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.ends_with(IMPORTANCE_CONTRACT), "{msg}");
+    }
+
+    #[test]
     fn bad_values_are_refused() {
         for (key, value) in [
             ("contract", "2"),
@@ -691,6 +706,67 @@ mod tests {
         assert!(!m.from_metadata);
         let err = ImportanceMeta::from_shapes(&importance_sig(-1, 200, 320, 40)).unwrap_err();
         assert!(err.to_string().contains("not static"), "{err}");
+    }
+
+    #[test]
+    fn static_dims_outside_1_to_max_dim_are_refused_without_metadata() {
+        let too_big = i64::try_from(MAX_DIM).unwrap() + 1;
+        for (t, n) in [(0, 40), (16, 0), (too_big, 40), (16, too_big)] {
+            let err = ImportanceMeta::from_shapes(&importance_sig(t, 200, 320, n)).unwrap_err();
+            assert!(
+                err.to_string().contains("not static"),
+                "T {t}, N {n}: {err}"
+            );
+        }
+        let m = ImportanceMeta::from_shapes(&importance_sig(1, 200, 320, 40)).unwrap();
+        assert_eq!(m.frames, 1);
+        let max = i64::try_from(MAX_DIM).unwrap();
+        let m = ImportanceMeta::from_shapes(&importance_sig(16, 200, 320, max)).unwrap();
+        assert_eq!(m.proposals, MAX_DIM as usize);
+    }
+
+    #[test]
+    fn a_model_without_clip_or_image_input_is_told_what_is_missing() {
+        let meta = importance(GOOD_IMPORTANCE);
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.inputs[0].name = "frames".into();
+        for msg in [
+            ImportanceMeta::from_shapes(&sig).unwrap_err().to_string(),
+            check_importance(&meta, &sig).unwrap_err().to_string(),
+        ] {
+            assert!(!msg.contains("looks like"), "{msg}");
+            assert!(msg.contains("`clip`"), "{msg}");
+        }
+        let mut sig = detector_sig();
+        sig.inputs[0].name = "picture".into();
+        let msg = check_detector(&sig).unwrap_err().to_string();
+        assert!(
+            !msg.contains("looks like") && msg.contains("`image`"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn a_model_with_both_clip_and_image_is_not_taken_for_the_other_kind() {
+        let image = TensorSpec::new("image", Elem::F32, &[3, -1, -1]);
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.inputs.push(image);
+        assert_eq!(ImportanceMeta::from_shapes(&sig).unwrap().frames, 16);
+        let msg = check_importance(&importance(GOOD_IMPORTANCE), &sig)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.starts_with("has an unexpected input `image`"), "{msg}");
+        let mut sig = detector_sig();
+        sig.inputs
+            .push(TensorSpec::new("clip", Elem::F32, &[-1, 3, 16, 64, 96]));
+        let msg = check_detector(&sig).unwrap_err().to_string();
+        assert!(msg.starts_with("has inputs `image`, `clip`"), "{msg}");
+    }
+
+    #[test]
+    fn a_static_dim_of_zero_never_agrees() {
+        assert!(!dim_agrees(0, 1));
+        assert!(dim_agrees(-1, 1) && dim_agrees(7, 7) && !dim_agrees(7, 8));
     }
 
     #[test]

@@ -278,6 +278,39 @@ def test_a_detector_checkpoint_of_another_arch_is_refused(tmp_path: Path, capsys
     assert not out.exists()
 
 
+def test_small_fpn_starts_from_a_small_checkpoint_as_its_coarse_map_and_exports(tmp_path: Path) -> None:
+    small = detector_training.build("small", 3)
+    checkpoint = tmp_path / "small.pt"
+    torch.save(small.state_dict(), checkpoint)
+    fpn = detector_training.build("small-fpn", 4)
+    kept = detector_training.load_matching_weights(fpn, checkpoint)
+    assert kept == ["backbone.lateral.weight", "backbone.lateral.bias"]
+    image = torch.rand(1, 3, 96, 160)
+    with torch.no_grad():
+        coarse = small.backbone(image)
+        levels = fpn.backbone(image)
+    assert list(levels) == ["0", "1"] and levels["0"].shape[-2:] == (24, 40) and coarse.shape[-2:] == (12, 20)
+    torch.testing.assert_close(levels["1"], coarse)
+    # The zero lateral convolution: the 1/4 level starts as the 1/8 map upsampled.
+    torch.testing.assert_close(levels["0"], torch.nn.functional.interpolate(coarse, size=(24, 40), mode="nearest"))
+    with torch.no_grad():
+        fpn.backbone.lateral.weight.normal_()
+        assert not torch.allclose(fpn.backbone(image)["0"], levels["0"])
+    fpn_checkpoint = tmp_path / "fpn.pt"
+    torch.save(fpn.state_dict(), fpn_checkpoint)
+    out = tmp_path / "fpn.onnx"
+    assert export.main(["detector", "--arch", "small-fpn", "--weights", str(fpn_checkpoint), "--out", str(out)]) == 0
+    (entry,) = [p for p in onnx.load(str(out)).metadata_props if p.key == "importance-cli"]
+    assert json.loads(entry.value)["arch"] == "small-fpn"
+
+
+def test_a_checkpoint_without_a_matching_weight_is_refused(tmp_path: Path) -> None:
+    checkpoint = tmp_path / "other.pt"
+    torch.save({"head.weight": torch.zeros(2, 2)}, checkpoint)
+    with pytest.raises(ValueError, match="no weight matches"):
+        detector_training.load_matching_weights(detector_training.build("small-fpn", 3), checkpoint)
+
+
 def test_dataset_lines_carry_the_labelled_boxes_and_the_family(tmp_path: Path, tiny_set: Path) -> None:
     labels = tiny_set.parent / "clips/labels.jsonl"
     records = [json.loads(line) for line in labels.read_text().splitlines()]
