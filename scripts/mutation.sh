@@ -2,15 +2,17 @@
 # Mutation testing of the core modules: cargo-mutants (crates.io) on the Rust library, each module
 # with the tests that guard it, and a summary table per module in docs/mutation.md.
 #
-#   scripts/mutation.sh [--module NAME ...] [--jobs N] [--timeout S] [--out DIR] [--table]
+#   scripts/mutation.sh [--module NAME ...] [--jobs N] [--timeout S] [--out DIR] [--table] [--missed]
 #
 # Not part of CI (a full run takes hours on 2 cores): run it after changing a core module, kill
 # every surviving mutant with a sharper test or list it in docs/mutation.md as equivalent, with
 # the reason. Results stay in DIR (default .cache/mutants/NAME/mutants.out: caught.txt,
 # missed.txt, timeout.txt, unviable.txt, outcomes.json); the table is rewritten from every module
 # that has results, so modules can be run one at a time (`--table`: only rewrite the table).
+# `--missed`: after adding tests, run again only the mutants that the module's last full run
+# missed (cargo-mutants -F with their names), into DIR/NAME-missed; the table keeps the full run.
 #
-# Modules (NAME: files | cargo test arguments):
+# Modules (NAME: files | cargo test arguments): FILES and TESTS below.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,6 +31,7 @@ ALL=(proposals preprocess window output eval batch contract)  # accuracy, sink: 
 
 modules=()
 table_only=
+missed_only=
 jobs=1
 timeout=300
 out=.cache/mutants
@@ -39,7 +42,8 @@ while (($#)); do
     --timeout) timeout=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --table) table_only=1; shift ;;
-    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    --missed) missed_only=1; shift ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
     *) echo "mutation: unknown option $1" >&2; exit 2 ;;
   esac
 done
@@ -55,11 +59,22 @@ export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$PWD/.ort/lib/libonnxruntime.so}
 for m in "${modules[@]+"${modules[@]}"}"; do
   file_args=()
   for f in ${FILES[$m]}; do file_args+=(--file "$f"); done
-  mkdir -p "$out/$m"
+  dest=$out/$m
+  if [[ -n $missed_only ]]; then
+    missed=$out/$m/mutants.out/missed.txt
+    [[ -f $missed ]] || { echo "mutation: $m has no full run to take the missed mutants from ($missed)" >&2; exit 2; }
+    [[ -s $missed ]] || { echo "mutation: $m: its last run missed nothing" >&2; continue; }
+    # A name is "FILE:LINE:COL: DESCRIPTION"; the regular expression matches the description.
+    while IFS= read -r name; do
+      file_args+=(-F "$(printf '%s' "${name#*: }" | sed 's/[][\.*^$(){}+?|]/\\&/g')")
+    done <"$missed"
+    dest=$out/$m-missed
+  fi
+  mkdir -p "$dest"
   echo "mutation: $m: ${FILES[$m]} with cargo test ${TESTS[$m]}" >&2
   # Exit 2 means "some mutants survived": that is what the table reports, not a failure here.
   # shellcheck disable=SC2086
-  cargo mutants "${file_args[@]}" --jobs "$jobs" --timeout "$timeout" --output "$out/$m" \
+  cargo mutants "${file_args[@]}" --jobs "$jobs" --timeout "$timeout" --output "$dest" \
     --no-shuffle -- ${TESTS[$m]} || (($? == 2 || $? == 3))
 done
 
