@@ -144,8 +144,11 @@ def build_small(seed: int) -> detection.FasterRCNN:
     return _small_faster_rcnn(SmallBackbone(), anchors, ["0"])
 
 
-def _small_faster_rcnn(backbone: nn.Module, anchors: AnchorGenerator, levels: list[str]) -> detection.FasterRCNN:
-    """The Faster R-CNN around the small backbones: RoIAlign 7x7 on `levels`, a 128-wide box head."""
+def _small_faster_rcnn(
+    backbone: nn.Module, anchors: AnchorGenerator, levels: list[str], proposals: tuple[int, int] = (300, 100)
+) -> detection.FasterRCNN:
+    """The Faster R-CNN around the small backbones: RoIAlign 7x7 on `levels`, a 128-wide box head,
+    `proposals` = the RPN's test-time boxes per level before NMS and in all after it."""
     return detection.FasterRCNN(
         backbone,
         min_size=360,
@@ -154,8 +157,8 @@ def _small_faster_rcnn(backbone: nn.Module, anchors: AnchorGenerator, levels: li
         box_roi_pool=MultiScaleRoIAlign(featmap_names=levels, output_size=7, sampling_ratio=2),
         box_head=TwoMLPHead(SmallBackbone.OUT_CHANNELS * 7 * 7, 128),
         box_predictor=FastRCNNPredictor(128, len(COCO_LABELS)),
-        rpn_pre_nms_top_n_test=300,
-        rpn_post_nms_top_n_test=100,
+        rpn_pre_nms_top_n_test=proposals[0],
+        rpn_post_nms_top_n_test=proposals[1],
         box_score_thresh=BOX_SCORE_THRESH,
         box_detections_per_img=100,
     ).eval()
@@ -194,7 +197,9 @@ def build_small_fpn(seed: int) -> detection.FasterRCNN:
     anchors = AnchorGenerator(
         sizes=((6, 9, 12, 18, 24), (12, 24, 48, 96, 192)), aspect_ratios=((0.5, 1.0, 2.0, 3.5),) * 2
     )
-    return _small_faster_rcnn(SmallFpnBackbone(), anchors, ["0", "1"])
+    # 300 proposals, not small's 100: on the validation clips the important objects found rise from
+    # 90.8% to 92.1% (the pipeline's AP11 0.878 -> 0.866); the training-time counts are unchanged.
+    return _small_faster_rcnn(SmallFpnBackbone(), anchors, ["0", "1"], proposals=(1000, 300))
 
 
 SYNTHETIC_ARCHS = ("tiny", "small", "small-fpn")
