@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Export the importance model and the detector to ONNX under the importance-cli model contract v1.
 
-  export.py importance --preset paper|tiny (--checkpoint PATH | --random-init SEED)
+  export.py importance --preset paper|tiny (--checkpoint PATH | --random-init SEED [--random-init-version 2])
                        [--i3d-weights PATH] [--no-graph] [--no-global] [--no-self] --out FILE
   export.py detector   --arch maskrcnn_resnet50_fpn_v2|maskrcnn_resnet50_fpn|tiny
                        --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
@@ -53,7 +53,8 @@ def cmd_detector(args: argparse.Namespace) -> None:
 def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
-        preset="tiny", checkpoint=None, random_init=onnx_export.FIXTURE_IMPORTANCE_SEED, i3d_weights=None,
+        preset="tiny", checkpoint=None, random_init=onnx_export.FIXTURE_IMPORTANCE_SEED, random_init_version=1,
+        i3d_weights=None,
         **importance_model.variant_arguments(importance_model.Ablation()),
         opset=onnx_export.OPSET, provenance=[], importance_threshold=None,
         out=str(out_dir / "importance-tiny.onnx"),
@@ -85,6 +86,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     source = imp.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", help="a state_dict of this model saved by torch.save")
     source.add_argument("--random-init", type=int, metavar="SEED", help="deterministic untrained weights")
+    imp.add_argument("--random-init-version", type=int, choices=importance_model.RANDOM_INIT_VERSIONS,
+                     default=importance_model.RANDOM_INIT_VERSION,
+                     help="of --random-init: 2 keeps the boxes' scores apart on any clip, 1 rebuilds older exports "
+                          "(the fixtures)")  # fmt: skip
     imp.add_argument("--i3d-weights", help="backbone init from the PyTorch I3D port (e.g. rgb_imagenet.pt)")
     importance_model.add_variant_arguments(imp)
     imp.add_argument("--opset", type=int, default=onnx_export.OPSET)

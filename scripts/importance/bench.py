@@ -23,6 +23,7 @@ from pathlib import Path
 import onnx
 
 from importance import onnx_export, synth
+from importance.model import RANDOM_INIT_VERSION
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / ".cache" / "bench"
@@ -58,6 +59,7 @@ GEMM_SIZE = 2048
 MODELS = ["--importance-model", str(IMPORTANCE), "--detector-model", str(DETECTOR)]
 # The int8 copy of IMPORTANCE (export.py quantize), calibrated on synth.py clips made here.
 IMPORTANCE_INT8 = CACHE / "importance-paper-int8.onnx"
+SPREAD_CLIPS = 8  # clips of each kind for the random-init spread row
 CALIBRATION = CACHE / "calibration"
 CALIBRATION_CLIPS, CHECK_CLIPS = 32, 16
 DEMO_INT8 = "fixtures/models/synth/importance-int8.onnx"
@@ -251,7 +253,8 @@ def prepare_models() -> None:
                     "--min-size", str(DETECTOR_MIN_SIZE)]),
     ]  # fmt: skip
     for path, args in exports:
-        if not path.exists() or exporter_version(path) != onnx_export.EXPORTER_VERSION:
+        stale = path == IMPORTANCE and model_metadata(path).get("random_init_version", 1) != RANDOM_INIT_VERSION
+        if not path.exists() or exporter_version(path) != onnx_export.EXPORTER_VERSION or stale:
             log(f"exporting {path.name} (random weights; a minute or two)")
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
 
@@ -502,6 +505,26 @@ def detector_flops(clip: Path) -> dict[str, float]:
     return count_flops(DETECTOR, {"image": np.ascontiguousarray(image)})
 
 
+def random_init_spread(model: Path) -> dict[str, object]:
+    """The paper-size --random-init model's score standard deviation across 40 random boxes, on
+    SPREAD_CLIPS clips of uniform noise in [-1, 1] (the model's whole input range) and as many
+    smooth ones: min and median over the clips. A model whose scores saturate gives ~1e-6."""
+    import numpy as np
+    import onnxruntime as ort
+
+    from importance import model as importance_model
+
+    session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
+    smooth, boxes = importance_model.synthetic_inputs(importance_model.PRESETS["paper"], batch=SPREAD_CLIPS, seed=2024)
+    noise = np.random.default_rng(2025).uniform(-1, 1, smooth.shape).astype(np.float32)
+    result: dict[str, object] = {"version": model_metadata(model).get("random_init_version", 1)}
+    for name, clips in (("uniform", noise), ("smooth", smooth.numpy())):
+        spreads = [float(session.run(["scores"], {"clip": clip[None], "boxes": box[None]})[0].std())
+                   for clip, box in zip(clips, boxes.numpy(), strict=True)]  # fmt: skip
+        result[name] = {"min": min(spreads), "median": median(spreads)}
+    return result
+
+
 def bench_long(clip: Path, long: Path, repeat: int, variant: Variant) -> dict[str, float]:
     """`score` on the last window of the long video and on a 1-second clip, alternating."""
     short_s, long_s, short_decode, long_decode = [], [], [], []
@@ -652,6 +675,15 @@ def report(results: dict[str, object]) -> str:
                 if row and "detect" in row.stages:
                     share = det_floor / row.stages["detect"]
                     out.append(f"- ({key}) detect {row.stages['detect']:.3f} s = {share:.0%} of the floor")
+        out.append("")
+    spread: dict[str, dict[str, float]] | None = results.get("spread")  # type: ignore[assignment]
+    if spread:
+        out.append(
+            f"Paper-size `--random-init` (version {spread['version']}): the scores' standard deviation across 40 "
+            f"random boxes on {SPREAD_CLIPS} clips of uniform noise, min {spread['uniform']['min']:.3f}, median "
+            f"{spread['uniform']['median']:.3f} (target ≥ 0.01); on {SPREAD_CLIPS} smooth random clips, min "
+            f"{spread['smooth']['min']:.3f}, median {spread['smooth']['median']:.3f}."
+        )
         out.append("")
     long: dict[str, float] | None = results.get("long")  # type: ignore[assignment]
     if long:
@@ -810,6 +842,7 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
     steps.append(("f", lambda: gemm_runs.append(bench_gemm(ort_threads()))))
     steps.append(("flops", lambda: results.update(flops=count_flops(IMPORTANCE))))
     steps.append(("detector flops", lambda: results.update(detector_flops=detector_flops(samples[0]))))
+    steps.append(("spread", lambda: results.update(spread=random_init_spread(IMPORTANCE))))
     if "a" in only:
         check = [sys.executable, str(SCRIPTS / "torch_pipeline.py"), str(samples[0]), *MODELS,
                  "--cache", str(CACHE), "--check"]  # fmt: skip

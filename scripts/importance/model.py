@@ -39,6 +39,13 @@ HOOD_BOX = (0.07, 0.91, 0.97, 1.0)
 # random_init: clips in the calibration batch, and the spread of logits across boxes it aims for.
 CALIBRATION_CLIPS = 16
 LOGIT_SPREAD = 1.5
+# random_init version 2 (export.py's): uniform-noise clips added to the head's calibration, and how
+# many directions of the clips' mean nodes the head's first layer stops seeing.
+NOISE_CALIBRATION_CLIPS = 8
+COMMON_DIRECTIONS = 2
+LOGIT_SPREAD_V2 = 1.0  # over a batch whose clips differ more (noise and smooth)
+RANDOM_INIT_VERSION = 2
+RANDOM_INIT_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -546,13 +553,21 @@ def load_i3d_backbone(model: ImportanceModel, path: str) -> None:
     _check_and_load(model.backbone, _read_state_dict(path), ignored_prefixes=("logits.",))
 
 
-def random_init(model: ImportanceModel, seed: int) -> None:
+def random_init(model: ImportanceModel, seed: int, version: int = 1) -> None:
     """A deterministic untrained initialisation whose scores differ across boxes.
 
     PyTorch's default init gives nearly the same score for every box, which makes every comparison
     vacuous. He init keeps activations alive through the deep backbone; BatchNorm statistics are
     calibrated on one synthetic batch; the last layer is rescaled so its logits spread around 0.
+
+    Version 1 stops there; on clips unlike its calibration batch (uniform noise) a paper-size
+    model's logits then lie 10-50 from 0 and every box of a clip gets the same score. Version 2
+    (RANDOM_INIT_VERSION, what export.py writes) keeps them apart on any clip: see
+    _center_head_on_boxes. Version 1, the default here, stays so that its exports (the fixture
+    models) and trainings started from it (train.py --init-seed) can be rebuilt.
     """
+    if version not in RANDOM_INIT_VERSIONS:
+        raise ValueError(f"unknown random_init version {version}; choose from {RANDOM_INIT_VERSIONS}")
     generator = torch.Generator().manual_seed(seed)
     for module in model.modules():
         if isinstance(module, (nn.Conv3d, nn.Linear)):
@@ -580,24 +595,62 @@ def random_init(model: ImportanceModel, seed: int) -> None:
         if isinstance(module, nn.BatchNorm3d):
             module.momentum = momenta[name]
     model.eval()
-    _calibrate_last_layer(model, clip, boxes)
+    if version >= 2:
+        noise_generator = torch.Generator().manual_seed(seed + 2)
+        size = (NOISE_CALIBRATION_CLIPS, 3, model.preset.frames, model.preset.height, model.preset.width)
+        noise = torch.rand(size, generator=noise_generator) * 2 - 1
+        _, noise_boxes = synthetic_inputs(model.preset, batch=NOISE_CALIBRATION_CLIPS, seed=seed + 3)
+        clip, boxes = torch.cat([clip, noise]), torch.cat([boxes, noise_boxes])
+    head_input = _head_input(model, clip, boxes)
+    if version >= 2:
+        _center_head_on_boxes(model, head_input)
+    _calibrate_last_layer(model, head_input, LOGIT_SPREAD if version == 1 else LOGIT_SPREAD_V2)
 
 
-def _calibrate_last_layer(model: ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> None:
-    """Rescale the last layer so that its logits spread around 0 over a varied batch of clips.
+def _head_input(model: ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """What the head's first layer sees on a batch: [B, N, C] nodes, then the global descriptor."""
+    captured: list[torch.Tensor] = []
+    hook = model.mlp[0].register_forward_hook(lambda _m, inputs, _out: captured.append(inputs[0].detach()))
+    with torch.no_grad():
+        model(clip, boxes)
+    hook.remove()
+    return captured[0]
+
+
+def _center_head_on_boxes(model: ImportanceModel, head_input: torch.Tensor) -> None:
+    """Make the head's first layer blind to the direction in which whole clips' nodes differ most.
+
+    The RoI features are non-negative and every graph layer adds one vector common to all nodes, so
+    a clip's nodes share a large common part whose size follows the clip's content (a clip of
+    uniform noise has nodes 10x longer than a smooth one) and differ little around it. Removed
+    from the head's view of the nodes (the top COMMON_DIRECTIONS singular vectors of the clips'
+    mean nodes), the common part no longer pushes whole clips into saturation; the global
+    descriptor stays seen. Measured at paper size (seeds 0-2, 6 new noise and 6 new smooth clips
+    each): the least spread of a noise clip's scores is 0.012 with two directions, 8 noise clips
+    and logits spread by 1.0 (0.010 on smooth clips), against 0.001-0.005 with one direction, 4
+    noise clips or a spread of 1.5, which favour the smooth clips.
+    """
+    nodes = head_input[..., : model.channels]
+    directions, _, _ = torch.linalg.svd(nodes.mean(dim=1).T, full_matrices=False)
+    common = directions[:, :COMMON_DIRECTIONS]
+    first = model.mlp[0]
+    with torch.no_grad():
+        node_weight = first.weight[:, : model.channels]
+        node_weight.copy_(node_weight - (node_weight @ common) @ common.T)
+
+
+def _calibrate_last_layer(model: ImportanceModel, head_input: torch.Tensor, target: float) -> None:
+    """Rescale the last layer so that its logits spread around 0 (standard deviation `target`)
+    over a varied batch of clips (`head_input`, _head_input's).
 
     With E = softmax(IS) + I every row of the softmax is the same (phi is linear), so each graph
     layer adds one vector common to all nodes; at random init it dominates, and whole clips differ
     far more than the boxes within one. Unscaled, every box of a clip saturates to the same score.
     """
     last = model.mlp[2]
-    captured: list[torch.Tensor] = []
-    hook = last.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
     with torch.no_grad():
-        model(clip, boxes)
-    hook.remove()
-    logits = captured[0]
-    spread = float(logits.std().clamp_min(1e-12)) / LOGIT_SPREAD
+        logits = model.mlp(head_input)
+    spread = float(logits.std().clamp_min(1e-12)) / target
     with torch.no_grad():
         last.weight.div_(spread)
         last.bias.copy_((last.bias - logits.mean()) / spread)

@@ -265,8 +265,11 @@ def build_importance(args: argparse.Namespace) -> tuple[importance_model.Importa
         if command:
             provenance["training_command"] = command
     else:
-        importance_model.random_init(model, args.random_init)
+        version = getattr(args, "random_init_version", importance_model.RANDOM_INIT_VERSION)
+        importance_model.random_init(model, args.random_init, version)
         provenance.update(trained=False, random_init_seed=args.random_init)
+        if version != 1:  # no key: version 1, as in the exports from before version 2
+            provenance["random_init_version"] = version
     if args.i3d_weights:
         importance_model.load_i3d_backbone(model, args.i3d_weights)
         provenance.update(i3d_weights=Path(args.i3d_weights).name, i3d_weights_sha256=sha256_of(args.i3d_weights))

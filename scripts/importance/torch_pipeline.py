@@ -53,7 +53,8 @@ def build_importance(path: Path, checkpoint: str | None, cache: Path | None) -> 
         model.load_state_dict(torch.load(cached, weights_only=True))
         return model.eval()
     args = argparse.Namespace(
-        preset=meta["preset"], checkpoint=checkpoint, random_init=seed, i3d_weights=None,
+        preset=meta["preset"], checkpoint=checkpoint, random_init=seed,
+        random_init_version=meta.get("random_init_version", 1), i3d_weights=None,
         **importance_model.variant_arguments(importance_model.Ablation(**ablation)),
     )  # fmt: skip
     model, _ = onnx_export.build_importance(args)

@@ -72,6 +72,21 @@ def test_paper_preset_exports_and_verifies(paper_importance) -> None:
     clip, boxes = im.synthetic_inputs(im.PRESETS["paper"], batch=2, seed=11)
     (scores,) = session(out).run(["scores"], {"clip": clip.numpy(), "boxes": boxes.numpy()})
     assert scores.shape == (2, 40)
+    assert metadata_of(out)["random_init_version"] == im.RANDOM_INIT_VERSION == 2
+
+
+def test_paper_size_random_init_scores_spread_across_boxes_on_any_clip(paper_importance) -> None:
+    """On smooth clips and on uniform noise, unlike the calibration batch (version 1 gave a
+    standard deviation of 1e-6 across the boxes of a noise clip: every box saturated)."""
+    preset = im.PRESETS["paper"]
+    smooth, boxes = im.synthetic_inputs(preset, batch=2, seed=12)
+    noise = np.random.default_rng(13).uniform(-1, 1, smooth.shape).astype(np.float32)
+    model = session(paper_importance)
+    # The target (issue 17) is 0.01 on noise; smooth clips measured 0.010 at least over 3 seeds.
+    for name, clip, least in (("smooth", smooth.numpy(), 0.005), ("uniform noise", noise, 0.01)):
+        for one, one_boxes in zip(clip, boxes.numpy(), strict=True):
+            (scores,) = model.run(["scores"], {"clip": one[None], "boxes": one_boxes[None]})
+            assert scores.std() >= least, f"{name}: {scores.std():.2g} across 40 boxes"
 
 
 def test_opset_below_16_is_refused(tmp_path) -> None:
@@ -242,7 +257,7 @@ def test_every_graph_variant_exports_verifies_and_records_itself(tmp_path, flags
     assert im.variant_flags(im.Ablation(**meta["ablation"])) == flags
     # Verification covered a padded batch; recheck here that ONNX Runtime and PyTorch agree on one.
     model = im.build("tiny", im.Ablation(**meta["ablation"]))
-    im.random_init(model, 2)
+    im.random_init(model, 2, im.RANDOM_INIT_VERSION)  # export.py's version
     clip, boxes = im.synthetic_inputs(model.preset, batch=2, seed=77)
     boxes[:, 7:] = torch.tensor(im.HOOD_BOX)
     with torch.no_grad():

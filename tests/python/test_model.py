@@ -114,6 +114,24 @@ def test_random_init_scores_differ_across_boxes(tiny: im.ImportanceModel) -> Non
     assert float(scores.std(dim=1).min()) > 0.01
 
 
+def test_an_unknown_random_init_version_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown random_init version 3"):
+        im.random_init(im.build("tiny"), 0, 3)
+
+
+def test_random_init_version_2_changes_only_the_head() -> None:
+    first, second = im.build("tiny"), im.build("tiny")
+    im.random_init(first, 5, 1)
+    im.random_init(second, 5, 2)
+    changed = {name for (name, a), b in zip(first.state_dict().items(), second.state_dict().values(), strict=True)
+               if not torch.equal(a, b)}  # fmt: skip
+    assert changed == {"mlp.0.weight", "mlp.2.weight", "mlp.2.bias"}
+    # The head's first layer no longer sees the directions of the nodes' common part.
+    node_weight = second.mlp[0].weight[:, : second.channels].detach()
+    assert int(torch.linalg.matrix_rank(node_weight)) == second.channels - im.COMMON_DIRECTIONS
+    torch.testing.assert_close(second.mlp[0].weight[:, second.channels :], first.mlp[0].weight[:, first.channels :])
+
+
 def test_random_init_is_deterministic() -> None:
     first, second = im.build("tiny"), im.build("tiny")
     im.random_init(first, 5)
