@@ -535,6 +535,82 @@ mod tests {
     }
 
     #[test]
+    fn the_fingerprint_carries_the_modification_time_in_nanoseconds() {
+        let tmp = tempfile::tempdir().unwrap();
+        let clip = tmp.path().join("a.mp4");
+        touch(&clip);
+        let set = |offset: std::time::Duration, after: bool| {
+            let time = if after {
+                UNIX_EPOCH + offset
+            } else {
+                UNIX_EPOCH - offset
+            };
+            File::options()
+                .write(true)
+                .open(&clip)
+                .unwrap()
+                .set_modified(time)
+                .unwrap();
+            fingerprint(&clip).unwrap().mtime_ns
+        };
+        let later = std::time::Duration::from_nanos(1_700_000_000_123_456_789);
+        assert_eq!(set(later, true), 1_700_000_000_123_456_789);
+        // A file dated before 1970 counts back from the epoch.
+        assert_eq!(
+            set(std::time::Duration::from_secs(2), false),
+            -2_000_000_000
+        );
+        // Same size, a newer time: the fingerprint differs, so a resume scores the clip again.
+        let before = fingerprint(&clip).unwrap();
+        let after = set(later + std::time::Duration::from_secs(1), true);
+        assert_eq!(fingerprint(&clip).unwrap().size, before.size);
+        assert_ne!(after, before.mtime_ns);
+    }
+
+    #[test]
+    fn an_error_record_says_nothing_of_the_models_even_if_it_names_them() {
+        let models = r#""models":{"importance":{"sha256":"ab"}},"threshold":0.5"#;
+        let ok = format!(r#"{{"schema_version":1,"clip":"a.mp4","objects":[],{models}}}"#);
+        let failed = format!(
+            r#"{{"schema_version":1,"clip":"a.mp4","error":{{"stage":"decode","message":"m"}},{models}}}"#
+        );
+        assert!(parse_record(&ok).unwrap().made_with.is_some());
+        let info = parse_record(&failed).unwrap();
+        assert!(!info.ok);
+        assert_eq!(info.made_with, None);
+    }
+
+    #[test]
+    fn a_cut_off_last_line_may_be_as_long_as_the_longest_record() {
+        let max = usize::try_from(MAX_RECORD_BYTES).unwrap();
+        let mut text = RECORD_START.as_bytes().to_vec();
+        text.resize(max, b'x');
+        let e = parse_existing(&text[..]).unwrap();
+        assert_eq!((e.partial_len, e.complete_len), (MAX_RECORD_BYTES, 0));
+        text.push(b'x');
+        let err = parse_existing(&text[..]).unwrap_err();
+        assert!(err.contains("longer than 16 MiB"), "{err}");
+    }
+
+    #[test]
+    fn an_output_that_cannot_be_opened_is_refused_not_created() {
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("notes.txt");
+        fs::write(&file, "mine").unwrap();
+        // Its parent is a file: not "no such file", so it must not be planned as a new output.
+        let out = file.join("out.jsonl");
+        let err = plan_lines(Vec::new(), &out, None).unwrap_err().to_string();
+        assert!(err.to_lowercase().contains("not a directory"), "{err}");
+        assert!(matches!(
+            plan_lines(Vec::new(), &tmp.path().join("new.jsonl"), None)
+                .unwrap()
+                .repair,
+            Repair::Create
+        ));
+        assert_eq!(fs::read_to_string(&file).unwrap(), "mine");
+    }
+
+    #[test]
     fn existing_output_drops_a_cut_off_last_line() {
         let src = Source {
             size: 3,
@@ -665,14 +741,18 @@ mod tests {
         assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
     }
 
+    /// `ROOT/in/a.mp4` and an empty `ROOT/out`.
+    fn one_clip_and_an_out_dir(root: &Path) -> (Vec<Clip>, PathBuf) {
+        touch(&root.join("in/a.mp4"));
+        let out = root.join("out");
+        fs::create_dir_all(&out).unwrap();
+        (expand(&[root.join("in")]).unwrap(), out)
+    }
+
     #[test]
     fn out_dir_files_that_are_not_records_are_refused_and_kept() {
         let tmp = tempfile::tempdir().unwrap();
-        let root = tmp.path();
-        touch(&root.join("in/a.mp4"));
-        let clips = expand(&[root.join("in")]).unwrap();
-        let out = root.join("out");
-        fs::create_dir_all(&out).unwrap();
+        let (clips, out) = one_clip_and_an_out_dir(tmp.path());
         fs::write(out.join("a.mp4.json"), "my notes\n").unwrap();
         let err = plan(clips.clone(), &Output::Dir(out.clone()), None).unwrap_err();
         assert!(err.to_string().contains("not a batch record"), "{err}");
@@ -684,6 +764,43 @@ mod tests {
         // A record of the clip is resumed (rescored here: it has no source).
         fs::write(out.join("a.mp4.json"), record(&clips[0].name(), true, None)).unwrap();
         assert_eq!(plan(clips, &Output::Dir(out), None).unwrap().clips.len(), 1);
+    }
+
+    #[test]
+    fn out_dir_records_are_resumed_only_while_their_clip_is_unchanged() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (clips, out) = one_clip_and_an_out_dir(tmp.path());
+        let now = fingerprint(&clips[0].path).unwrap();
+        let stale = Source {
+            size: now.size + 1,
+            ..now
+        };
+        for (source, rescored) in [(now, 0), (stale, 1)] {
+            let line = record(&clips[0].name(), true, Some(source));
+            fs::write(out.join("a.mp4.json"), line).unwrap();
+            let p = plan(clips.clone(), &Output::Dir(out.clone()), None).unwrap();
+            assert_eq!((p.clips.len(), p.skipped), (rescored, 1 - rescored));
+        }
+    }
+
+    #[test]
+    fn out_dir_record_files_that_cannot_be_read_or_are_too_long_are_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("notes.txt");
+        fs::write(&file, "mine").unwrap();
+        let err = existing_record(&file.join("a.mp4.json")).unwrap_err();
+        assert!(
+            err.to_string().to_lowercase().contains("not a directory"),
+            "{err}"
+        );
+        let long = tmp.path().join("long.json");
+        let max = usize::try_from(MAX_RECORD_BYTES).unwrap();
+        fs::write(&long, vec![b' '; max]).unwrap();
+        let err = existing_record(&long).unwrap_err().to_string();
+        assert!(err.contains("holds something else"), "{err}");
+        fs::write(&long, vec![b' '; max + 1]).unwrap();
+        let err = existing_record(&long).unwrap_err().to_string();
+        assert!(err.contains("longer than 16 MiB"), "{err}");
     }
 
     #[test]
