@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
 import time
 from pathlib import Path
@@ -50,6 +51,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         args = training.resumed_arguments(args, Path(args.resume) / "run.json")
     elif not args.out_dir:
         raise SystemExit("train_detector.py train: need --out-dir (or --resume RUN_DIR)")
+    if args.init_from and not args.resume:  # before minutes of rendering, and before DIR is made
+        try:
+            detector_training.load_matching_weights(detector_training.build(args.arch, args.arch_seed),
+                                                    Path(args.init_from))  # fmt: skip
+        except (OSError, ValueError, RuntimeError, pickle.UnpicklingError) as error:
+            raise SystemExit(f"train_detector.py train: --init-from {args.init_from}: {error}") from None
     if args.threads:
         torch.set_num_threads(args.threads)
     out_dir = Path(args.out_dir)

@@ -618,7 +618,7 @@ def _head_input(model: ImportanceModel, clip: torch.Tensor, boxes: torch.Tensor)
 
 
 def _center_head_on_boxes(model: ImportanceModel, head_input: torch.Tensor) -> None:
-    """Make the head's first layer blind to the direction in which whole clips' nodes differ most.
+    """Make the head's first layer blind to the directions in which whole clips' nodes differ most.
 
     The RoI features are non-negative and every graph layer adds one vector common to all nodes, so
     a clip's nodes share a large common part whose size follows the clip's content (a clip of

@@ -13,6 +13,7 @@ import torch
 
 import export
 import train
+import train_detector
 from importance import dataset, detector_training, metrics, onnx_export, reference, synth, training
 from importance import model as im
 
@@ -309,6 +310,12 @@ def test_a_checkpoint_without_a_matching_weight_is_refused(tmp_path: Path) -> No
     torch.save({"head.weight": torch.zeros(2, 2)}, checkpoint)
     with pytest.raises(ValueError, match="no weight matches"):
         detector_training.load_matching_weights(detector_training.build("small-fpn", 3), checkpoint)
+    # train_detector.py says so in one line, before rendering anything or making its folder.
+    for bad, reason in ((checkpoint, "no weight matches"), (tmp_path / "missing.pt", "No such file")):
+        out = tmp_path / "run"
+        with pytest.raises(SystemExit, match=f"^train_detector.py train: --init-from {bad}: .*{reason}"):
+            train_detector.main(["train", "--out-dir", str(out), "--arch", "small-fpn", "--init-from", str(bad)])
+        assert not out.exists()
 
 
 def test_dataset_lines_carry_the_labelled_boxes_and_the_family(tmp_path: Path, tiny_set: Path) -> None:
