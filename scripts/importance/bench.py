@@ -240,11 +240,6 @@ def model_metadata(model: Path) -> dict[str, object]:
     return json.loads(props.get(onnx_export.METADATA_KEY, "{}"))
 
 
-def exporter_version(model: Path) -> str | None:
-    """The exporter version in a model's metadata: older exports lack later graph rewrites."""
-    return model_metadata(model).get("exporter_version")  # type: ignore[return-value]
-
-
 def prepare_models() -> None:
     """Paper-size models with random weights (the names scripts/bench_batch.sh caches)."""
     exports = [
@@ -253,8 +248,12 @@ def prepare_models() -> None:
                     "--min-size", str(DETECTOR_MIN_SIZE)]),
     ]  # fmt: skip
     for path, args in exports:
-        stale = path == IMPORTANCE and model_metadata(path).get("random_init_version", 1) != RANDOM_INIT_VERSION
-        if not path.exists() or exporter_version(path) != onnx_export.EXPORTER_VERSION or stale:
+        # Again when an older exporter (without later graph rewrites) or random init made it.
+        meta = model_metadata(path) if path.exists() else {}
+        current = meta.get("exporter_version") == onnx_export.EXPORTER_VERSION and (
+            path != IMPORTANCE or meta.get("random_init_version", 1) == RANDOM_INIT_VERSION
+        )
+        if not current:
             log(f"exporting {path.name} (random weights; a minute or two)")
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
 
