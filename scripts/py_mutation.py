@@ -39,6 +39,8 @@ class Target:
     module: str  # under scripts/
     tests: list[str]  # pytest arguments: the tests that guard it
     functions: tuple[str, ...] = ()  # only these functions and classes (empty: the whole module)
+    # Tests among `tests` run only once the others pass: a mutant the fast ones catch costs seconds.
+    slow: tuple[str, ...] = ()
 
 
 MODULES: dict[str, Target] = {
@@ -51,7 +53,9 @@ MODULES: dict[str, Target] = {
                     ("is_positive", "missed_important", "pack_slots", "fold_indices", "group_of", "group_folds",
                      "group_fold_indices", "preprocess")),
     "model": Target("importance/model.py", ["tests/python/test_model.py"]),
-    "export": Target("importance/onnx_export.py", ["tests/python/test_export.py"]),
+    "export": Target("importance/onnx_export.py", ["tests/python/test_export.py"],
+                     slow=("tests/python/test_export.py::test_paper_preset_exports_and_verifies",
+                           "tests/python/test_export.py::test_paper_size_random_init_scores_spread_across_boxes_on_any_clip")),
 }  # fmt: skip
 
 SWAPS: dict[type, type] = {
@@ -153,14 +157,18 @@ def mutated_source(source: str, index: int, functions: tuple[str, ...] = ()) -> 
     return ast.unparse(ast.fix_missing_locations(tree))
 
 
-def run_tests(copy_dir: Path, tests: list[str], timeout: float) -> str:
-    command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o",
-               f"pythonpath={copy_dir}", *tests]  # fmt: skip
-    try:
-        done = subprocess.run(command, cwd=REPO, capture_output=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return "timeout"
-    return "survived" if done.returncode == 0 else "caught"
+def run_tests(copy_dir: Path, tests: list[str], timeout: float, slow: tuple[str, ...] = ()) -> str:
+    """Caught, survived or timeout: `tests` without `slow`, then `slow` once those pass."""
+    common = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", f"pythonpath={copy_dir}"]
+    stages = [[*tests, *(f"--deselect={test}" for test in slow)]] + ([list(slow)] if slow else [])
+    for stage in stages:
+        try:
+            done = subprocess.run([*common, *stage], cwd=REPO, capture_output=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return "timeout"
+        if done.returncode != 0:
+            return "caught"
+    return "survived"
 
 
 def run_module(name: str, timeout: float, out: Path) -> dict[str, object]:
@@ -172,12 +180,12 @@ def run_module(name: str, timeout: float, out: Path) -> dict[str, object]:
         copy_dir = Path(tmp) / "scripts"
         shutil.copytree(REPO / "scripts", copy_dir, ignore=shutil.ignore_patterns("__pycache__"))
         target = copy_dir / relative
-        if run_tests(copy_dir, tests, timeout) != "survived":
+        if run_tests(copy_dir, tests, timeout, target_spec.slow) != "survived":
             raise SystemExit(f"py_mutation: {name}: the tests fail without any mutant")
         started = time.perf_counter()
         for mutant in mutants:
             target.write_text(mutated_source(source, mutant.index, target_spec.functions))
-            mutant.outcome = run_tests(copy_dir, tests, timeout)
+            mutant.outcome = run_tests(copy_dir, tests, timeout, target_spec.slow)
             print(f"py_mutation: {name} {mutant.index + 1}/{len(mutants)} line {mutant.line} {mutant.change}: "
                   f"{mutant.outcome}", file=sys.stderr, flush=True)  # fmt: skip
         target.write_text(source)

@@ -205,13 +205,15 @@ def test_fixture_models_regenerate_identically(tmp_path) -> None:
     feeds = {"clip": clip.numpy(), "boxes": boxes.numpy()}
     (committed,) = session(FIXTURE_MODELS / "importance-tiny.onnx").run(["scores"], feeds)
     (fresh,) = session(tmp_path / "importance-tiny.onnx").run(["scores"], feeds)
-    assert np.abs(committed - fresh).max() <= 1e-5
+    # Float32 sums (the random init's calibration, the detector's training steps) run in an order
+    # that follows the thread count: 1.0e-5 apart on one thread. Another seed moves far more.
+    assert np.abs(committed - fresh).max() <= 1e-4
     image = detector_model.synthetic_images(torch.Generator().manual_seed(8))[0].numpy()
     committed_det = session(FIXTURE_MODELS / "detector-tiny.onnx").run(None, {"image": image})
     fresh_det = session(tmp_path / "detector-tiny.onnx").run(None, {"image": image})
     assert np.array_equal(committed_det[1], fresh_det[1])
     for a, b in zip(committed_det[::2], fresh_det[::2], strict=True):
-        assert np.abs(a - b).max() <= 1e-5
+        assert np.abs(a - b).max() <= 1e-4
     assert metadata_of(FIXTURE_MODELS / "detector-tiny.onnx") == metadata_of(tmp_path / "detector-tiny.onnx")
 
 

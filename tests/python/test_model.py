@@ -159,16 +159,19 @@ def test_i3d_port_checkpoint_has_the_expected_layout() -> None:
 def test_i3d_port_checkpoint_loads_and_changes_the_output(tmp_path) -> None:
     path = tmp_path / "rgb_imagenet.pt"
     torch.save(i3d_port_state_dict(1), path)
-    model = im.build("paper")
-    im.random_init(model, 0)
-    clip, boxes = im.synthetic_inputs(model.preset, batch=1, seed=9)
+    model = im.build("paper").eval()
+    # The backbone's own output: a paper-size random init (a minute on one core) adds nothing here.
+    clip, _ = im.synthetic_inputs(model.preset, batch=1, seed=9)
     with torch.no_grad():
-        before = model(clip, boxes)
+        before = model.backbone(clip)
     im.load_i3d_backbone(model, str(path))
     loaded = torch.load(path, weights_only=True)
-    assert torch.equal(model.backbone.Mixed_4d.b1b.conv3d.weight, loaded["Mixed_4d.b1b.conv3d.weight"])
+    state = model.backbone.state_dict()
+    taken = [key for key in loaded if key in state]
+    assert len(taken) == len(state) - sum(key.endswith("num_batches_tracked") for key in state)
+    assert all(torch.equal(state[key], loaded[key]) for key in taken)
     with torch.no_grad():
-        after = model(clip, boxes)
+        after = model.backbone(clip)
     assert float((after - before).abs().max()) > 1e-3
 
 
