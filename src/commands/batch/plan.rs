@@ -473,23 +473,45 @@ fn existing_record(path: &Path) -> Result<Option<RecordInfo>, BatchError> {
         .ok_or_else(|| refuse("holds something else"))
 }
 
-/// Before any work: no record file may have to be a directory too (`x.mp4.json` for clip
-/// `x.mp4` and `x.mp4.json/y.mp4.json` for a clip below a folder `x.mp4.json`), and nothing on
-/// the way to a record may be a file already.
+/// Before any work: `--out-dir` and the folders above it are not files, no record file may have
+/// to be a directory too (`x.mp4.json` for clip `x.mp4` and `x.mp4.json/y.mp4.json` for a clip
+/// below a folder `x.mp4.json`), and nothing between `--out-dir` and a record is a file already.
 fn check_dir_layout<'a>(
     dir: &Path,
     records: impl Iterator<Item = &'a PathBuf>,
 ) -> Result<(), BatchError> {
+    let is_file = |path: &Path| fs::metadata(path).is_ok_and(|m| !m.is_dir());
+    if let Some(file) = dir.ancestors().find(|path| is_file(path)) {
+        let reason = if file == dir {
+            "is a file, not a folder for --out-dir".to_string()
+        } else {
+            format!(
+                "is a file, but --out-dir {} must go below it",
+                dir.display()
+            )
+        };
+        return Err(BatchError::refused(file, reason));
+    }
     let records: HashSet<&PathBuf> = records.collect();
-    let mut checked: HashSet<&Path> = HashSet::new();
+    let mut checked: HashSet<PathBuf> = HashSet::new();
     for record in &records {
-        for parent in record.ancestors().skip(1) {
-            if !parent.starts_with(dir) || !checked.insert(parent) {
+        // Every record is `dir` joined with the clip's relative path (record_path).
+        let Ok(below) = record.strip_prefix(dir) else {
+            continue;
+        };
+        // The folders from the record's own up to the one just below `dir`.
+        for folder in below
+            .ancestors()
+            .skip(1)
+            .filter(|f| !f.as_os_str().is_empty())
+        {
+            let parent = dir.join(folder);
+            if !checked.insert(parent.clone()) {
                 break;
             }
-            if records.contains(&parent.to_path_buf()) {
+            if records.contains(&parent) {
                 return Err(BatchError::refused(
-                    parent,
+                    &parent,
                     format!(
                         "would be both the record of a clip and the folder of {}; give them \
                          separate runs with different --out-dir",
@@ -497,9 +519,9 @@ fn check_dir_layout<'a>(
                     ),
                 ));
             }
-            if fs::metadata(parent).is_ok_and(|m| !m.is_dir()) {
+            if is_file(&parent) {
                 return Err(BatchError::refused(
-                    parent,
+                    &parent,
                     format!("is a file, but {} must go below it", record.display()),
                 ));
             }
@@ -737,8 +759,20 @@ mod tests {
         let clips = expand(&[root.join("in2")]).unwrap();
         let err = plan(clips.clone(), &Output::Dir(root.join("out2")), None).unwrap_err();
         assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
-        let err = plan(clips, &Output::Dir(root.join("out2/sub")), None).unwrap_err();
-        assert!(err.to_string().contains("out2/sub: is a file"), "{err}");
+        let err = plan(clips.clone(), &Output::Dir(root.join("out2/sub")), None).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("out2/sub: is a file, not a folder"),
+            "{err}"
+        );
+        // An --out-dir below a file: refused before any work, naming the file.
+        let err = plan(clips, &Output::Dir(root.join("out2/sub/deeper")), None).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("out2/sub: is a file, but --out-dir"),
+            "{err}"
+        );
+        assert_eq!(err.exit_code(), ExitCode::Usage);
     }
 
     /// `ROOT/in/a.mp4` and an empty `ROOT/out`.
