@@ -2,19 +2,22 @@
 """Mutation testing of the Python core, in the manner of mutmut: plant one small bug at a time in
 a module, run the tests that guard it, and count the bugs they catch.
 
-  py_mutation.py [--module NAME ...] [--list] [--timeout 300] [--out .cache/py_mutants]
+  py_mutation.py [--module NAME ...] [--list] [--jobs N] [--survivors] [--timeout 300] [--out .cache/py_mutants]
 
 Each mutant changes one node of the module's syntax tree: a comparison (< and <=, > and >=,
 == and !=, `is` and `is not`, `in` and `not in`), an arithmetic operator (+ and -, * and /, //
 and /), `and` and `or`, a `not` dropped, a number (0 and 1, n and n + 1, x and 2x) or a
 True/False swapped. The mutated module is written into a copy of scripts/, and pytest runs the
-module's tests against that copy (`-o pythonpath=COPY`, first failure stops). A mutant is caught
+module's tests against that copy (`-o pythonpath=COPY`, first failure stops) in a child forked
+from this process, which imported torch and the like once. A mutant is caught
 when the tests fail, survives when they pass, and times out after --timeout seconds (counted as
 caught, as cargo-mutants counts them). Docstrings and type annotations are not mutated.
 
-Writes OUT/NAME.json (every mutant: line, change, outcome) and prints a table per module; the
-survivors are listed with their line so that each gets a sharper test or a reason in
-docs/mutation.md. Not part of CI: a module takes minutes to an hour.
+Writes OUT/NAME.json (counts, and the survivors with their index and line) and prints a table per
+module, so that each survivor gets a sharper test or a reason in docs/mutation.md. `--survivors`
+runs again only the last full run's survivors (into OUT/NAME-survivors.json), after tests were
+added; `--jobs N` tests N mutants at once, each in its own copy. Not part of CI: a module takes
+minutes to hours.
 """
 
 from __future__ import annotations
@@ -22,9 +25,11 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import importlib
 import json
+import os
 import shutil
-import subprocess
+import signal
 import sys
 import tempfile
 import time
@@ -157,45 +162,143 @@ def mutated_source(source: str, index: int, functions: tuple[str, ...] = ()) -> 
     return ast.unparse(ast.fix_missing_locations(tree))
 
 
-def run_tests(copy_dir: Path, tests: list[str], timeout: float, slow: tuple[str, ...] = ()) -> str:
-    """Caught, survived or timeout: `tests` without `slow`, then `slow` once those pass."""
-    common = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-o", f"pythonpath={copy_dir}"]
-    stages = [[*tests, *(f"--deselect={test}" for test in slow)]] + ([list(slow)] if slow else [])
-    for stage in stages:
+# Imported once here so that every test run, forked from this process, starts with them loaded
+# (seconds a run otherwise); never the project's modules, which each run imports from its copy.
+HEAVY_IMPORTS = ("numpy", "onnx", "onnxruntime", "pytest", "torch", "torchvision")
+
+
+def start_pytest(args: list[str]) -> int:
+    """Fork a child that runs pytest.main(args), its output discarded; returns the child's pid."""
+    pid = os.fork()
+    if pid == 0:  # the child: exits here, whatever happens
+        code = 99
         try:
-            done = subprocess.run([*common, *stage], cwd=REPO, capture_output=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return "timeout"
-        if done.returncode != 0:
-            return "caught"
-    return "survived"
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            os.chdir(REPO)
+            sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != REPO / "scripts"]
+            import pytest
+
+            code = int(pytest.main(args))
+        finally:
+            os._exit(code)
+    return pid
 
 
-def run_module(name: str, timeout: float, out: Path) -> dict[str, object]:
-    target_spec = MODULES[name]
-    relative, tests = target_spec.module, target_spec.tests
-    source = (REPO / "scripts" / relative).read_text()
-    mutants = mutants_of(source, target_spec.functions)
+def pytest_args(copy_dir: Path, target: Target, stage: int) -> list[str] | None:
+    """Stage 0: the module's tests but the slow ones; stage 1: the slow ones; None: no such stage."""
+    common = ["-x", "-q", "-p", "no:cacheprovider", "-o", f"pythonpath={copy_dir}"]
+    if stage == 0:
+        return [*common, *target.tests, *(f"--deselect={test}" for test in target.slow)]
+    if stage == 1 and target.slow:
+        return [*common, *target.slow]
+    return None
+
+
+@dataclass
+class Run:
+    """A mutant under test in one worker's copy of scripts/."""
+
+    mutant: Mutant | None  # None: the unmutated baseline
+    stage: int
+    pid: int
+    deadline: float
+
+
+def run_all(target: Target, source: str, mutants: list[Mutant], jobs: int, timeout: float, name: str) -> None:
+    """Each mutant's outcome, `jobs` at a time, each worker in its own copy of scripts/; stops
+    if the tests fail without a mutant. Outcome: caught, survived or timeout."""
     with tempfile.TemporaryDirectory() as tmp:
-        copy_dir = Path(tmp) / "scripts"
-        shutil.copytree(REPO / "scripts", copy_dir, ignore=shutil.ignore_patterns("__pycache__"))
-        target = copy_dir / relative
-        if run_tests(copy_dir, tests, timeout, target_spec.slow) != "survived":
-            raise SystemExit(f"py_mutation: {name}: the tests fail without any mutant")
-        started = time.perf_counter()
-        for mutant in mutants:
-            target.write_text(mutated_source(source, mutant.index, target_spec.functions))
-            mutant.outcome = run_tests(copy_dir, tests, timeout, target_spec.slow)
-            print(f"py_mutation: {name} {mutant.index + 1}/{len(mutants)} line {mutant.line} {mutant.change}: "
-                  f"{mutant.outcome}", file=sys.stderr, flush=True)  # fmt: skip
-        target.write_text(source)
+        copies = []
+        for worker in range(jobs):
+            copy_dir = Path(tmp) / str(worker) / "scripts"
+            shutil.copytree(REPO / "scripts", copy_dir, ignore=shutil.ignore_patterns("__pycache__"))
+            copies.append(copy_dir)
+        queue: list[Mutant | None] = [None, *mutants]  # the baseline first, alone
+        running: dict[int, Run] = {}  # worker -> its run
+        done = 0
+
+        def start(worker: int, mutant: Mutant | None, stage: int) -> None:
+            args = pytest_args(copies[worker], target, stage)
+            assert args is not None
+            running[worker] = Run(mutant, stage, start_pytest(args), time.monotonic() + timeout)
+
+        def finish(run: Run, outcome: str) -> None:
+            nonlocal done
+            if run.mutant is None:
+                if outcome != "survived":
+                    raise SystemExit(f"py_mutation: {name}: the tests fail without any mutant")
+                return
+            run.mutant.outcome = outcome
+            done += 1
+            print(f"py_mutation: {name} {done}/{len(mutants)} (#{run.mutant.index}) line {run.mutant.line} "
+                  f"{run.mutant.change}: {outcome}", file=sys.stderr, flush=True)  # fmt: skip
+
+        while queue or running:
+            baseline_running = any(run.mutant is None for run in running.values())
+            for worker in range(jobs):
+                if worker in running or not queue or baseline_running:
+                    continue
+                mutant = queue.pop(0)
+                text = source if mutant is None else mutated_source(source, mutant.index, target.functions)
+                (copies[worker] / target.module).write_text(text)
+                start(worker, mutant, 0)
+                baseline_running = mutant is None
+            time.sleep(0.05)
+            for worker, run in list(running.items()):
+                ended, status = os.waitpid(run.pid, os.WNOHANG)
+                if not ended:
+                    if time.monotonic() > run.deadline:
+                        os.kill(run.pid, signal.SIGKILL)
+                        os.waitpid(run.pid, 0)
+                        del running[worker]
+                        finish(run, "timeout")
+                    continue
+                del running[worker]
+                if os.waitstatus_to_exitcode(status) != 0:
+                    finish(run, "caught")
+                elif pytest_args(copies[worker], target, run.stage + 1) is not None:
+                    start(worker, run.mutant, run.stage + 1)
+                else:
+                    finish(run, "survived")
+
+
+def run_module(name: str, timeout: float, out: Path, jobs: int, survivors_only: bool) -> dict[str, object]:
+    target_spec = MODULES[name]
+    source = (REPO / "scripts" / target_spec.module).read_text()
+    mutants = mutants_of(source, target_spec.functions)
+    result_path = out / f"{name}.json"
+    if survivors_only:
+        mutants = survivors_of(result_path, mutants)
+    started = time.perf_counter()
+    run_all(target_spec, source, mutants, jobs, timeout, name)
     counts = {k: sum(m.outcome == k for m in mutants) for k in ("caught", "survived", "timeout")}
-    survivors = [{"line": m.line, "change": m.change} for m in mutants if m.outcome == "survived"]
-    result = {"module": relative, "functions": list(target_spec.functions), "tests": tests, "mutants": len(mutants),
-              **counts, "minutes": round((time.perf_counter() - started) / 60, 1), "survivors": survivors}  # fmt: skip
+    survivors = [{"index": m.index, "line": m.line, "change": m.change} for m in mutants if m.outcome == "survived"]
+    result = {"module": target_spec.module, "functions": list(target_spec.functions), "tests": target_spec.tests,
+              "mutants": len(mutants), **counts, "minutes": round((time.perf_counter() - started) / 60, 1),
+              "survivors": survivors}  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
+    if survivors_only:
+        result_path = out / f"{name}-survivors.json"
+    result_path.write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def survivors_of(result_path: Path, mutants: list[Mutant]) -> list[Mutant]:
+    """The mutants that survived the module's last full run, found again by index, line and change."""
+    if not result_path.is_file():
+        raise SystemExit(f"py_mutation: {result_path}: no full run to take the survivors from")
+    last = json.loads(result_path.read_text())
+    again = []
+    for survivor in last["survivors"]:
+        index = survivor.get("index")
+        mutant = mutants[index] if isinstance(index, int) and index < len(mutants) else None
+        if mutant is None or (mutant.line, mutant.change) != (survivor["line"], survivor["change"]):
+            raise SystemExit(f"py_mutation: {result_path}: survivor {survivor} is not in the module as it is now; "
+                             "run the module in full")  # fmt: skip
+        again.append(mutant)
+    return again
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -204,8 +307,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--list", action="store_true", help="only list the mutants")
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
     parser.add_argument("--out", type=Path, default=REPO / ".cache" / "py_mutants")
+    parser.add_argument("--jobs", type=int, default=1, help="mutants tested at once (each in its own copy)")
+    parser.add_argument(
+        "--survivors",
+        action="store_true",
+        help="only the mutants that survived the last full run (into OUT/NAME-survivors.json)",
+    )
     args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error("--jobs must be at least 1")
     names = args.module or sorted(MODULES)
+    if not args.list:
+        for module in HEAVY_IMPORTS:
+            importlib.import_module(module)
     if args.list:
         for name in names:
             spec = MODULES[name]
@@ -215,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| module | file | mutants | caught | survived | timeout | score |")
     print("|---|---|---:|---:|---:|---:|---:|")
     for name in names:
-        r = run_module(name, args.timeout, args.out)
+        r = run_module(name, args.timeout, args.out, args.jobs, args.survivors)
         killed = int(r["caught"]) + int(r["timeout"])  # type: ignore[call-overload]
         score = f"{100 * killed / int(r['mutants']):.0f}%" if r["mutants"] else "-"  # type: ignore[call-overload]
         print(f"| {name} | scripts/{r['module']} | {r['mutants']} | {r['caught']} | {r['survived']} | "

@@ -156,6 +156,23 @@ def test_i3d_port_checkpoint_has_the_expected_layout() -> None:
         assert tuple(state[key].shape) == shape, key
 
 
+def test_the_hood_box_is_the_contracts() -> None:
+    """Padding slots are the ones equal to this box (the attention mask finds them so), and the
+    Rust side pads with the contract's box: a changed constant would mask no slot at all."""
+    assert im.HOOD_BOX == (0.07, 0.91, 0.97, 1.0)
+    boxes = torch.tensor([[[0.1, 0.2, 0.3, 0.4], [0.07, 0.91, 0.97, 1.0]]])
+    assert im.padding_mask(boxes).tolist() == [[False, True]]
+
+
+def test_the_backbone_has_every_weight_of_inception_v1_i3d() -> None:
+    """The I3D port's rgb_imagenet.pt holds 12,697,264 parameters, of which 410,000 are its
+    400-class logits: every branch width of every mixing layer counts, also the inner ones that
+    no interface shows (b1a, b2a) and that a checkpoint from another layout would not fit."""
+    backbone = im.InceptionI3d()
+    assert sum(p.numel() for p in backbone.parameters()) == 12_697_264 - 410_000
+    assert backbone.out_channels == 1024
+
+
 def test_i3d_port_checkpoint_loads_and_changes_the_output(tmp_path) -> None:
     path = tmp_path / "rgb_imagenet.pt"
     torch.save(i3d_port_state_dict(1), path)
