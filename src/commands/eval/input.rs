@@ -136,11 +136,12 @@ pub(super) fn parse_line<T: serde::de::DeserializeOwned>(
                 what: "NaN or Infinity (not valid JSON)".to_owned(),
             };
         }
-        // serde_json counts lines within the one line we gave it; keep only the column.
+        // serde_json counts lines within the one line we gave it; keep only the column. (Every
+        // error of from_str has a position, so its message always ends " at line L column C".)
         let message = e.to_string();
         let reason = match message.rsplit_once(" at line ") {
-            Some((head, _)) if e.line() > 0 => format!("{head} (column {})", e.column()),
-            _ => message,
+            Some((head, _)) => format!("{head} (column {})", e.column()),
+            None => message,
         };
         EvalError::Malformed {
             path: path.to_owned(),
@@ -336,4 +337,55 @@ pub(super) fn read_split(
         members[index] = true;
     }
     Ok(members)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lines_of(bytes: &[u8]) -> Result<Vec<(usize, String)>, EvalError> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("gt.jsonl");
+        std::fs::write(&path, bytes).unwrap();
+        read_lines(&path, "clips")
+    }
+
+    #[test]
+    fn lines_keep_their_one_based_numbers_past_blank_ones() {
+        let lines = lines_of(b"\xef\xbb\xbf{\"a\": 1}\n\n  {\"b\": 2}  \r\n\n").unwrap();
+        // The byte-order mark of the first line goes; blank lines are skipped, not renumbered.
+        assert_eq!(
+            lines,
+            [(1, "{\"a\": 1}".to_owned()), (3, "{\"b\": 2}".to_owned())]
+        );
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_dropped_only_at_the_start_of_the_file() {
+        let lines = lines_of("{}\n\u{feff}{}\n".as_bytes()).unwrap();
+        assert_eq!(lines, [(1, "{}".to_owned()), (2, "\u{feff}{}".to_owned())]);
+    }
+
+    #[test]
+    fn a_line_that_is_not_utf8_is_named_by_its_number() {
+        match lines_of(b"{}\n\n{\"a\": \"\xff\"}\n") {
+            Err(EvalError::Malformed { line, reason, .. }) => {
+                assert_eq!((line, reason.as_str()), (3, "not UTF-8"));
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_json_error_gives_the_column_not_serde_jsons_line() {
+        let err = parse_line::<serde_json::Value>(Path::new("gt.jsonl"), 7, "{\"a\": tru}");
+        match err {
+            Err(EvalError::Malformed { line, reason, .. }) => {
+                assert_eq!(line, 7);
+                assert_eq!(reason, "expected ident (column 10)");
+                assert!(!reason.contains("at line"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
 }
