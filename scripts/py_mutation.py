@@ -58,9 +58,11 @@ MODULES: dict[str, Target] = {
                     ("is_positive", "missed_important", "pack_slots", "fold_indices", "group_of", "group_folds",
                      "group_fold_indices", "preprocess")),
     "model": Target("importance/model.py", ["tests/python/test_model.py"]),
-    "export": Target("importance/onnx_export.py", ["tests/python/test_export.py"],
-                     slow=("tests/python/test_export.py::test_paper_preset_exports_and_verifies",
-                           "tests/python/test_export.py::test_paper_size_random_init_scores_spread_across_boxes_on_any_clip")),
+    # Without the two paper-size tests (5 minutes a run here; they test model.py's random init at
+    # paper size, and onnx_export.py has no path that depends on the preset) and with one graph
+    # variant of five (the one with every option): the others differ only in model.py.
+    "export": Target("importance/onnx_export.py", ["tests/python/test_export.py", "-k",
+                     "not paper_ and not flags0 and not flags1 and not flags2 and not flags3"]),
 }  # fmt: skip
 
 SWAPS: dict[type, type] = {

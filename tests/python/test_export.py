@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import stat
 import urllib.error
 from pathlib import Path
 
@@ -65,6 +66,19 @@ def test_tiny_preset_exports_and_verifies(tmp_path) -> None:
     assert meta["trained"] is False and meta["opset"] == onnx_export.OPSET
 
 
+def test_random_init_exports_record_their_version_and_are_readable_by_all(tmp_path) -> None:
+    """Version 2 is export.py's default and recorded; version 1 leaves the key out, as the exports
+    from before version 2 have it. The file is 0644 like any other, not a temporary file's 0600."""
+    for version, expected in (([], 2), (["--random-init-version", "1"], None)):
+        out = tmp_path / f"v{expected}.onnx"
+        args = ["importance", "--preset", "tiny", "--random-init", "3", *version, "--out", str(out)]
+        assert export.main(args) == 0
+        meta = metadata_of(out)
+        assert meta.get("random_init_version") == expected and meta["random_init_seed"] == 3
+        assert meta["trained"] is False
+        assert stat.S_IMODE(out.stat().st_mode) == 0o644
+
+
 def test_paper_preset_exports_and_verifies(paper_importance) -> None:
     out = paper_importance
     check_importance_contract(out, im.PRESETS["paper"])
@@ -89,19 +103,41 @@ def test_paper_size_random_init_scores_spread_across_boxes_on_any_clip(paper_imp
             assert scores.std() >= least, f"{name}: {scores.std():.2g} across 40 boxes"
 
 
-def test_opset_below_16_is_refused(tmp_path) -> None:
+def test_opset_below_16_is_refused_and_16_exports(tmp_path) -> None:
     with pytest.raises(onnx_export.ExportError, match="opset 15"):
         onnx_export.export_importance(im.build("tiny"), tmp_path / "x.onnx", {}, opset=15)
     assert not (tmp_path / "x.onnx").exists()
-
-
-def test_a_mismatch_fails_the_export(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(onnx_export, "IMPORTANCE_TOLERANCE", -1.0)
     model = im.build("tiny")
     im.random_init(model, 3)
-    with pytest.raises(onnx_export.ExportError, match="differs from PyTorch"):
-        onnx_export.export_importance(model, tmp_path / "y.onnx", {})
-    assert not (tmp_path / "y.onnx").exists()
+    assert onnx_export.export_importance(model, tmp_path / "x.onnx", {}, opset=16) <= 1e-4
+    assert metadata_of(tmp_path / "x.onnx")["opset"] == 16
+
+
+class OffsetSession:
+    """ONNX Runtime's scores moved by `offset`: a mismatch of known size."""
+
+    def __init__(self, path: Path, offset: float) -> None:
+        self.inner, self.offset = session(path), offset
+
+    def run(self, names: list[str], feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        return [out + np.float32(self.offset) for out in self.inner.run(names, feeds)]
+
+
+@pytest.mark.parametrize("offset", [1.5e-4, 0.5e-4])
+def test_the_export_fails_beyond_the_documented_tolerance(tmp_path, monkeypatch, offset: float) -> None:
+    """docs/models.md: the exported scores agree with PyTorch's within 1e-4 or the export fails
+    and leaves no file (the tiny model itself agrees within ~2e-5)."""
+    monkeypatch.setattr(onnx_export, "_session", lambda path: OffsetSession(path, offset))
+    model = im.build("tiny")
+    im.random_init(model, 3)
+    out = tmp_path / "y.onnx"
+    if offset > 1e-4:
+        with pytest.raises(onnx_export.ExportError, match=r"differs from PyTorch by 0\.000[12]\d* > 0\.0001$"):
+            onnx_export.export_importance(model, out, {})
+        assert not out.exists()
+    else:
+        assert onnx_export.export_importance(model, out, {}) == pytest.approx(offset, abs=3e-5)
+        assert out.exists()
 
 
 def test_checkpoint_export_is_marked_trained(tmp_path) -> None:
@@ -233,6 +269,9 @@ def test_detection_sets_differing_by_a_box_or_label_do_not_match() -> None:
     relabelled = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 2], [0.9, 0.8])
     assert "has no match" in onnx_export._match_detections(ours, moved, cap=100)
     assert "has no match" in onnx_export._match_detections(ours, relabelled, cap=100)
+    # Boxes within 0.5 px are the same detection, also at exactly 0.5 px.
+    half_pixel = detections([[0, 0, 10, 10], [5, 5, 20.5, 20]], [3, 1], [0.9, 0.8])
+    assert onnx_export._match_detections(ours, half_pixel, cap=100) is None
     only_one = detections([[0, 0, 10, 10]], [3], [0.9])
     assert "2 detections in PyTorch, 1 in ONNX Runtime" in onnx_export._match_detections(ours, only_one, cap=100)
 
@@ -244,6 +283,9 @@ def test_near_ties_at_the_detection_cap_may_swap() -> None:
     assert onnx_export._match_detections(ours, theirs, cap=2) is None
     clear_loss = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.4])
     assert "has no match" in onnx_export._match_detections(ours, clear_loss, cap=2)
+    # The margin is 1e-3 of score: a detection 1.5e-3 above the other set's cut must be matched.
+    above_margin = detections([[0, 0, 10, 10], [30, 30, 40, 40]], [3, 3], [0.9, 0.5015])
+    assert "has no match" in onnx_export._match_detections(above_margin, theirs, cap=2)
 
 
 @pytest.mark.parametrize(
