@@ -2,7 +2,8 @@
 """Mutation testing of the Python core, in the manner of mutmut: plant one small bug at a time in
 a module, run the tests that guard it, and count the bugs they catch.
 
-  py_mutation.py [--module NAME ...] [--list] [--jobs N] [--survivors] [--timeout 300] [--out .cache/py_mutants]
+  py_mutation.py [--module NAME ...] [--list] [--jobs N] [--survivors] [--resume] [--timeout 300]
+                [--out .cache/py_mutants]
 
 Each mutant changes one node of the module's syntax tree: a comparison (< and <=, > and >=,
 == and !=, `is` and `is not`, `in` and `not in`), an arithmetic operator (+ and -, * and /, //
@@ -16,8 +17,9 @@ caught, as cargo-mutants counts them). Docstrings and type annotations are not m
 Writes OUT/NAME.json (counts, and the survivors with their index and line) and prints a table per
 module, so that each survivor gets a sharper test or a reason in docs/mutation.md. `--survivors`
 runs again only the last full run's survivors (into OUT/NAME-survivors.json), after tests were
-added; `--jobs N` tests N mutants at once, each in its own copy. Not part of CI: a module takes
-minutes to hours.
+added; `--jobs N` tests N mutants at once, each in its own copy; `--resume` goes on with an
+interrupted run (each outcome is appended to OUT/NAME.progress.jsonl as it comes, and kept while
+the module's source is unchanged). Not part of CI: a module takes minutes to hours.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import hashlib
 import importlib
 import json
 import os
@@ -208,7 +211,9 @@ class Run:
     deadline: float
 
 
-def run_all(target: Target, source: str, mutants: list[Mutant], jobs: int, timeout: float, name: str) -> None:
+def run_all(
+    target: Target, source: str, mutants: list[Mutant], jobs: int, timeout: float, name: str, progress: Path
+) -> None:
     """Each mutant's outcome, `jobs` at a time, each worker in its own copy of scripts/; stops
     if the tests fail without a mutant. Outcome: caught, survived or timeout."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -234,6 +239,10 @@ def run_all(target: Target, source: str, mutants: list[Mutant], jobs: int, timeo
                 return
             run.mutant.outcome = outcome
             done += 1
+            with progress.open("a") as handle:
+                handle.write(json.dumps({"source_sha256": sha256_text(source), "index": run.mutant.index,
+                                         "line": run.mutant.line, "change": run.mutant.change,
+                                         "outcome": outcome}) + "\n")  # fmt: skip
             print(f"py_mutation: {name} {done}/{len(mutants)} (#{run.mutant.index}) line {run.mutant.line} "
                   f"{run.mutant.change}: {outcome}", file=sys.stderr, flush=True)  # fmt: skip
 
@@ -266,25 +275,61 @@ def run_all(target: Target, source: str, mutants: list[Mutant], jobs: int, timeo
                     finish(run, "survived")
 
 
-def run_module(name: str, timeout: float, out: Path, jobs: int, survivors_only: bool) -> dict[str, object]:
+def run_module(
+    name: str, timeout: float, out: Path, jobs: int, survivors_only: bool, resume: bool
+) -> dict[str, object]:
     target_spec = MODULES[name]
     source = (REPO / "scripts" / target_spec.module).read_text()
     mutants = mutants_of(source, target_spec.functions)
     result_path = out / f"{name}.json"
     if survivors_only:
         mutants = survivors_of(result_path, mutants)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = out / f"{name}{'-survivors' if survivors_only else ''}.progress.jsonl"
+    todo = mutants
+    if resume:
+        todo = resumed(progress, source, mutants)
+        print(f"py_mutation: {name}: {len(mutants) - len(todo)} outcomes taken from {progress}", file=sys.stderr)
+    else:
+        progress.unlink(missing_ok=True)
     started = time.perf_counter()
-    run_all(target_spec, source, mutants, jobs, timeout, name)
+    run_all(target_spec, source, todo, jobs, timeout, name, progress)
     counts = {k: sum(m.outcome == k for m in mutants) for k in ("caught", "survived", "timeout")}
     survivors = [{"index": m.index, "line": m.line, "change": m.change} for m in mutants if m.outcome == "survived"]
     result = {"module": target_spec.module, "functions": list(target_spec.functions), "tests": target_spec.tests,
               "mutants": len(mutants), **counts, "minutes": round((time.perf_counter() - started) / 60, 1),
               "survivors": survivors}  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
     if survivors_only:
         result_path = out / f"{name}-survivors.json"
     result_path.write_text(json.dumps(result, indent=2) + "\n")
+    progress.unlink(missing_ok=True)
     return result
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def resumed(progress: Path, source: str, mutants: list[Mutant]) -> list[Mutant]:
+    """Outcomes of an interrupted run of the same module source, from its progress file, set on
+    `mutants`; returns the mutants still to test."""
+    known: dict[tuple[int, int, str], str] = {}
+    if progress.is_file():
+        for text in progress.read_text().splitlines():
+            try:
+                entry = json.loads(text)
+                if entry["source_sha256"] == sha256_text(source):
+                    known[(entry["index"], entry["line"], entry["change"])] = entry["outcome"]
+            except (ValueError, KeyError, TypeError):
+                continue  # a line cut off by the interruption
+    todo = []
+    for mutant in mutants:
+        outcome = known.get((mutant.index, mutant.line, mutant.change))
+        if outcome is None:
+            todo.append(mutant)
+        else:
+            mutant.outcome = outcome
+    return todo
 
 
 def survivors_of(result_path: Path, mutants: list[Mutant]) -> list[Mutant]:
@@ -315,6 +360,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only the mutants that survived the last full run (into OUT/NAME-survivors.json)",
     )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the outcomes of an interrupted run of the same module source (OUT/NAME.progress.jsonl)",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be at least 1")
@@ -331,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| module | file | mutants | caught | survived | timeout | score |")
     print("|---|---|---:|---:|---:|---:|---:|")
     for name in names:
-        r = run_module(name, args.timeout, args.out, args.jobs, args.survivors)
+        r = run_module(name, args.timeout, args.out, args.jobs, args.survivors, args.resume)
         killed = int(r["caught"]) + int(r["timeout"])  # type: ignore[call-overload]
         score = f"{100 * killed / int(r['mutants']):.0f}%" if r["mutants"] else "-"  # type: ignore[call-overload]
         print(f"| {name} | scripts/{r['module']} | {r['mutants']} | {r['caught']} | {r['survived']} | "

@@ -58,7 +58,7 @@ def check_importance_contract(path: Path, preset: im.Preset) -> dict[str, object
 def test_tiny_preset_exports_and_verifies(tmp_path) -> None:
     model = im.build("tiny")
     im.random_init(model, 3)
-    out = tmp_path / "tiny.onnx"
+    out = tmp_path / "new" / "folders" / "tiny.onnx"  # made on the way
     worst = onnx_export.export_importance(model, out, {"trained": False})
     assert worst <= onnx_export.IMPORTANCE_TOLERANCE
     assert out.stat().st_size <= 5 * 1024 * 1024
