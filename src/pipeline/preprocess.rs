@@ -291,7 +291,13 @@ mod tests {
                 .map(|i| ((i as u64 * 2654435761 + index) >> 7) as u8)
                 .collect(),
         };
-        for (w, h, sizes) in [(20, 9, [(37, 23), (37, 23), (11, 5)]), (7, 13, [(5, 3); 3])] {
+        // Sizes that change both sides, only the height, only the width, or stay.
+        let cases = [
+            (20, 9, [(37, 23), (37, 23), (11, 5)]),
+            (20, 9, [(37, 23), (37, 17), (29, 17)]),
+            (7, 13, [(5, 3); 3]),
+        ];
+        for (w, h, sizes) in cases {
             let frames: Vec<Frame> = sizes
                 .iter()
                 .enumerate()
@@ -352,5 +358,19 @@ mod tests {
             padded: false,
         };
         assert!(pack_clip(&bad, 1, 2).is_err());
+        // A frame without width or without height is refused, even with as many bytes as it says.
+        for (width, height) in [(0, 1), (2, 0)] {
+            let empty = Window {
+                frames: vec![Frame {
+                    width,
+                    height,
+                    rgb: Vec::new(),
+                    ..frame(0, 0)
+                }],
+                first_index: 0,
+                padded: false,
+            };
+            assert!(pack_clip(&empty, 1, 2).is_err(), "{width}×{height}");
+        }
     }
 }
