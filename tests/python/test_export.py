@@ -32,7 +32,7 @@ def metadata_of(path: Path) -> dict[str, object]:
 
 def static_dims(path: Path, name: str) -> list[object]:
     graph = onnx.load(str(path)).graph
-    (value,) = [v for v in graph.input if v.name == name]
+    (value,) = [v for v in [*graph.input, *graph.output] if v.name == name]
     return [d.dim_param or d.dim_value for d in value.type.tensor_type.shape.dim]
 
 
@@ -52,6 +52,7 @@ def check_importance_contract(path: Path, preset: im.Preset) -> dict[str, object
     )  # fmt: skip
     names = [o.name for o in onnx.load(str(path)).graph.output]
     assert names == ["scores"]
+    assert static_dims(path, "scores")[0] == "batch"  # dim 1 is 40 or, from some graphs, left symbolic
     return meta
 
 
@@ -121,6 +122,41 @@ class OffsetSession:
 
     def run(self, names: list[str], feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
         return [out + np.float32(self.offset) for out in self.inner.run(names, feeds)]
+
+
+class RecordingSession(OffsetSession):
+    """Records the inputs that the verification runs."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path, 0.0)
+        self.feeds: list[dict[str, np.ndarray]] = []
+
+    def run(self, names: list[str], feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        self.feeds.append(feeds)
+        return super().run(names, feeds)
+
+
+def test_the_verification_runs_batches_of_1_2_and_3_the_last_padded(tmp_path, monkeypatch) -> None:
+    """docs/models.md: verified at batch 1, 2 and 3, the third packed as the CLI packs a clip with
+    few detections (from slot N/4 on, the hood box), so that the padding mask is exercised."""
+    sessions: list[RecordingSession] = []
+
+    def recording(path: Path) -> RecordingSession:
+        sessions.append(RecordingSession(path))
+        return sessions[-1]
+
+    monkeypatch.setattr(onnx_export, "_session", recording)
+    model = im.build("tiny")
+    im.random_init(model, 3)
+    onnx_export.export_importance(model, tmp_path / "z.onnx", {})
+    (recorded,) = sessions
+    assert [feeds["clip"].shape[0] for feeds in recorded.feeds] == [1, 2, 3]
+    hood = np.array(im.HOOD_BOX, np.float32)
+    quarter = model.preset.proposals // 4
+    for feeds in recorded.feeds:
+        is_hood = np.all(np.abs(feeds["boxes"] - hood) < 1e-6, axis=2)
+        padded = feeds["clip"].shape[0] == 3
+        assert is_hood[:, quarter:].all() == padded and not is_hood[:, :quarter].any()
 
 
 @pytest.mark.parametrize("offset", [1.5e-4, 0.5e-4])
