@@ -305,6 +305,11 @@ def test_detection_sets_differing_by_a_box_or_label_do_not_match() -> None:
     relabelled = detections([[0, 0, 10, 10], [5, 5, 20, 20]], [3, 2], [0.9, 0.8])
     assert "has no match" in onnx_export._match_detections(ours, moved, cap=100)
     assert "has no match" in onnx_export._match_detections(ours, relabelled, cap=100)
+    # The message names the detection, its box to 0.01 px.
+    off = detections([[0, 0, 10, 10], [5.004, 5, 20, 20]], [3, 1], [0.9, 0.8])
+    message = onnx_export._match_detections(off, moved, cap=100)
+    named = "detection 1 (label 1, box [5.0, 5.0, 20.0, 20.0], score 0.8000)"
+    assert message == f"PyTorch {named} has no match in ONNX Runtime", message
     # Boxes within 0.5 px are the same detection, also at exactly 0.5 px.
     half_pixel = detections([[0, 0, 10, 10], [5, 5, 20.5, 20]], [3, 1], [0.9, 0.8])
     assert onnx_export._match_detections(ours, half_pixel, cap=100) is None
