@@ -47,8 +47,6 @@ class Target:
     module: str  # under scripts/
     tests: list[str]  # pytest arguments: the tests that guard it
     functions: tuple[str, ...] = ()  # only these functions and classes (empty: the whole module)
-    # Tests among `tests` run only once the others pass: a mutant the fast ones catch costs seconds.
-    slow: tuple[str, ...] = ()
 
 
 MODULES: dict[str, Target] = {
@@ -191,14 +189,8 @@ def start_pytest(args: list[str]) -> int:
     return pid
 
 
-def pytest_args(copy_dir: Path, target: Target, stage: int) -> list[str] | None:
-    """Stage 0: the module's tests but the slow ones; stage 1: the slow ones; None: no such stage."""
-    common = ["-x", "-q", "-p", "no:cacheprovider", "-o", f"pythonpath={copy_dir}"]
-    if stage == 0:
-        return [*common, *target.tests, *(f"--deselect={test}" for test in target.slow)]
-    if stage == 1 and target.slow:
-        return [*common, *target.slow]
-    return None
+def pytest_args(copy_dir: Path, target: Target) -> list[str]:
+    return ["-x", "-q", "-p", "no:cacheprovider", "-o", f"pythonpath={copy_dir}", *target.tests]
 
 
 @dataclass
@@ -206,7 +198,6 @@ class Run:
     """A mutant under test in one worker's copy of scripts/."""
 
     mutant: Mutant | None  # None: the unmutated baseline
-    stage: int
     pid: int
     deadline: float
 
@@ -226,10 +217,9 @@ def run_all(
         running: dict[int, Run] = {}  # worker -> its run
         done = 0
 
-        def start(worker: int, mutant: Mutant | None, stage: int) -> None:
-            args = pytest_args(copies[worker], target, stage)
-            assert args is not None
-            running[worker] = Run(mutant, stage, start_pytest(args), time.monotonic() + timeout)
+        def start(worker: int, mutant: Mutant | None) -> None:
+            pid = start_pytest(pytest_args(copies[worker], target))
+            running[worker] = Run(mutant, pid, time.monotonic() + timeout)
 
         def finish(run: Run, outcome: str) -> None:
             nonlocal done
@@ -254,7 +244,7 @@ def run_all(
                 mutant = queue.pop(0)
                 text = source if mutant is None else mutated_source(source, mutant.index, target.functions)
                 (copies[worker] / target.module).write_text(text)
-                start(worker, mutant, 0)
+                start(worker, mutant)
                 baseline_running = mutant is None
             time.sleep(0.05)
             for worker, run in list(running.items()):
@@ -267,12 +257,7 @@ def run_all(
                         finish(run, "timeout")
                     continue
                 del running[worker]
-                if os.waitstatus_to_exitcode(status) != 0:
-                    finish(run, "caught")
-                elif pytest_args(copies[worker], target, run.stage + 1) is not None:
-                    start(worker, run.mutant, run.stage + 1)
-                else:
-                    finish(run, "survived")
+                finish(run, "caught" if os.waitstatus_to_exitcode(status) != 0 else "survived")
 
 
 def run_module(
