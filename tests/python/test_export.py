@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import stat
 import urllib.error
@@ -12,6 +13,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+import torchvision
 import torchvision.models._api
 
 import export
@@ -209,6 +211,44 @@ def test_a_train_py_checkpoint_records_its_training_command_and_data(tmp_path) -
     assert export.main([*args, "--importance-threshold", "1.3"]) == 1
 
 
+def test_a_training_command_comes_only_from_a_summary_that_has_one(tmp_path) -> None:
+    checkpoint = tmp_path / "fold1.best.pt"
+    assert onnx_export.training_command(checkpoint) is None  # no summary
+    (tmp_path / "summary.json").write_text(json.dumps({"seconds": 1}))
+    assert onnx_export.training_command(checkpoint) is None  # a summary without a command
+    (tmp_path / "fold1.summary.json").write_text(json.dumps(["not", "an", "object"]))
+    assert onnx_export.training_command(checkpoint) is None
+    (tmp_path / "summary.json").write_text(json.dumps({"command": "train_detector.py train"}))
+    assert onnx_export.training_command(checkpoint) == "train_detector.py train"
+
+
+def detector_args(**options: object) -> argparse.Namespace:
+    return argparse.Namespace(**{"arch": "small", "weights": "random", "seed": 0, "min_size": None, **options})
+
+
+def test_detector_provenance_for_each_kind_of_weights(tmp_path) -> None:
+    assert onnx_export.build_detector(detector_args())[1] == {
+        "arch": "small", "seed": 0, "weights": "random", "trained": False,
+    }  # fmt: skip
+    state = tmp_path / "detector.pt"
+    torch.save(detector_model.build_synthetic("small", 0).state_dict(), state)
+    assert onnx_export.build_detector(detector_args(weights=str(state)))[1] == {
+        "arch": "small", "seed": 0, "weights": "detector.pt", "checkpoint_sha256": onnx_export.sha256_of(state),
+        "trained": True,
+    }  # fmt: skip
+    # torchvision's: min size 800 unless given; a state_dict is named by its file name.
+    model, provenance = onnx_export.build_detector(detector_args(arch="maskrcnn_resnet50_fpn"))
+    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "random", "trained": False, "min_size": 800}
+    assert tuple(model.transform.min_size) == (800,)
+    full = torchvision.models.detection.maskrcnn_resnet50_fpn(weights=None, weights_backbone=None)
+    torch.save(full.state_dict(), state)
+    model, provenance = onnx_export.build_detector(
+        detector_args(arch="maskrcnn_resnet50_fpn", weights=str(state), min_size=320)
+    )
+    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "detector.pt", "trained": True, "min_size": 320}
+    assert tuple(model.transform.min_size) == (320,)
+
+
 def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:
     bad = tmp_path / "bad.pt"
     torch.save({"nonsense.weight": torch.zeros(1)}, bad)
@@ -221,7 +261,14 @@ def test_bad_checkpoint_exits_with_a_message(tmp_path, capsys) -> None:
 def test_tiny_detector_exports_under_the_contract(tmp_path) -> None:
     out = tmp_path / "det.onnx"
     model = detector_model.build_tiny(seed=1)
-    assert onnx_export.export_detector(model, out, {"arch": "tiny"}, score_threshold=0.9) > 0
+    compared = onnx_export.export_detector(model, out, {"arch": "tiny"}, score_threshold=0.9)
+    # Every detection of the verification images (seed 99) was compared, counted here apart.
+    wrapper = detector_model.BoxOnlyDetector(model).eval()
+    with torch.no_grad():
+        images = detector_model.synthetic_images(torch.Generator().manual_seed(99))
+        assert compared == sum(len(wrapper(image)[0]) for image in images) > 0
+    for name in ("boxes", "labels", "scores"):
+        assert static_dims(out, name)[0] == "detections", name
     meta = metadata_of(out)
     assert meta["kind"] == "detector" and meta["contract"] == 1
     assert meta["keep"] == [1, 2, 3, 4, 6, 7, 8, 10, 13]
@@ -324,6 +371,10 @@ def test_near_ties_at_the_detection_cap_may_swap() -> None:
     assert onnx_export._match_detections(ours, theirs, cap=2) is None
     clear_loss = detections([[0, 0, 10, 10], [60, 60, 70, 70]], [3, 3], [0.9, 0.4])
     assert "has no match" in onnx_export._match_detections(ours, clear_loss, cap=2)
+    # One runtime at the cap, the other short of it: the detection without a partner is named.
+    short = detections([[0, 0, 10, 10]], [3], [0.9])
+    assert "PyTorch detection 1" in onnx_export._match_detections(ours, short, cap=2)
+    assert "ONNX Runtime detection 1" in onnx_export._match_detections(short, ours, cap=2)
     # The margin is 1e-3 of score: a detection 1.5e-3 above the other set's cut must be matched.
     above_margin = detections([[0, 0, 10, 10], [30, 30, 40, 40]], [3, 3], [0.9, 0.5015])
     assert "has no match" in onnx_export._match_detections(above_margin, theirs, cap=2)
