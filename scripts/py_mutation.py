@@ -19,7 +19,7 @@ module, so that each survivor gets a sharper test or a reason in docs/mutation.m
 runs again only the last full run's survivors (into OUT/NAME-survivors.json), after tests were
 added; `--jobs N` tests N mutants at once, each in its own copy; `--resume` goes on with an
 interrupted run (each outcome is appended to OUT/NAME.progress.jsonl as it comes, and kept while
-the module's source is unchanged). Not part of CI: a module takes minutes to hours.
+the module's source and tests list are unchanged). Not part of CI: a module takes minutes to hours.
 """
 
 from __future__ import annotations
@@ -58,7 +58,10 @@ MODULES: dict[str, Target] = {
                     "missing or folds or group or slot or preprocessed"],
                     ("is_positive", "missed_important", "pack_slots", "fold_indices", "group_of", "group_folds",
                      "group_fold_indices", "preprocess")),
-    "model": Target("importance/model.py", ["tests/python/test_model.py"]),
+    # With the fixture models' regeneration: they are built by model.py's version-1 random init of
+    # the tiny preset, so they pin its constants, which test_model.py takes from the module itself.
+    "model": Target("importance/model.py", ["tests/python/test_model.py",
+                    "tests/python/test_export.py::test_fixture_models_regenerate_identically"]),
     # Without the two paper-size tests (5 minutes a run here; they test model.py's random init at
     # paper size, and onnx_export.py has no path that depends on the preset) and with one graph
     # variant of five (the one with every option): the others differ only in model.py.
@@ -230,7 +233,7 @@ def run_all(
             run.mutant.outcome = outcome
             done += 1
             with progress.open("a") as handle:
-                handle.write(json.dumps({"source_sha256": sha256_text(source), "index": run.mutant.index,
+                handle.write(json.dumps({"run": run_key(source, target.tests), "index": run.mutant.index,
                                          "line": run.mutant.line, "change": run.mutant.change,
                                          "outcome": outcome}) + "\n")  # fmt: skip
             print(f"py_mutation: {name} {done}/{len(mutants)} (#{run.mutant.index}) line {run.mutant.line} "
@@ -273,7 +276,7 @@ def run_module(
     progress = out / f"{name}{'-survivors' if survivors_only else ''}.progress.jsonl"
     todo = mutants
     if resume:
-        todo = resumed(progress, source, mutants)
+        todo = resumed(progress, source, target_spec.tests, mutants)
         print(f"py_mutation: {name}: {len(mutants) - len(todo)} outcomes taken from {progress}", file=sys.stderr)
     else:
         progress.unlink(missing_ok=True)
@@ -291,19 +294,20 @@ def run_module(
     return result
 
 
-def sha256_text(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
+def run_key(source: str, tests: list[str]) -> str:
+    """What a progress file's outcomes hold for: the module's source and its guarding tests."""
+    return hashlib.sha256((source + repr(tests)).encode()).hexdigest()
 
 
-def resumed(progress: Path, source: str, mutants: list[Mutant]) -> list[Mutant]:
-    """Outcomes of an interrupted run of the same module source, from its progress file, set on
-    `mutants`; returns the mutants still to test."""
+def resumed(progress: Path, source: str, tests: list[str], mutants: list[Mutant]) -> list[Mutant]:
+    """Outcomes of an interrupted run of the same module source and tests, from its progress file,
+    set on `mutants`; returns the mutants still to test."""
     known: dict[tuple[int, int, str], str] = {}
     if progress.is_file():
         for text in progress.read_text().splitlines():
             try:
                 entry = json.loads(text)
-                if entry["source_sha256"] == sha256_text(source):
+                if entry["run"] == run_key(source, tests):
                     known[(entry["index"], entry["line"], entry["change"])] = entry["outcome"]
             except (ValueError, KeyError, TypeError):
                 continue  # a line cut off by the interruption
