@@ -216,6 +216,7 @@ def run_all(
             copy_dir = Path(tmp) / str(worker) / "scripts"
             shutil.copytree(REPO / "scripts", copy_dir, ignore=shutil.ignore_patterns("__pycache__"))
             copies.append(copy_dir)
+        key = run_key(source, target.tests)  # what the progress file's outcomes hold for
         queue: list[Mutant | None] = [None, *mutants]  # the baseline first, alone
         running: dict[int, Run] = {}  # worker -> its run
         done = 0
@@ -233,7 +234,7 @@ def run_all(
             run.mutant.outcome = outcome
             done += 1
             with progress.open("a") as handle:
-                handle.write(json.dumps({"run": run_key(source, target.tests), "index": run.mutant.index,
+                handle.write(json.dumps({"run": key, "index": run.mutant.index,
                                          "line": run.mutant.line, "change": run.mutant.change,
                                          "outcome": outcome}) + "\n")  # fmt: skip
             print(f"py_mutation: {name} {done}/{len(mutants)} (#{run.mutant.index}) line {run.mutant.line} "
@@ -302,12 +303,13 @@ def run_key(source: str, tests: list[str]) -> str:
 def resumed(progress: Path, source: str, tests: list[str], mutants: list[Mutant]) -> list[Mutant]:
     """Outcomes of an interrupted run of the same module source and tests, from its progress file,
     set on `mutants`; returns the mutants still to test."""
+    key = run_key(source, tests)
     known: dict[tuple[int, int, str], str] = {}
     if progress.is_file():
         for text in progress.read_text().splitlines():
             try:
                 entry = json.loads(text)
-                if entry["run"] == run_key(source, tests):
+                if entry["run"] == key:
                     known[(entry["index"], entry["line"], entry["change"])] = entry["outcome"]
             except (ValueError, KeyError, TypeError):
                 continue  # a line cut off by the interruption
