@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import math
+from pathlib import Path
 
+import onnx
 import pytest
 import torch
 
 from importance import model as im
+from importance import onnx_export
+
+REPO = Path(__file__).resolve().parents[2]
 
 # Keys and shapes of the PyTorch I3D port's rgb_imagenet.pt, written out independently of our
 # module tree: if a layer is renamed or resized, these stop matching.
@@ -354,3 +361,86 @@ def test_encode_keeps_the_last_frame() -> None:
     with torch.no_grad():
         encoded = model.encode(clip)
     assert torch.equal(encoded.frame, clip[:, :, -1])
+
+
+def test_the_paper_preset_is_the_papers_input() -> None:
+    """experiment.tex: "RGB clips with dimension 16 x 200 x 320 x 3", "40 box nodes per sample",
+    and the full Inception-V1 width (Mixed_5c has 1024 channels)."""
+    paper = im.PRESETS["paper"]
+    assert (paper.frames, paper.height, paper.width, paper.proposals) == (16, 200, 320, 40)
+    assert (paper.width_mult, paper.channels) == (1.0, 1024)
+
+
+def test_the_small_preset_is_the_tiny_one_at_twice_the_side() -> None:
+    """Its reason to exist: Mixed_5c of 4x6 instead of 2x3, at the tiny width and the same contract."""
+    tiny, small = im.PRESETS["tiny"], im.PRESETS["small"]
+    assert (small.height, small.width) == (2 * tiny.height, 2 * tiny.width)
+    assert (small.frames, small.proposals, small.width_mult) == (tiny.frames, tiny.proposals, tiny.width_mult)
+    with torch.no_grad():
+        features = im.build("small").backbone(torch.zeros((1, 3, small.frames, small.height, small.width)))
+    assert tuple(features.shape[-2:]) == (4, 6)
+
+
+def test_presets_and_ablations_are_immutable_values() -> None:
+    """PRESETS is one module-level table and ablations are recorded in the exported metadata: a
+    caller that changed one in place would change every later build and export."""
+    for value, field in ((im.PRESETS["tiny"], "height"), (im.Ablation(), "graph")):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(value, field, 1)
+    assert hash(im.Ablation()) == hash(im.Ablation())
+
+
+def test_the_default_random_init_is_the_newest_version() -> None:
+    """export.py writes RANDOM_INIT_VERSION; a version without its code path would be refused."""
+    assert im.RANDOM_INIT_VERSION == max(im.RANDOM_INIT_VERSIONS) == 2
+
+
+def test_random_init_version_2_calibrates_on_smooth_and_noise_clips() -> None:
+    """As _center_head_on_boxes documents it: the 16 smooth clips of version 1 and 8 uniform-noise
+    clips, the head blind to the top 2 directions of the clips' mean nodes, and logits with mean 0
+    and standard deviation 1.0 over that batch. The batch is rebuilt here from that description."""
+    model, seed = im.build("tiny"), 5
+    im.random_init(model, seed, 2)
+    preset = model.preset
+    smooth, smooth_boxes = im.synthetic_inputs(preset, batch=16, seed=seed + 1)
+    noise_size = (8, 3, preset.frames, preset.height, preset.width)
+    noise = torch.rand(noise_size, generator=torch.Generator().manual_seed(seed + 2))
+    _, noise_boxes = im.synthetic_inputs(preset, batch=8, seed=seed + 3)
+    head_input = im._head_input(model, torch.cat([smooth, noise * 2 - 1]), torch.cat([smooth_boxes, noise_boxes]))
+    with torch.no_grad():
+        logits = model.mlp(head_input)
+    assert abs(float(logits.mean())) < 1e-4
+    assert abs(float(logits.std()) - 1.0) < 1e-4
+    directions, _, _ = torch.linalg.svd(head_input[..., : model.channels].mean(dim=1).T, full_matrices=False)
+    node_weight = model.mlp[0].weight[:, : model.channels].detach()
+    assert float((node_weight @ directions[:, :2]).abs().max()) < 1e-5
+    assert float((node_weight @ directions[:, 2:3]).abs().max()) > 1e-3
+
+
+def test_the_hood_match_tolerance_only_absorbs_float32_rounding() -> None:
+    """Padding slots are the metadata's box in float32 (a few 1e-8 from the decimals); a box 1.5e-6
+    away in one coordinate is a real detection, however close."""
+    hood = torch.tensor(im.HOOD_BOX)
+    boxes = hood.repeat(1, 3, 1)
+    boxes[0, 1, 0] += 5e-7
+    boxes[0, 2, 0] += 1.5e-6
+    assert im.padding_mask(boxes)[0].tolist() == [True, True, False]
+
+
+@pytest.mark.parametrize("bundled", ["importance.onnx", "importance-full.onnx"])
+def test_the_bundled_models_have_the_architecture_their_metadata_names(bundled: str) -> None:
+    """The demo models were exported from trained checkpoints; the model that their metadata's preset
+    and ablation build now must have the same weights, shape for shape, or those checkpoints (and
+    the trainings that made them) would no longer load. Covers the variant-only sizes that no
+    other test fixes: the geometric graph's pair features, --box-position, --frame-roi's grid."""
+    committed = onnx.load(REPO / "fixtures" / "models" / "synth" / bundled)
+    metadata = json.loads({p.key: p.value for p in committed.metadata_props}["importance-cli"])
+    ablation = im.Ablation(**metadata["ablation"])
+    model = im.build(metadata["preset"], ablation).eval()
+    inputs = im.synthetic_inputs(model.preset, batch=1, seed=0)
+    fresh = onnx.load_from_string(onnx_export._onnx_bytes(model, inputs, input_names=["clip", "boxes"]))
+
+    def weight_shapes(graph: onnx.ModelProto) -> list[tuple[int, ...]]:
+        return sorted(tuple(t.dims) for t in graph.graph.initializer if len(t.dims) >= 2)
+
+    assert weight_shapes(fresh) == weight_shapes(committed)
