@@ -76,6 +76,24 @@ def test_same_padding_matches_tensorflow() -> None:
     assert im.same_padding(16, 7, 2) == (2, 3)
     assert im.same_padding(2, 2, 2) == (0, 0)
     assert im.same_padding(13, 2, 2) == (0, 1)
+    # A kernel smaller than the stride's remainder: TF pads nothing (ceil(13 / 2) = 7 = (13 - 1) / 2 + 1).
+    assert im.same_padding(13, 1, 2) == (0, 0)
+    assert im.same_padding(14, 1, 3) == (0, 0)
+
+
+def test_a_scaled_layer_keeps_at_least_one_channel() -> None:
+    """At a width multiplier below 1/16 the narrowest branches (16 channels) round to 0; they keep 1."""
+    assert im._scale(16, 1 / 64) == 1
+    assert im._scale(16, 0.125) == 2
+    assert im._scaled_widths("Mixed_3b", 1 / 64) == (1, 2, 2, 1, 1, 1)
+
+
+def test_batch_norm_momentum_is_the_papers_by_default() -> None:
+    """experiment.tex: BatchNorm "with momentum 0.8" (Keras' weight of the old statistics), which is
+    PyTorch's momentum 0.2 (the weight of the new batch), in every layer of the backbone."""
+    for module in (im.InceptionI3d(0.125), im.Unit3D(3, 4), im.build("tiny")):
+        norms = [m for m in module.modules() if isinstance(m, torch.nn.BatchNorm3d)]
+        assert norms and all(m.momentum == pytest.approx(0.2) for m in norms)
 
 
 def test_edge_rows_sum_to_two_with_diagonal_at_least_one(tiny: im.ImportanceModel) -> None:
