@@ -316,6 +316,17 @@ def test_pair_geometry_hand_computed() -> None:
     assert im.pair_geometry(boxes)[0, 1, 1, :6].tolist() == pytest.approx([0, 0, 0, 0, 0, 1], abs=1e-6)
 
 
+def test_pair_geometry_of_distant_and_degenerate_boxes() -> None:
+    """Boxes far apart overlap by -1 (the clamp), not by minus their distance in narrow widths; a box
+    with no width or height (a detector's degenerate box) counts as 1e-3 of the frame, so its log
+    size ratios stay finite."""
+    boxes = torch.tensor([[[0.0, 0.5, 0.1, 0.6], [0.8, 0.5, 0.9, 0.6], [0.5, 0.5, 0.5, 0.5]]])
+    g = im.pair_geometry(boxes)[0]
+    assert float(g[0, 1, 5]) == -1.0
+    assert float(g[2, 0, 3]) == pytest.approx(math.log(0.1 / 1e-3), abs=1e-4)
+    assert float(g[2, 0, 4]) == pytest.approx(math.log(0.1 / 1e-3), abs=1e-4)
+
+
 @pytest.mark.parametrize("residual", [False, True])
 def test_graph_conv_residual_form(residual: bool) -> None:
     layer = im.GraphConv(4, residual=residual)
@@ -342,6 +353,8 @@ def test_box_position_hand_computed() -> None:
     boxes = torch.tensor([[[0.1, 0.2, 0.3, 0.6]]])
     expected = [0.1, 0.2, 0.3, 0.6, 0.2, 0.4, math.log(0.2), math.log(0.4)]
     assert im.box_position(boxes)[0, 0].tolist() == pytest.approx(expected, abs=1e-6)
+    degenerate = torch.tensor([[[0.5, 0.5, 0.5, 0.5]]])
+    assert im.box_position(degenerate)[0, 0, 6:].tolist() == pytest.approx([math.log(1e-3)] * 2, abs=1e-4)
 
 
 @pytest.mark.parametrize("box_position", [False, True])
