@@ -335,6 +335,44 @@ def test_graph_conv_residual_form(residual: bool) -> None:
     nodes = torch.rand((1, 3, 4))
     out = layer(torch.eye(3).unsqueeze(0), nodes)
     assert torch.equal(out, nodes if residual else torch.zeros_like(nodes))
+    # With W = I the update is E V itself (V >= 0), added to V or in its place.
+    with torch.no_grad():
+        layer.weight.weight.copy_(torch.eye(4))
+    edges = torch.softmax(torch.rand((1, 3, 3)), dim=2)
+    update = edges @ nodes
+    torch.testing.assert_close(layer(edges, nodes), nodes + update if residual else update)
+
+
+def test_graph_layers_default_to_the_papers_form() -> None:
+    """E = softmax(IS) + I over every slot, and V' = ReLU(E V W) from the messages alone."""
+    graph, conv = im.InteractionGraph(4), im.GraphConv(4)
+    assert (graph.kind, graph.self_term, graph.mask_padding) == ("paper", True, False)
+    assert (conv.weight.in_features, conv.residual) == (4, False)
+
+
+@pytest.mark.parametrize("graph", im.GRAPHS)
+def test_interaction_scores_hand_computed(graph: str) -> None:
+    """Each IS_ij from the formulas of InteractionGraph's docstring, one pair at a time:
+    paper phi(Gamma v_i || Gamma' v_j); pairwise phi^T tanh(Gamma v_i + Gamma' v_j) + c;
+    geometric the same with G g_ij (no bias of its own) inside the tanh."""
+    torch.manual_seed(3)
+    layer = im.InteractionGraph(4, graph=graph)
+    nodes = torch.rand((1, 3, 4))
+    boxes = torch.tensor([[[0.1, 0.2, 0.3, 0.5], [0.4, 0.3, 0.9, 0.8], [0.2, 0.6, 0.5, 0.9]]])
+    with torch.no_grad():
+        got = layer.interaction_scores(nodes, boxes)[0]
+        geometry = im.pair_geometry(boxes)[0]
+        for i in range(3):
+            for j in range(3):
+                v_i, v_j = layer.gamma(nodes[0, i]), layer.gamma_prime(nodes[0, j])
+                if graph == "paper":
+                    expected = layer.phi(torch.cat([v_i, v_j]))
+                else:
+                    hidden = v_i + v_j
+                    if graph == "geometric":
+                        hidden = hidden + layer.geometry.weight @ geometry[i, j]
+                    expected = layer.phi(torch.tanh(hidden))
+                assert float(got[i, j]) == pytest.approx(float(expected[0]), abs=1e-6), (i, j)
 
 
 def test_variant_flags_round_trip() -> None:
