@@ -6,11 +6,13 @@ import argparse
 import dataclasses
 import json
 import math
+import pickle
 from pathlib import Path
 
 import onnx
 import pytest
 import torch
+import torchvision
 
 from importance import model as im
 from importance import onnx_export
@@ -513,3 +515,61 @@ def test_the_bundled_models_have_the_architecture_their_metadata_names(bundled: 
         return sorted(tuple(t.dims) for t in graph.graph.initializer if len(t.dims) >= 2)
 
     assert weight_shapes(fresh) == weight_shapes(committed)
+
+
+@pytest.mark.parametrize(("box_position", "frame_roi"), [(True, False), (False, True), (True, True)])
+def test_nodes_add_the_variants_cues_to_the_roi_features(box_position: bool, frame_roi: bool) -> None:
+    """V = RoI features + P p_i (--box-position) + F roi(frame) (--frame-roi): the last input frame's
+    pixels under each box, RoIAligned 7x7 with 2x2 samples a bin and half-pixel alignment."""
+    torch.manual_seed(4)
+    ablation = im.Ablation(interaction_graph=False, box_position=box_position, frame_roi=frame_roi)
+    model = im.build("tiny", ablation).eval()
+    clip, boxes = im.synthetic_inputs(model.preset, batch=1, seed=21)
+    with torch.no_grad():
+        encoded = model.encode(clip)
+        expected = model.node_features(encoded.features, boxes)
+        if box_position:
+            expected = expected + model.position(im.box_position(boxes))
+        if frame_roi:
+            height, width = model.preset.height, model.preset.width
+            pixel_boxes = boxes[0] * torch.tensor([width, height, width, height])
+            pixels = torchvision.ops.roi_align(clip[:, :, -1], [pixel_boxes], 7, sampling_ratio=2, aligned=True)
+            expected = expected + model.frame_roi(pixels.flatten(1)).unsqueeze(0)
+        torch.testing.assert_close(model.nodes(encoded, boxes), expected)
+
+
+def test_random_init_defaults_to_version_1() -> None:
+    """random_init's own default stays version 1, which the fixture models and trainings started with
+    --init-seed were made with (export.py asks for RANDOM_INIT_VERSION explicitly)."""
+    default, first = im.build("tiny"), im.build("tiny")
+    im.random_init(default, 6)
+    im.random_init(first, 6, 1)
+    assert all(
+        torch.equal(a, b) for a, b in zip(default.state_dict().values(), first.state_dict().values(), strict=True)
+    )
+
+
+def test_only_a_mapping_of_tensors_is_a_checkpoint(tmp_path) -> None:
+    for name, content in (("list.pt", [torch.zeros(1)]), ("numbers.pt", {"temporal.bias": 3})):
+        torch.save(content, tmp_path / name)
+        with pytest.raises(im.CheckpointError, match="not a state_dict of tensors"):
+            im.load_checkpoint(im.build("tiny"), str(tmp_path / name))
+
+
+class _Planted:
+    """A pickle that, once unpickled, creates its marker file."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        return Path.touch, (self.marker,)
+
+
+def test_a_checkpoint_never_runs_pickled_code(tmp_path) -> None:
+    """Checkpoints come from elsewhere: torch.load(weights_only=True) unpickles tensors only."""
+    marker = tmp_path / "ran"
+    torch.save({"temporal.bias": _Planted(marker)}, tmp_path / "planted.pt")
+    with pytest.raises(pickle.UnpicklingError):
+        im.load_checkpoint(im.build("tiny"), str(tmp_path / "planted.pt"))
+    assert not marker.exists()
