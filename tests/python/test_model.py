@@ -573,3 +573,14 @@ def test_a_checkpoint_never_runs_pickled_code(tmp_path) -> None:
     with pytest.raises(pickle.UnpicklingError):
         im.load_checkpoint(im.build("tiny"), str(tmp_path / "planted.pt"))
     assert not marker.exists()
+
+
+def test_synthetic_inputs_are_valid_model_inputs() -> None:
+    """What calibration and export verification feed the model: clips in [-1, 1] (the CLI's range),
+    boxes normalised, ordered, at least 0.05 wide and high and inside the frame."""
+    clip, boxes = im.synthetic_inputs(im.PRESETS["tiny"], batch=8, seed=12)
+    assert float(clip.min()) >= -1.0 and float(clip.max()) <= 1.0
+    assert float(clip.min()) == -1.0 and float(clip.max()) == 1.0  # brightness reaches both ends
+    x1, y1, x2, y2 = boxes.unbind(dim=2)
+    assert bool(((x1 >= 0) & (y1 >= 0) & (x2 <= 1) & (y2 <= 1)).all())
+    assert bool(((x2 - x1 >= 0.05 - 1e-6) | (x2 == 1)).all()) and bool(((y2 - y1 >= 0.05 - 1e-6) | (y2 == 1)).all())
