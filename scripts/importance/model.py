@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import pickle
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
@@ -526,7 +527,15 @@ def _check_and_load(module: nn.Module, state: Mapping[str, torch.Tensor], ignore
 
 
 def _read_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        # weights_only: a checkpoint from elsewhere never runs pickled code.
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        raise CheckpointError(f"{path}: not a state_dict of tensors (pickled objects, or not PyTorch)") from error
+    except EOFError as error:
+        raise CheckpointError(f"{path}: empty or cut off") from error
+    except RuntimeError as error:  # torch's zip reader on a damaged archive
+        raise CheckpointError(f"{path}: not a complete PyTorch file") from error
     if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
         state = state["state_dict"]
     if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):

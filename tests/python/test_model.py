@@ -6,7 +6,6 @@ import argparse
 import dataclasses
 import json
 import math
-import pickle
 from pathlib import Path
 
 import onnx
@@ -570,9 +569,21 @@ def test_a_checkpoint_never_runs_pickled_code(tmp_path) -> None:
     """Checkpoints come from elsewhere: torch.load(weights_only=True) unpickles tensors only."""
     marker = tmp_path / "ran"
     torch.save({"temporal.bias": _Planted(marker)}, tmp_path / "planted.pt")
-    with pytest.raises(pickle.UnpicklingError):
+    with pytest.raises(im.CheckpointError, match="planted.pt: not a state_dict of tensors"):
         im.load_checkpoint(im.build("tiny"), str(tmp_path / "planted.pt"))
     assert not marker.exists()
+
+
+def test_a_file_that_is_no_checkpoint_is_told_apart(tmp_path) -> None:
+    """One line naming the file and what is wrong with it, for export.py and train.py to print."""
+    torch.save({"temporal.bias": torch.zeros(3)}, tmp_path / "good.pt")
+    whole = (tmp_path / "good.pt").read_bytes()
+    cases = {"empty.pt": (b"", "empty or cut off"), "cut.pt": (whole[: len(whole) // 2], "not a complete PyTorch file"),
+             "text.pt": (b"clip,box\n", "not a state_dict of tensors")}  # fmt: skip
+    for name, (content, reason) in cases.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(im.CheckpointError, match=f"{name}: {reason}"):
+            im.load_checkpoint(im.build("tiny"), str(tmp_path / name))
 
 
 def test_synthetic_inputs_are_valid_model_inputs() -> None:
