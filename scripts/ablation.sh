@@ -20,7 +20,9 @@
 #              e.g. geometric-pos-roi
 #
 # Steps (each skipped when its output exists, so an interrupted run resumes):
-#  1. synth.py: the training clips (seed 1000) and the test clips (seed 2000), 640x360, 30 frames.
+#  1. synth.py: the training clips (seed 1000) and the test clips (seed 2000), 640x360, 30 frames;
+#     the directional pairs (40 lead_and_crossing clips of seed 3000 and the same without the lead
+#     car, as scripts/directional.py makes them), whose data set has the labelled boxes.
 #  2. train.py dataset: the training set (jittered true boxes) and the test set, whose proposals
 #     are the detector's boxes (`importance-cli batch` with --detector, once) and whose `objects`
 #     are the labelled boxes.
@@ -28,7 +30,8 @@
 #     the epoch with the best validation AP11), --jobs at a time, one torch thread each, folds in
 #     the outer loop so that every variant's fold 0 is done first.
 #  4. train.py test of each best checkpoint: AP11 with each box source, overall and per scene
-#     family, and where the graph's attention goes.
+#     family, and where the graph's attention goes; AP11 on the pairs (foldK.pairs.json), where
+#     only the lead car tells whether a pedestrian matters.
 # Prints Markdown tables (mean ± sd over the folds; per family) and writes them, with the raw
 # figures as JSON lines, to ROOT/.
 set -euo pipefail
@@ -62,6 +65,7 @@ py=.venv/bin/python
 bin=${IMPORTANCE_CLI:-target/release/importance-cli} # a binary built elsewhere may be named
 train_clips=.cache/train/synth$train_count # seed 1000: the demo model's training clips
 test_clips=$root/test
+pairs=$root/pairs # the directional pairs: lead_and_crossing with and without the lead car (seed 3000)
 runs=$root/$preset
 say() { printf 'ablation: %s\n' "$*" >&2; }
 flags_of() {
@@ -81,6 +85,12 @@ mkdir -p "$runs"
 [[ -f $train_clips/data.jsonl ]] || $py scripts/train.py dataset --labels "$train_clips/labels.jsonl" \
   --out "$train_clips/data.jsonl"
 [[ -f $test_clips/labels.jsonl ]] || $py scripts/synth.py --out-dir "$test_clips" --count "$test_count" --seed 2000
+for half in with_lead without_lead; do
+  [[ -f $pairs/$half/labels.jsonl ]] || $py scripts/synth.py --out-dir "$pairs/$half" --count 40 --seed 3000 \
+    --scenario lead_and_crossing $([[ $half == without_lead ]] && echo --without-lead)
+done
+[[ -f $pairs/data.jsonl ]] || $py scripts/train.py dataset --labels "$pairs/with_lead/labels.jsonl" \
+  --labels "$pairs/without_lead/labels.jsonl" --jitter 0 --miss 0 --out "$pairs/data.jsonl"
 [[ -x $bin ]] || cargo build --release --quiet
 detections=$test_clips/detections.$(basename "$detector" .onnx).jsonl
 [[ -s $detections ]] || $bin batch "$test_clips" --detector-model "$detector" --out "$detections" --quiet
@@ -91,7 +101,15 @@ detections=$test_clips/detections.$(basename "$detector" .onnx).jsonl
 # One line per job: variant fold. Each job trains, then tests its best checkpoint.
 train_one() {
   local variant=$1 fold=$2 dir=$runs/$1
-  [[ -f $dir/fold$fold.test.json ]] && return 0
+  [[ -f $dir/fold$fold.test.json ]] || train_and_test "$@" || return 1
+  [[ -f $dir/fold$fold.pairs.json ]] && return 0
+  # shellcheck disable=SC2046
+  $py scripts/train.py test --data "$pairs/data.jsonl" --checkpoint "$dir/fold$fold.best.pt" --preset "$preset" \
+    --threads 1 --workers 1 $(flags_of "$variant") --out "$dir/fold$fold.pairs.json.part" >/dev/null 2>>"$dir/fold$fold.log"
+  mv "$dir/fold$fold.pairs.json.part" "$dir/fold$fold.pairs.json"
+}
+train_and_test() {
+  local variant=$1 fold=$2 dir=$runs/$1
   mkdir -p "$dir"
   # shellcheck disable=SC2046 # the variant's flags are words
   # The summary is written last: a run killed mid-training (its best.pt partial) is trained again.
@@ -105,8 +123,8 @@ train_one() {
   mv "$dir/fold$fold.test.json.part" "$dir/fold$fold.test.json"
   say "trained and tested $variant fold $fold"
 }
-export -f train_one flags_of say
-export py runs train_clips test_clips epochs preset
+export -f train_one train_and_test flags_of say
+export py runs train_clips test_clips pairs epochs preset
 for fold in $folds; do for variant in $variants; do echo "$variant $fold"; done; done |
   xargs -P "$jobs" -L 1 bash -c 'train_one "$0" "$1"'
 

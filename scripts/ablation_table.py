@@ -5,8 +5,9 @@ reports of `train.py test`, and RUNS/VARIANT/foldK.summary.json, those of `train
   ablation_table.py --runs .cache/ablation/tiny [--variants "paper pairwise ..."] [--json OUT.jsonl]
 
 Table 1: per variant, 11-point AP on the test clips with the labelled boxes as proposals (a perfect
-detector) and with the detector's boxes, mean ± sd over the folds found, each fold's figure, the
-best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the
+detector) and with the detector's boxes, mean ± sd over the folds found, each fold's figure, AP11
+on the directional pairs (foldK.pairs.json: lead_and_crossing clips with and without their lead
+car, labelled boxes), the best validation AP11 and the training minutes. Table 2: per scene family (perfect boxes), the
 mean over folds; a family with no important objects (parked, oncoming) has no AP and is left
 out. Table 3: the graph's attention on padding slots and how much its rows differ. Table 4: the
 training curves of fold 0.

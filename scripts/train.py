@@ -2,7 +2,7 @@
 """Train the importance model with the paper's recipe (model.tex, "Other implementation and
 training details"), with k-fold cross-validation.
 
-  train.py dataset --labels DIR/labels.jsonl --out DATA.jsonl [--jitter 0.03] [--miss 0.1] [--seed 0]
+  train.py dataset --labels DIR/labels.jsonl [--labels ...] --out DATA.jsonl [--jitter 0.03] [--miss 0.1] [--seed 0]
                    [--predictions BATCH.jsonl]
   train.py train --data DATA.jsonl --out-dir DIR [--preset tiny|paper] [--epochs 10] [--batch-size 8]
                  [--folds 3] [--fold K] [--val DATA.jsonl] [--lr 3e-4] [--momentum 0.9] [--decay 1e-4]
@@ -97,10 +97,13 @@ from importance.dataset import dataset_from_predictions, group_folds, group_of, 
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
+    labels = [Path(p) for p in args.labels]
     if args.predictions:
-        count = dataset_from_predictions(Path(args.predictions), Path(args.labels), Path(args.out))
+        if len(labels) > 1:
+            raise SystemExit("train.py dataset: --predictions takes one --labels file")
+        count = dataset_from_predictions(Path(args.predictions), labels[0], Path(args.out))
     else:
-        count = make_dataset(Path(args.labels), Path(args.out), args.jitter, args.miss, args.seed)
+        count = make_dataset(labels, Path(args.out), args.jitter, args.miss, args.seed)
     log(f"{args.out}: {count} clips")
     return 0
 
@@ -213,7 +216,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     sub = parser.add_subparsers(dest="command", required=True)
 
     data = sub.add_parser("dataset", help="a data set from synth.py's labels.jsonl (true boxes as detections)")
-    data.add_argument("--labels", required=True)
+    data.add_argument("--labels", required=True, action="append",
+                      help="synth.py's labels.jsonl; repeat it for the clips of several folders in turn")  # fmt: skip
     data.add_argument("--out", required=True)
     data.add_argument("--jitter", type=float, default=0.03, help="box corner noise, fraction of the box size")
     data.add_argument("--miss", type=float, default=0.1, help="probability that an object is not detected")

@@ -44,7 +44,9 @@ def load(runs: Path, variant: str) -> list[dict[str, object]]:
             continue
         summary_path = runs / variant / f"{fold}.summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
-        rows.append({"variant": variant, "fold": fold, "report": json.loads(text), "summary": summary})
+        pairs_path = runs / variant / f"{fold}.pairs.json"
+        pairs = json.loads(pairs_path.read_text()) if pairs_path.exists() else None
+        rows.append({"variant": variant, "fold": fold, "report": json.loads(text), "summary": summary, "pairs": pairs})
     return rows
 
 
@@ -55,13 +57,18 @@ def fold_summary(row: dict[str, object]) -> dict[str, object]:
     return folds[0]
 
 
+def pairs_ap11(row: dict[str, object]) -> float:
+    """AP11 on the directional pairs (labelled boxes), from the fold's `train.py test` of them."""
+    return float(row["pairs"]["labelled"]["all"]["ap11"])  # type: ignore[index]
+
+
 def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]]]:
     lines: list[str] = []
     raw: list[dict[str, object]] = []
     families: list[str] = []
     per_variant = {v: load(runs, v) for v in variants}
-    lines += ["| variant | folds | AP11 perfect boxes | AP11 detector boxes | perfect, per fold | best val AP11 | "
-              "train min/fold |", "|---|---:|---:|---:|---|---:|---:|"]  # fmt: skip
+    lines += ["| variant | folds | AP11 perfect boxes | AP11 detector boxes | perfect, per fold | AP11 pairs | "
+              "best val AP11 | train min/fold |", "|---|---:|---:|---:|---|---:|---:|---:|"]  # fmt: skip
     for variant, rows in per_variant.items():
         if not rows:
             continue
@@ -69,8 +76,9 @@ def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]
         detected = [float(r["report"]["proposals"]["all"]["ap11"]) for r in rows]  # type: ignore[index]
         val = [float(fold_summary(r).get("best_val_ap11", float("nan"))) for r in rows]  # type: ignore[arg-type]
         minutes = [float(fold_summary(r).get("seconds", 0.0)) / 60 for r in rows]  # type: ignore[arg-type]
+        pairs = [pairs_ap11(r) for r in rows if r["pairs"]]
         lines.append(f"| {NAMES.get(variant, variant)} | {len(rows)} | {mean_sd(perfect)} | {mean_sd(detected)} | "
-                     + " / ".join(f"{a:.3f}" for a in perfect) + f" | {mean_sd(val)} | "
+                     + " / ".join(f"{a:.3f}" for a in perfect) + f" | {mean_sd(pairs)} | {mean_sd(val)} | "
                      f"{statistics.mean(minutes):.1f} |")  # fmt: skip
         for row in rows:
             report = row["report"]
@@ -83,6 +91,7 @@ def tables(runs: Path, variants: list[str]) -> tuple[str, list[dict[str, object]
                         # A family without important objects has no AP (it would read 0): left out.
                         "perfect_by_scenario": {k: v["ap11"] for k, v in report["labelled"]["by_scenario"].items()
                                                 if v.get("important", 1) > 0},
+                        "pairs_ap11": pairs_ap11(row) if row["pairs"] else None,
                         "attention": report.get("labelled_attention")})  # fmt: skip
     families.sort()
     lines += ["", "| variant (perfect boxes) | " + " | ".join(families) + " |",

@@ -274,11 +274,18 @@ def group_fold_indices(groups: Sequence[str], folds: int, fold: int) -> tuple[li
 # Data set from synth.py labels
 
 
-def make_dataset(labels: Path, out: Path, jitter: float, miss: float, seed: int) -> int:
-    """A training set from synth.py's labels.jsonl with the true boxes standing in for detections:
-    each box jittered (corner offsets ~ N(0, jitter * box size)), each dropped with probability
-    `miss` (a missed detection), in a random score order."""
+def make_dataset(labels: Path | Sequence[Path], out: Path, jitter: float, miss: float, seed: int) -> int:
+    """A training set from synth.py's labels.jsonl (or several, their clips in turn) with the true
+    boxes standing in for detections: each box jittered (corner offsets ~ N(0, jitter * box
+    size)), each dropped with probability `miss` (a missed detection), in a random score order."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 2]))
+    lines = []
+    for labels_file in [labels] if isinstance(labels, Path) else labels:
+        lines += _jittered_lines(labels_file, out, jitter, miss, rng)
+    return write_dataset(lines, out)
+
+
+def _jittered_lines(labels: Path, out: Path, jitter: float, miss: float, rng: np.random.Generator) -> list[str]:
     lines = []
     with open(labels) as handle:
         for line in handle:
@@ -304,7 +311,7 @@ def make_dataset(labels: Path, out: Path, jitter: float, miss: float, seed: int)
                                   "score": round(float(rng.uniform(0.5, 1.0)), 4)})  # fmt: skip
             proposals.sort(key=lambda p: -p["score"])
             lines.append(dataset_line(record, proposals, labels, out))
-    return write_dataset(lines, out)
+    return lines
 
 
 def dataset_line(record: dict, proposals: list[dict[str, object]], labels: Path, out: Path) -> str:

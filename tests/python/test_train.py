@@ -145,6 +145,22 @@ def test_dataset_from_synth_labels(tmp_path: Path, tiny_set: Path) -> None:
     assert all(not s.proposals for s in dataset.read_dataset(tmp_path / "blind.jsonl"))
 
 
+def test_dataset_from_several_label_files(tmp_path: Path, tiny_set: Path) -> None:
+    """The clips of each --labels file in turn, each path relative to the data set's folder (as the
+    paired scenes of scripts/ablation.sh are put together); --predictions takes one file only."""
+    labels = tiny_set.parent / "clips/labels.jsonl"
+    out = tmp_path / "elsewhere/both.jsonl"
+    assert train.main(["dataset", "--labels", str(labels), "--labels", str(labels), "--out", str(out),
+                       "--jitter", "0", "--miss", "0"]) == 0  # fmt: skip
+    samples = dataset.read_dataset(out)
+    clips = [(labels.parent / json.loads(line)["clip"]).resolve() for line in labels.read_text().splitlines()]
+    assert [s.clip.resolve() for s in samples] == clips + clips
+    assert all(not Path(json.loads(line)["clip"]).is_absolute() for line in out.read_text().splitlines())
+    with pytest.raises(SystemExit, match="--predictions takes one --labels file"):
+        train.main(["dataset", "--labels", str(labels), "--labels", str(labels), "--out", str(tmp_path / "x.jsonl"),
+                    "--predictions", str(tmp_path / "any.jsonl")])  # fmt: skip
+
+
 def test_dataset_from_cli_predictions(tmp_path: Path, tiny_set: Path) -> None:
     labels = tiny_set.parent / "clips/labels.jsonl"
     records = [json.loads(line) for line in labels.read_text().splitlines()]
