@@ -105,7 +105,8 @@ train_one() {
   [[ -f $dir/fold$fold.pairs.json ]] && return 0
   # shellcheck disable=SC2046
   $py scripts/train.py test --data "$pairs/data.jsonl" --checkpoint "$dir/fold$fold.best.pt" --preset "$preset" \
-    --threads 1 --workers 1 $(flags_of "$variant") --out "$dir/fold$fold.pairs.json.part" >/dev/null 2>>"$dir/fold$fold.log"
+    --threads 1 --workers 1 $(flags_of "$variant") --out "$dir/fold$fold.pairs.json.part" >/dev/null \
+    2>>"$dir/fold$fold.log" || { say "testing $variant fold $fold on the pairs failed (see $dir/fold$fold.log)"; return 1; }
   mv "$dir/fold$fold.pairs.json.part" "$dir/fold$fold.pairs.json"
 }
 train_and_test() {
