@@ -30,6 +30,11 @@ from importance import onnx_export, reference
 # (the default of --tolerance).
 INT8_TOLERANCE = 0.1
 QUANTIZED_OPS = ["Conv", "MatMul", "Gemm"]
+# 7-bit weights. On a CPU without VNNI (AVX2 only), ONNX Runtime's int8 kernels add pairs of 8-bit
+# products into saturating 16-bit sums (VPMADDUBSW), so with full-range weights the check below
+# measured the saturation (0.166 on tests/python/test_quantize.py's clips on an AVX2 EPYC; 0.031 with
+# 7-bit weights). No pair can saturate with 7-bit weights: the check means the same on every x86 CPU.
+REDUCE_RANGE = True
 
 
 class QuantizeError(RuntimeError):
@@ -123,14 +128,15 @@ def quantize_importance(
         quantize_static(
             str(source), str(staged), _Reader(calibration), quant_format=QuantFormat.QDQ, per_channel=True,
             weight_type=QuantType.QInt8, activation_type=QuantType.QInt8, op_types_to_quantize=QUANTIZED_OPS,
-            extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
+            reduce_range=REDUCE_RANGE, extra_options={"ActivationSymmetric": True, "WeightSymmetric": True},
         )  # fmt: skip
         worst, mean = score_difference(source, staged, check, meta["hood_box"])  # type: ignore[arg-type]
         if worst > tolerance:
             raise QuantizeError(f"int8 scores differ from the float model's by up to {worst:.3g} > {tolerance}")
         provenance: dict[str, object] = {
             "from_sha256": onnx_export.sha256_of(source),
-            "method": "onnxruntime.quantization static QDQ: symmetric int8 weights per channel and activations",
+            "method": "onnxruntime.quantization static QDQ: symmetric int8 weights per channel (7-bit range) "
+            "and activations",
             "ops": QUANTIZED_OPS,
             "calibration": {"clips": str(clips), "first": 0, "count": calibration_clips},
             "check": {

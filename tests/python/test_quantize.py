@@ -55,6 +55,9 @@ def test_quantize_writes_an_int8_copy_within_tolerance(tmp_path: Path, clips: Pa
     graph = onnx.load(str(out)).graph
     ops = [node.op_type for node in graph.node]
     assert ops.count("QuantizeLinear") >= ops.count("Conv") > 0
+    # 7-bit weights, which no x86 int8 kernel can saturate (quantize.REDUCE_RANGE).
+    weights = [onnx.numpy_helper.to_array(t) for t in graph.initializer if t.data_type == onnx.TensorProto.INT8]
+    assert weights and max(int(np.abs(w.astype(np.int16)).max()) for w in weights if w.size) <= 64
     assert [i.name for i in graph.input] == ["clip", "boxes"] and [o.name for o in graph.output] == ["scores"]
 
 
