@@ -5,6 +5,8 @@
                        [--i3d-weights PATH] [--no-graph] [--no-global] [--no-self] --out FILE
   export.py detector   --arch maskrcnn_resnet50_fpn_v2|maskrcnn_resnet50_fpn|tiny
                        --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
+                       [--rpn-proposals N]
+  export.py proposals  --model DETECTOR.onnx --rpn-proposals N --out FILE   (fewer RPN proposals, no checkpoint)
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
   export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
                        [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
@@ -23,6 +25,9 @@ from importance import detector as detector_model
 from importance import model as importance_model
 from importance import onnx_export, quantize
 from importance.onnx_export import ExportError
+
+RPN_PROPOSALS_HELP = ("region proposals the RPN keeps after NMS at test time; the box head runs on each, so fewer is "
+                      "faster and changes the detections (default: the architecture's, 1000 for R50-FPN)")  # fmt: skip
 
 
 def cmd_importance(args: argparse.Namespace) -> None:
@@ -50,6 +55,11 @@ def cmd_detector(args: argparse.Namespace) -> None:
           f"{tolerance} px, {time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
 
 
+def cmd_proposals(args: argparse.Namespace) -> None:
+    before = onnx_export.limit_rpn_proposals(Path(args.model), Path(args.out), args.rpn_proposals)
+    print(f"{args.out}: the RPN keeps {args.rpn_proposals} proposals after NMS (was {before})", file=sys.stderr)
+
+
 def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
@@ -62,7 +72,8 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
     cmd_importance(importance_args)
     detector_args = argparse.Namespace(
         arch="tiny", weights="random", seed=onnx_export.FIXTURE_DETECTOR_SEED, min_size=None,
-        score_threshold=onnx_export.FIXTURE_DETECTOR_THRESHOLD, provenance=[], out=str(out_dir / "detector-tiny.onnx"),
+        score_threshold=onnx_export.FIXTURE_DETECTOR_THRESHOLD, provenance=[], rpn_proposals=None,
+        out=str(out_dir / "detector-tiny.onnx"),
     )  # fmt: skip
     cmd_detector(detector_args)
 
@@ -109,8 +120,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     det.add_argument("--seed", type=int, default=0, help="seed of the random weights for --arch tiny/small")
     det.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
                      help="extra metadata (repeatable)")  # fmt: skip
+    det.add_argument("--rpn-proposals", type=int, metavar="N", help=RPN_PROPOSALS_HELP)
     det.add_argument("--out", required=True)
     det.set_defaults(func=cmd_detector)
+
+    props = sub.add_parser("proposals", help="a copy of an exported detector with fewer RPN proposals")
+    props.add_argument("--model", required=True, help="a detector exported by export.py detector")
+    props.add_argument("--rpn-proposals", type=int, required=True, metavar="N", help=RPN_PROPOSALS_HELP)
+    props.add_argument("--out", required=True)
+    props.set_defaults(func=cmd_proposals)
 
     fix = sub.add_parser("fixtures", help="regenerate the committed tiny fixture models")
     fix.add_argument("--out-dir", default=str(Path(__file__).resolve().parent.parent / "fixtures" / "models"))

@@ -34,6 +34,9 @@ SCRIPTS = REPO / "scripts"
 IMPORTANCE = CACHE / "importance-paper.onnx"
 DETECTOR = CACHE / "detector-r50.onnx"
 DETECTOR_MIN_SIZE = 512
+# DETECTOR with fewer region proposals after the RPN's NMS (export.py proposals; torchvision's R50-FPN keeps 1000).
+FEW_PROPOSALS = 300
+DETECTOR_FEW = CACHE / f"detector-r50-p{FEW_PROPOSALS}.onnx"
 LONG_VIDEO = CACHE / "long-720p-10min.mp4"
 GNU_TIME = "/usr/bin/time"  # Debian package `time` (scripts/setup.sh installs it)
 LONG_SECONDS = 600
@@ -76,10 +79,12 @@ class Variant:
     openvino: bool = False
     importance: Path | None = None
     demo_importance: str | None = None
+    detector: Path | None = None
 
     def models(self) -> list[str]:
         """The paper-size model options of this variant."""
-        return ["--importance-model", str(self.importance or IMPORTANCE), "--detector-model", str(DETECTOR)]
+        return ["--importance-model", str(self.importance or IMPORTANCE), "--detector-model",
+                str(self.detector or DETECTOR)]  # fmt: skip
 
 
 ORT = Variant("ONNX Runtime")
@@ -87,7 +92,10 @@ OPENVINO_FP32 = Variant("OpenVINO fp32", ("--backend", "openvino", "--precision"
 OPENVINO_BF16 = Variant("OpenVINO bf16", ("--backend", "openvino", "--precision", "bf16"), "-ov16", openvino=True)
 OPENVINO_INT8 = Variant("OpenVINO int8 importance, fp32 detector", ("--backend", "openvino", "--precision", "int8"),
                         "-ov8", openvino=True, importance=IMPORTANCE_INT8, demo_importance=DEMO_INT8)  # fmt: skip
-VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8]
+# Only rows (d) and (e): the option's speed (its AP cost is measured on trained models, docs/performance.md).
+ORT_FEW_PROPOSALS = Variant(f"ONNX Runtime, detector with {FEW_PROPOSALS} RPN proposals", (),
+                            f"-p{FEW_PROPOSALS}", detector=DETECTOR_FEW)  # fmt: skip
+VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS]
 OPENVINO_LIBS = REPO / ".openvino" / "lib"
 # Clips and models of the bf16 agreement check: the demo models on the bundled synthetic clips.
 AGREEMENT_CLIPS = [
@@ -256,6 +264,10 @@ def prepare_models() -> None:
         if not current:
             log(f"exporting {path.name} (random weights; a minute or two)")
             run([sys.executable, str(SCRIPTS / "export.py"), *args, "--out", str(path)])
+    made_from = model_metadata(DETECTOR_FEW).get("rpn_proposals_from") if DETECTOR_FEW.exists() else None
+    if not isinstance(made_from, dict) or made_from.get("sha256") != onnx_export.sha256_of(DETECTOR):
+        run([sys.executable, str(SCRIPTS / "export.py"), "proposals", "--model", str(DETECTOR), "--rpn-proposals",
+             str(FEW_PROPOSALS), "--out", str(DETECTOR_FEW)])  # fmt: skip
 
 
 def prepare_int8_model() -> None:
@@ -737,6 +749,17 @@ def report(results: dict[str, object]) -> str:
         out.append("int8 (issue 17): " + "; ".join(checks) + ".")
         out.append("")
     checks = []
+    for key in ("e", "d"):
+        full, few = by_key.get(key), by_key.get(f"{key}-p{FEW_PROPOSALS}")
+        if full and few and "detect" in full.stages and "detect" in few.stages:
+            ratio = full.stages["detect"] / few.stages["detect"]
+            checks.append(f"({key}) detect, 1000 ÷ {FEW_PROPOSALS} RPN proposals = {ratio:.2f}")
+    if checks:
+        out.append("Detector in ONNX Runtime fp32 (issue 17; target ≥ 1.3 with the same detections, or an option "
+                   "with its AP cost): " + "; ".join(checks) + f". {FEW_PROPOSALS} proposals change the detections "
+                   "(`export.py proposals`; their AP cost on synthetic test clips: docs/performance.md).")  # fmt: skip
+        out.append("")
+    checks = []
     ort_warm, ov_warm = by_key.get("cw"), by_key.get("cw-ov16")
     if ov_warm and ort_warm:
         checks.append(f"OpenVINO bf16 score, warm cache ÷ ONNX Runtime score, warm cache = "
@@ -827,7 +850,7 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
     for variant in VARIANTS:
         if variant.openvino and not openvino:
             continue
-        if "c" in only:
+        if "c" in only and variant.detector is None:
             steps.append(("c", lambda v=variant: rows.append(bench_score(samples, v, warm=False))))
             steps.append(("cw", lambda v=variant: rows.append(bench_score(samples, v, warm=True))))
         if "d" in only:

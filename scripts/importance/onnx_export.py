@@ -227,6 +227,68 @@ def export_detector(
     return compared
 
 
+def _constants(graph: onnx.GraphProto) -> dict[str, np.ndarray]:
+    """The graph's initializers and Constant node outputs, by name."""
+    values = {t.name: onnx.numpy_helper.to_array(t) for t in graph.initializer}
+    for node in graph.node:
+        if node.op_type == "Constant" and node.attribute and node.attribute[0].name == "value":
+            values[node.output[0]] = onnx.numpy_helper.to_array(node.attribute[0].t)
+    return values
+
+
+def _rpn_cut(graph: onnx.GraphProto) -> tuple[onnx.NodeProto, int]:
+    """The Slice that keeps the RPN's first K proposals after NMS (torchvision's `keep[:post_nms_top_n]`),
+    and K: the one Slice of the RPN scope over axis 0 from 0 to a constant."""
+    constants = _constants(graph)
+
+    def constant(node: onnx.NodeProto, index: int) -> list[int] | None:
+        value = constants.get(node.input[index]) if len(node.input) > index else None
+        return value.reshape(-1).tolist() if value is not None and value.size == 1 else None
+
+    cuts = [
+        (node, ends[0])
+        for node in graph.node
+        if node.op_type == "Slice" and node.name.startswith("/model/rpn/")
+        and constant(node, 1) == [0] and (ends := constant(node, 2)) is not None and constant(node, 3) == [0]
+    ]  # fmt: skip
+    if len(cuts) != 1:
+        raise ExportError(f"found {len(cuts)} candidates for the RPN's post-NMS cut, not 1 "
+                          "(a torchvision detector exported by export.py has one)")  # fmt: skip
+    return cuts[0]
+
+
+def check_proposal_count(proposals: int) -> int:
+    if proposals < 1:
+        raise ExportError(f"--rpn-proposals {proposals}: must be at least 1")
+    return proposals
+
+
+def limit_rpn_proposals(source: Path, out: Path, proposals: int) -> int:
+    """Copy the detector `source` to `out` with its RPN keeping `proposals` boxes after NMS (what
+    `export.py detector --rpn-proposals` exports, for a model whose checkpoint is not at hand);
+    returns the count it had. The box head then runs on that many RoIs: fewer is faster, and
+    changes the detections."""
+    check_proposal_count(proposals)
+    model = onnx.load(str(source))
+    props = {entry.key: entry.value for entry in model.metadata_props}
+    metadata = json.loads(props.get(METADATA_KEY, "{}"))
+    if metadata.get("kind") != "detector":
+        raise ExportError(f"{source}: not an export.py detector (metadata kind {metadata.get('kind')!r})")
+    node, before = _rpn_cut(model.graph)
+    old_ends, ends = node.input[2], f"{node.name}/rpn_proposals"
+    model.graph.initializer.append(onnx.numpy_helper.from_array(np.array([proposals], np.int64), ends))
+    node.input[2] = ends
+    if not any(old_ends in other.input for other in model.graph.node):  # else ONNX Runtime warns of it
+        kept = [t for t in model.graph.initializer if t.name != old_ends]
+        del model.graph.initializer[:]
+        model.graph.initializer.extend(kept)
+        for constant in [n for n in model.graph.node if n.op_type == "Constant" and old_ends in n.output]:
+            model.graph.node.remove(constant)
+    metadata |= {"rpn_proposals": proposals, "rpn_proposals_from": {"count": before, "sha256": sha256_of(source)}}
+    write_with_metadata(model.SerializeToString(), metadata, out)
+    return before
+
+
 def training_command(checkpoint: Path) -> str | None:
     """The command that trained a checkpoint (train.py's `foldK*.pt` or `model*.pt`, train_detector.py's
     `detector.pt`), from the summary the script wrote beside it; None when there is none."""
@@ -304,4 +366,8 @@ def build_detector(args: argparse.Namespace) -> tuple[torch.nn.Module, dict[str,
             "trained": args.weights != "random",
             "min_size": args.min_size or 800,
         }
+    if args.rpn_proposals is not None:
+        proposals = check_proposal_count(args.rpn_proposals)
+        model.rpn._post_nms_top_n["testing"] = proposals  # type: ignore[union-attr]
+        provenance["rpn_proposals"] = proposals
     return model, provenance

@@ -223,7 +223,8 @@ def test_a_training_command_comes_only_from_a_summary_that_has_one(tmp_path) -> 
 
 
 def detector_args(**options: object) -> argparse.Namespace:
-    return argparse.Namespace(**{"arch": "small", "weights": "random", "seed": 0, "min_size": None, **options})
+    defaults = {"arch": "small", "weights": "random", "seed": 0, "min_size": None, "rpn_proposals": None}
+    return argparse.Namespace(**{**defaults, **options})
 
 
 def test_detector_provenance_for_each_kind_of_weights(tmp_path) -> None:
@@ -300,6 +301,52 @@ def test_resnet50_detector_exports_box_only(tmp_path) -> None:
         None, {"image": np.random.default_rng(0).random((3, 240, 320), np.float32)}
     )
     assert boxes.shape[1] == 4 and labels.dtype == np.int64 and len(scores) == len(boxes)
+    # The RPN's post-NMS cut is found in the FPN graph too (torchvision's 1000 proposals).
+    fewer = tmp_path / "r50-300.onnx"
+    assert onnx_export.limit_rpn_proposals(out, fewer, 300) == 1000
+    assert metadata_of(fewer)["rpn_proposals"] == 300
+
+
+def test_fewer_rpn_proposals_at_export_or_on_an_exported_file_are_the_same_model(tmp_path, capsys) -> None:
+    full, few, rewritten = (tmp_path / f"{name}.onnx" for name in ("full", "few", "rewritten"))
+    tiny = ["detector", "--arch", "tiny", "--weights", "random", "--seed", "3"]
+    assert export.main([*tiny, "--out", str(full)]) == 0
+    assert export.main([*tiny, "--rpn-proposals", "5", "--out", str(few)]) == 0
+    assert export.main(["proposals", "--model", str(full), "--rpn-proposals", "5", "--out", str(rewritten)]) == 0
+    assert "keeps 5 proposals after NMS (was 100)" in capsys.readouterr().err
+    assert metadata_of(few)["rpn_proposals"] == 5
+    meta = metadata_of(rewritten)
+    assert meta.pop("rpn_proposals") == 5
+    assert meta.pop("rpn_proposals_from") == {"count": 100, "sha256": onnx_export.sha256_of(full)}
+    assert meta == metadata_of(full)
+    for image in detector_model.synthetic_images(torch.Generator().manual_seed(5)):
+        all_of, few_of, rewritten_of = (
+            session(path).run(None, {"image": image.numpy()}) for path in (full, few, rewritten)
+        )
+        for exported, edited in zip(few_of, rewritten_of, strict=True):
+            np.testing.assert_array_equal(exported, edited)
+        assert 0 < len(few_of[0]) < len(all_of[0])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["detector", "--arch", "tiny", "--weights", "random", "--rpn-proposals", "0"], "--rpn-proposals 0: must be"),
+        (["proposals", "--model", "fixtures/models/synth/detector.onnx", "--rpn-proposals", "0"], "must be at least 1"),
+        (
+            ["proposals", "--model", "fixtures/models/synth/importance.onnx", "--rpn-proposals", "9"],
+            "not an export.py detector",
+        ),
+        (["proposals", "--model", "no-such.onnx", "--rpn-proposals", "9"], "no-such.onnx"),
+    ],
+)
+def test_bad_rpn_proposals_fail_with_one_line(tmp_path, capsys, monkeypatch, args: list[str], message: str) -> None:
+    monkeypatch.chdir(REPO)
+    out = tmp_path / "out.onnx"
+    assert export.main([*args, "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()
 
 
 def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys, monkeypatch) -> None:
