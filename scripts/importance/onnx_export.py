@@ -269,6 +269,8 @@ def limit_rpn_proposals(source: Path, out: Path, proposals: int) -> int:
     returns the count it had. The box head then runs on that many RoIs: fewer is faster, and
     changes the detections."""
     check_proposal_count(proposals)
+    if out.exists() and out.resolve() == source.resolve():
+        raise ExportError(f"--out {out} is the --model file: write the copy elsewhere")
     model = onnx.load(str(source))
     props = {entry.key: entry.value for entry in model.metadata_props}
     metadata = json.loads(props.get(METADATA_KEY, "{}"))

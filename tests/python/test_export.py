@@ -349,6 +349,15 @@ def test_bad_rpn_proposals_fail_with_one_line(tmp_path, capsys, monkeypatch, arg
     assert not out.exists()
 
 
+def test_proposals_never_overwrite_the_model_they_read(tmp_path, capsys) -> None:
+    model = tmp_path / "detector.onnx"
+    model.write_bytes((FIXTURE_MODELS / "synth" / "detector.onnx").read_bytes())
+    before = model.read_bytes()
+    assert export.main(["proposals", "--model", str(model), "--rpn-proposals", "9", "--out", str(model)]) == 1
+    assert "is the --model file" in capsys.readouterr().err
+    assert model.read_bytes() == before
+
+
 def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys, monkeypatch) -> None:
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch-home"))  # no cached weights
 
