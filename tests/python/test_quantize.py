@@ -113,3 +113,12 @@ def test_the_bundled_int8_demo_model_is_the_demo_models_quantized_copy() -> None
     assert meta["quantization"]["from_sha256"] == onnx_export.sha256_of(DEMO)  # type: ignore[index]
     assert meta["quantization"]["check"]["max_abs_diff"] <= quantize.INT8_TOLERANCE  # type: ignore[index]
     assert {k: v for k, v in meta.items() if k not in ("precision", "quantization")} == source
+
+
+def test_quantize_never_overwrites_the_float_model(tmp_path: Path, clips: Path, capsys) -> None:
+    model = tmp_path / "importance.onnx"
+    model.write_bytes(DEMO.read_bytes())
+    args = ["quantize", "--model", str(model), "--clips", str(clips), "--out", str(model)]
+    assert export.main(args) == 1
+    assert "is the --model file" in capsys.readouterr().err
+    assert model.read_bytes() == DEMO.read_bytes()
