@@ -1,7 +1,7 @@
 """Post-training int8 quantization of an exported importance model (`export.py quantize`).
 
-Static quantization with onnxruntime.quantization: every Conv, MatMul and Gemm gets symmetric
-int8 weights (per output channel) and symmetric int8 activations, as QuantizeLinear /
+Static quantization with onnxruntime.quantization: every Conv, MatMul and Gemm gets symmetric 7-bit
+int8 weights (per output channel; see REDUCE_RANGE) and symmetric int8 activations, as QuantizeLinear /
 DequantizeLinear pairs around the float ops (QDQ). The result is still an ONNX file under contract
 v1 (float inputs and outputs), which OpenVINO compiles to int8 kernels (AMX or VNNI where the CPU
 has them); symmetric activations because OpenVINO's int8 convolutions take those.
