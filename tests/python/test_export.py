@@ -327,6 +327,25 @@ def test_fewer_rpn_proposals_at_export_or_on_an_exported_file_are_the_same_model
             np.testing.assert_array_equal(exported, edited)
         assert 0 < len(few_of[0]) < len(all_of[0])
 
+    # The old count's constant is gone with its last use, not left for ONNX Runtime to warn about.
+    def constants(path: Path) -> int:
+        graph = onnx.load(str(path)).graph
+        return len(graph.initializer) + sum(node.op_type == "Constant" for node in graph.node)
+
+    assert constants(rewritten) == constants(full)
+
+
+def test_a_detector_without_the_rpn_cut_is_refused(tmp_path, capsys) -> None:
+    model = onnx.load(str(FIXTURE_MODELS / "synth" / "detector.onnx"))
+    for node in model.graph.node:
+        if node.op_type == "Slice" and node.name.startswith("/model/rpn/"):
+            node.name = node.name.replace("/model/rpn/", "/model/other/")
+    source, out = tmp_path / "detector.onnx", tmp_path / "out.onnx"
+    onnx.save(model, str(source))
+    assert export.main(["proposals", "--model", str(source), "--rpn-proposals", "9", "--out", str(out)]) == 1
+    assert "found 0 candidates for the RPN's post-NMS cut" in capsys.readouterr().err
+    assert not out.exists()
+
 
 @pytest.mark.parametrize(
     ("args", "message"),
