@@ -67,6 +67,11 @@ MODULES: dict[str, Target] = {
     # variant of five (the one with every option): the others differ only in model.py.
     "export": Target("importance/onnx_export.py", ["tests/python/test_export.py", "-k",
                      "not paper_ and not flags0 and not flags1 and not flags2 and not flags3"]),
+    # The RPN proposal count (export.py detector --rpn-proposals, export.py proposals), added after
+    # the export runs: its functions only, with the tests that name it.
+    "proposals": Target("importance/onnx_export.py", ["tests/python/test_export.py", "-k",
+                        "rpn or proposals or provenance_for_each"],
+                        ("_constants", "_rpn_cut", "check_proposal_count", "limit_rpn_proposals", "build_detector")),
 }  # fmt: skip
 
 SWAPS: dict[type, type] = {

@@ -243,7 +243,7 @@ def _rpn_cut(graph: onnx.GraphProto) -> tuple[onnx.NodeProto, int]:
 
     def constant(node: onnx.NodeProto, index: int) -> list[int] | None:
         value = constants.get(node.input[index]) if len(node.input) > index else None
-        return value.reshape(-1).tolist() if value is not None and value.size == 1 else None
+        return value.ravel().tolist() if value is not None and value.size == 1 else None
 
     cuts = [
         (node, ends[0])

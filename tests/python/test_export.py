@@ -375,6 +375,24 @@ def test_proposals_never_overwrite_the_model_they_read(tmp_path, capsys) -> None
     assert export.main(["proposals", "--model", str(model), "--rpn-proposals", "9", "--out", str(model)]) == 1
     assert "is the --model file" in capsys.readouterr().err
     assert model.read_bytes() == before
+    # Another file that exists is replaced, and one proposal is a count like any other.
+    other = tmp_path / "other.onnx"
+    other.write_bytes(b"old")
+    assert export.main(["proposals", "--model", str(model), "--rpn-proposals", "1", "--out", str(other)]) == 0
+    assert metadata_of(other)["rpn_proposals"] == 1
+
+
+def test_a_slice_without_axes_in_the_rpn_is_not_taken_for_the_cut(tmp_path) -> None:
+    model = onnx.load(str(FIXTURE_MODELS / "synth" / "detector.onnx"))
+    zero, three = (onnx.numpy_helper.from_array(np.array([v], np.int64), f"extra_{v}") for v in (0, 3))
+    model.graph.initializer.extend([zero, three])
+    data = model.graph.input[0].name
+    model.graph.node.append(
+        onnx.helper.make_node("Slice", [data, "extra_0", "extra_3"], ["extra"], name="/model/rpn/x")
+    )
+    source = tmp_path / "detector.onnx"
+    onnx.save(model, str(source))
+    assert onnx_export.limit_rpn_proposals(source, tmp_path / "out.onnx", 9) == 300
 
 
 def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys, monkeypatch) -> None:
