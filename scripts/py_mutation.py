@@ -71,7 +71,8 @@ MODULES: dict[str, Target] = {
     # the export runs: its functions only, with the tests that name it.
     "proposals": Target("importance/onnx_export.py", ["tests/python/test_export.py", "-k",
                         "rpn or proposals or provenance_for_each"],
-                        ("_constants", "_rpn_cut", "check_proposal_count", "limit_rpn_proposals", "build_detector")),
+                        ("_rpn_cut", "refuse_overwriting", "check_proposal_count", "limit_rpn_proposals",
+                         "build_detector")),
 }  # fmt: skip
 
 SWAPS: dict[type, type] = {

@@ -19,7 +19,7 @@ from onnx.reference import ReferenceEvaluator
 _SIGN_PRESERVING = {"MaxPool", "Concat", "Pad"}
 
 
-def _constant_value(model: onnx.ModelProto, name: str, producers: dict[str, onnx.NodeProto]) -> np.ndarray | None:
+def constant_value(model: onnx.ModelProto, name: str, producers: dict[str, onnx.NodeProto]) -> np.ndarray | None:
     """Evaluate `name` if it depends on initializers and constant-producing nodes only, else None."""
     graph = model.graph
     initializers = {init.name: init for init in graph.initializer}
@@ -123,10 +123,10 @@ def fold_same_pads(model: onnx.ModelProto) -> int:
         if len(pad.input) > 3 and pad.input[3]:
             continue  # explicit axes: not produced by torch's exporter, not handled
         if len(pad.input) > 2 and pad.input[2]:
-            fill = _constant_value(model, pad.input[2], producers)
+            fill = constant_value(model, pad.input[2], producers)
             if fill is None or np.any(fill != 0):
                 continue
-        pads = _constant_value(model, pad.input[1], producers)
+        pads = constant_value(model, pad.input[1], producers)
         if pads is None:
             continue
         pads = [int(p) for p in pads.reshape(-1)]

@@ -227,27 +227,19 @@ def export_detector(
     return compared
 
 
-def _constants(graph: onnx.GraphProto) -> dict[str, np.ndarray]:
-    """The graph's initializers and Constant node outputs, by name."""
-    values = {t.name: onnx.numpy_helper.to_array(t) for t in graph.initializer}
-    for node in graph.node:
-        if node.op_type == "Constant" and node.attribute and node.attribute[0].name == "value":
-            values[node.output[0]] = onnx.numpy_helper.to_array(node.attribute[0].t)
-    return values
-
-
-def _rpn_cut(graph: onnx.GraphProto) -> tuple[onnx.NodeProto, int]:
+def _rpn_cut(model: onnx.ModelProto) -> tuple[onnx.NodeProto, int]:
     """The Slice that keeps the RPN's first K proposals after NMS (torchvision's `keep[:post_nms_top_n]`),
     and K: the one Slice of the RPN scope over axis 0 from 0 to a constant."""
-    constants = _constants(graph)
+    producers = {output: node for node in model.graph.node for output in node.output}
 
     def constant(node: onnx.NodeProto, index: int) -> list[int] | None:
-        value = constants.get(node.input[index]) if len(node.input) > index else None
+        name = node.input[index] if len(node.input) > index else ""
+        value = graph_passes.constant_value(model, name, producers) if name else None
         return value.ravel().tolist() if value is not None and value.size == 1 else None
 
     cuts = [
         (node, ends[0])
-        for node in graph.node
+        for node in model.graph.node
         if node.op_type == "Slice" and node.name.startswith("/model/rpn/")
         and constant(node, 1) == [0] and (ends := constant(node, 2)) is not None and constant(node, 3) == [0]
     ]  # fmt: skip
@@ -255,6 +247,12 @@ def _rpn_cut(graph: onnx.GraphProto) -> tuple[onnx.NodeProto, int]:
         raise ExportError(f"found {len(cuts)} candidates for the RPN's post-NMS cut, not 1 "
                           "(a torchvision detector exported by export.py has one)")  # fmt: skip
     return cuts[0]
+
+
+def refuse_overwriting(source: Path, out: Path) -> None:
+    """A copy made from `source` must not replace it: the user would lose the original."""
+    if out.exists() and out.resolve() == source.resolve():
+        raise ExportError(f"--out {out} is the --model file: write the copy elsewhere")
 
 
 def check_proposal_count(proposals: int) -> int:
@@ -269,14 +267,13 @@ def limit_rpn_proposals(source: Path, out: Path, proposals: int) -> int:
     returns the count it had. The box head then runs on that many RoIs: fewer is faster, and
     changes the detections."""
     check_proposal_count(proposals)
-    if out.exists() and out.resolve() == source.resolve():
-        raise ExportError(f"--out {out} is the --model file: write the copy elsewhere")
+    refuse_overwriting(source, out)
     model = onnx.load(str(source))
     props = {entry.key: entry.value for entry in model.metadata_props}
     metadata = json.loads(props.get(METADATA_KEY, "{}"))
     if metadata.get("kind") != "detector":
         raise ExportError(f"{source}: not an export.py detector (metadata kind {metadata.get('kind')!r})")
-    node, before = _rpn_cut(model.graph)
+    node, before = _rpn_cut(model)
     old_ends, ends = node.input[2], f"{node.name}/rpn_proposals"
     model.graph.initializer.append(onnx.numpy_helper.from_array(np.array([proposals], np.int64), ends))
     node.input[2] = ends

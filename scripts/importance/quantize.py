@@ -117,8 +117,7 @@ def quantize_importance(
     """Quantize `source` into `out` (written only when the check passes, within `tolerance`,
     default INT8_TOLERANCE); returns the provenance it records in the metadata."""
     tolerance = INT8_TOLERANCE if tolerance is None else tolerance
-    if out.exists() and out.resolve() == source.resolve():
-        raise QuantizeError(f"--out {out} is the --model file: write the int8 copy elsewhere")
+    onnx_export.refuse_overwriting(source, out)
     meta = model_metadata(source)
     if calibration_clips < 1 or check_clips < 1:
         raise QuantizeError("--calibration-clips and --check-clips must be at least 1")
