@@ -76,6 +76,7 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
         out=str(out_dir / "detector-tiny.onnx"),
     )  # fmt: skip
     cmd_detector(detector_args)
+    cmd_importance(onnx_export.boxes_fixture_args(out_dir))  # clip-free (boxes only), random init
 
 
 def cmd_quantize(args: argparse.Namespace) -> None:

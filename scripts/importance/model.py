@@ -102,7 +102,11 @@ class Ablation:
     tell (the tiny preset's Mixed_5c is 2x3); not in the paper. `frame_roi`: each node also carries
     its box's pixels in the last input frame (RoIAlign 7x7 on the RGB frame, projected to C), the
     colour of a small object (a traffic light is 1-2 input pixels wide at the tiny preset) that
-    Mixed_5c has pooled away; not in the paper.
+    Mixed_5c has pooled away; not in the paper. `boxes_only`: no clip at all (BoxesImportanceModel):
+    each node is its box's geometry (box_geometry) through a small MLP, the global descriptor is
+    pooled over the real boxes, the graph and head are the same; its ONNX export has the one input
+    `boxes`. `box_context` (boxes-only): each node also carries where its box stands among the
+    others (box_context_features).
     """
 
     interaction_graph: bool = True
@@ -113,10 +117,16 @@ class Ablation:
     residual: bool = False
     box_position: bool = False
     frame_roi: bool = False
+    boxes_only: bool = False
+    box_context: bool = False
 
     def __post_init__(self) -> None:
         if self.graph not in GRAPHS:
             raise ValueError(f"unknown graph {self.graph!r}; choose from {', '.join(GRAPHS)}")
+        if self.boxes_only and self.frame_roi:
+            raise ValueError("--frame-roi reads the clip's pixels: it does not go with --boxes-only")
+        if self.box_context and not self.boxes_only:
+            raise ValueError("--box-context is a cue of the boxes-only model: it needs --boxes-only")
 
 
 def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
@@ -133,6 +143,11 @@ def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
                         help="node features also carry the box's place and size (not in the paper)")  # fmt: skip
     parser.add_argument("--frame-roi", action="store_true",
                         help="node features also carry the box's pixels in the last frame (not in paper)")  # fmt: skip
+    parser.add_argument("--boxes-only", action="store_true",
+                        help="no clip: nodes from box geometry alone (input `boxes` only; not in paper)")  # fmt: skip
+    parser.add_argument("--box-context", action="store_true",
+                        help="with --boxes-only: nodes also carry where a box stands among the others (size and "
+                        "bottom-edge rank, a box in front of it)")  # fmt: skip
 
 
 def ablation_from_args(args: argparse.Namespace) -> Ablation:
@@ -145,6 +160,8 @@ def ablation_from_args(args: argparse.Namespace) -> Ablation:
         residual=args.graph_residual,
         box_position=args.box_position,
         frame_roi=args.frame_roi,
+        boxes_only=getattr(args, "boxes_only", False),
+        box_context=getattr(args, "box_context", False),
     )
 
 
@@ -170,6 +187,10 @@ def variant_flags(ablation: Ablation) -> list[str]:
         flags.append("--box-position")
     if ablation.frame_roi:
         flags.append("--frame-roi")
+    if ablation.boxes_only:
+        flags.append("--boxes-only")
+    if ablation.box_context:
+        flags.append("--box-context")
     return flags
 
 
@@ -497,7 +518,167 @@ class ImportanceModel(nn.Module):
         return self.mlp(nodes).squeeze(2)
 
     def describe(self) -> dict[str, object]:
-        return {"preset": asdict(self.preset), "ablation": asdict(self.ablation), "channels": self.channels}
+        # The boxes-only switches are left out while off, so the visual models' metadata stays as it was.
+        ablation = {k: v for k, v in asdict(self.ablation).items() if k not in BOXES_ONLY_KEYS or v}
+        return {"preset": asdict(self.preset), "ablation": ablation, "channels": self.channels}
+
+
+# ---------------------------------------------------------------------------------------------
+# The boxes-only variant (issue 28): no pixels, so it can be trained on annotations alone (TOI)
+
+BOXES_ONLY_KEYS = ("boxes_only", "box_context")
+# Node width of the boxes-only model: its inputs are a few numbers per box.
+BOXES_CHANNELS = 64
+# Features of one box alone (see box_geometry).
+BOX_FEATURES = 13
+# Features of a box among the others of its frame (see box_context_features).
+CONTEXT_FEATURES = 6
+
+
+def box_geometry(boxes: torch.Tensor) -> torch.Tensor:
+    """[B, N, BOX_FEATURES]: box_position's 8 (corners, centre, log width and height), then the log
+    aspect, the distance of the centre to the image's vertical centre line (the ego lane's side),
+    the square root of the area, and width and height, all in normalised image units."""
+    x1, y1, x2, y2 = boxes.unbind(dim=2)
+    w = (x2 - x1).clamp_min(1e-3)
+    h = (y2 - y1).clamp_min(1e-3)
+    centre = ((x1 + x2) / 2 - 0.5).abs()
+    extra = [torch.log(w) - torch.log(h), centre, torch.sqrt(w * h), w, h]
+    return torch.cat([box_position(boxes), torch.stack(extra, dim=2)], dim=2)
+
+
+def box_context_features(boxes: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+    """[B, N, CONTEXT_FEATURES]: where box i stands among the frame's other real boxes j: the share
+    of them that are larger, whose bottom edge is lower (nearer, in a forward camera) and whose
+    centre is nearer the centre line; the largest horizontal overlap (relative to the narrower box)
+    with a box whose bottom is lower (something in front of it), the largest share of its area
+    covered by such a box, and the frame's real box count / N. `real` [B, N] is 1 for a real slot."""
+    x1, y1, x2, y2 = boxes.unbind(dim=2)
+    w = (x2 - x1).clamp_min(1e-3)
+    h = (y2 - y1).clamp_min(1e-3)
+    area, centre = w * h, ((x1 + x2) / 2 - 0.5).abs()
+    num = boxes.shape[1]
+    others = real.unsqueeze(1) * (1.0 - torch.eye(num, dtype=boxes.dtype, device=boxes.device))  # [B, i, j]
+    count = others.sum(dim=2).clamp_min(1.0)
+
+    def share(greater: torch.Tensor) -> torch.Tensor:  # of the others j for which greater[b, i, j]
+        return (others * greater.to(boxes.dtype)).sum(dim=2) / count
+
+    def col(v: torch.Tensor) -> torch.Tensor:  # [B, N, N]: v_j
+        return v.unsqueeze(1).expand(-1, num, -1)
+
+    def row(v: torch.Tensor) -> torch.Tensor:  # [B, N, N]: v_i
+        return v.unsqueeze(2).expand(-1, -1, num)
+
+    lower = others * (col(y2) > row(y2)).to(boxes.dtype)
+    across = (torch.minimum(row(x2), col(x2)) - torch.maximum(row(x1), col(x1))).clamp_min(0.0)
+    down = (torch.minimum(row(y2), col(y2)) - torch.maximum(row(y1), col(y1))).clamp_min(0.0)
+    in_front = (lower * (across / torch.minimum(row(w), col(w))).clamp(0.0, 1.0)).amax(dim=2)
+    covered = (lower * (across * down / row(area)).clamp(0.0, 1.0)).amax(dim=2)
+    features = [share(col(area) > row(area)), share(col(y2) > row(y2)), share(col(centre) < row(centre)),
+                in_front, covered, real.sum(dim=1, keepdim=True).expand(-1, num) / num]  # fmt: skip
+    return torch.stack(features, dim=2)
+
+
+class BoxesImportanceModel(nn.Module):
+    """boxes [B,N,4] normalised (x1,y1,x2,y2), padded with the hood box -> scores [B,N]; no clip.
+
+    Nodes: each box's geometry (and with `box_context` its place among the others) through a
+    two-layer MLP to C channels; the same interaction graph and graph convolutions as the visual
+    model (the geometric graph's g_ij as edge input); a global descriptor from the set of real
+    boxes (mean and max of their nodes and their count, through a linear layer), tiled and
+    concatenated; the shared MLP and a sigmoid. Padding slots (the hood box) are left out of the
+    descriptor and of the context features; their scores mean nothing (the CLI drops them).
+    """
+
+    def __init__(self, preset: Preset, ablation: Ablation, channels: int = BOXES_CHANNELS) -> None:
+        super().__init__()
+        if not ablation.boxes_only:
+            raise ValueError("BoxesImportanceModel is the --boxes-only variant")
+        self.preset = preset
+        self.ablation = ablation
+        self.channels = channels
+        inputs = BOX_FEATURES + (CONTEXT_FEATURES if ablation.box_context else 0)
+        self.encoder = nn.Sequential(nn.Linear(inputs, channels), nn.ReLU(), nn.Linear(channels, channels), nn.ReLU())
+        if ablation.interaction_graph:
+            self.graph = InteractionGraph(channels, ablation.self_term, ablation.graph, ablation.mask_padding)
+            geometric = ablation.graph == "geometric"
+            self.gcn = nn.ModuleList([GraphConv(channels, geometric, ablation.residual) for _ in range(3)])
+        if ablation.global_descriptor:
+            self.descriptor = nn.Linear(2 * channels + 1, channels)
+        head_in = 2 * channels if ablation.global_descriptor else channels
+        self.mlp = nn.Sequential(nn.Linear(head_in, channels), nn.ReLU(), nn.Linear(channels, 1))
+
+    def features(self, boxes: torch.Tensor) -> torch.Tensor:
+        """The node encoder's input [B, N, F]."""
+        geometry = box_geometry(boxes)
+        if not self.ablation.box_context:
+            return geometry
+        real = (~padding_mask(boxes)).to(boxes.dtype)
+        return torch.cat([geometry, box_context_features(boxes, real)], dim=2)
+
+    def forward(self, boxes: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.logits(boxes))
+
+    def logits(self, boxes: torch.Tensor) -> torch.Tensor:
+        """The pre-sigmoid scores [B, N]."""
+        nodes = self.encoder(self.features(boxes))
+        encoded = nodes
+        if self.ablation.interaction_graph:
+            edges = self.graph(nodes, boxes)
+            geometry = None
+            if self.ablation.graph == "geometric":
+                geometry = (edges.unsqueeze(3) * pair_geometry(boxes)).sum(dim=2)
+            for layer in self.gcn:
+                nodes = layer(edges, nodes, geometry)
+        if self.ablation.global_descriptor:
+            real = (~padding_mask(boxes)).to(boxes.dtype).unsqueeze(2)  # [B, N, 1]
+            count = real.sum(dim=1)  # [B, 1]
+            mean = (encoded * real).sum(dim=1) / count.clamp_min(1.0)
+            # The nodes are ReLU outputs (>= 0), so zeroed padding never wins the max.
+            peak = (encoded * real).amax(dim=1)
+            pooled = torch.cat([mean, peak, count / boxes.shape[1]], dim=1)
+            descriptor = F.relu(self.descriptor(pooled))
+            nodes = torch.cat([nodes, descriptor.unsqueeze(1).expand(-1, nodes.shape[1], -1)], dim=2)
+        return self.mlp(nodes).squeeze(2)
+
+    def describe(self) -> dict[str, object]:
+        return {"proposals": self.preset.proposals, "ablation": asdict(self.ablation), "channels": self.channels}
+
+
+def random_boxes(batch: int, proposals: int, seed: int, real: int | None = None) -> torch.Tensor:
+    """[batch, proposals, 4] random boxes shaped like road objects (wider than tall, lower half of
+    the frame more often), the last `proposals - real` slots padded with the hood box."""
+    generator = torch.Generator().manual_seed(seed)
+    cx = torch.rand((batch, proposals), generator=generator)
+    bottom = 0.35 + 0.65 * torch.rand((batch, proposals), generator=generator)
+    h = (0.02 + 0.4 * torch.rand((batch, proposals), generator=generator) ** 2).clamp_max(bottom)
+    w = h * (0.4 + 2.0 * torch.rand((batch, proposals), generator=generator))
+    boxes = torch.stack([cx - w / 2, bottom - h, cx + w / 2, bottom], dim=2).clamp(0.0, 1.0)
+    if real is not None:
+        boxes[:, real:] = torch.tensor(HOOD_BOX)
+    return boxes
+
+
+def random_init_boxes(model: BoxesImportanceModel, seed: int) -> None:
+    """A deterministic untrained boxes-only model whose scores differ across boxes: PyTorch's init
+    from `seed`, then the last layer rescaled so its logits spread by LOGIT_SPREAD_V2 around 0 over
+    random boxes (a fixture's scores must vary, or tests that compare them say nothing)."""
+    generator_state = torch.get_rng_state()
+    torch.manual_seed(seed)
+    for module in model.modules():
+        if isinstance(module, nn.Linear):
+            module.reset_parameters()
+    torch.set_rng_state(generator_state)
+    boxes = random_boxes(CALIBRATION_CLIPS, model.preset.proposals, seed + 1, real=model.preset.proposals // 2)
+    real = ~padding_mask(boxes)
+    with torch.no_grad():
+        logits = model.logits(boxes)[real]
+        spread = float(logits.std().clamp_min(1e-12)) / LOGIT_SPREAD_V2
+        last = model.mlp[2]
+        last.weight.div_(spread)
+        last.bias.copy_((last.bias - logits.mean()) / spread)
+    model.eval()
 
 
 class CheckpointError(ValueError):
@@ -690,6 +871,10 @@ def synthetic_inputs(preset: Preset, batch: int, seed: int) -> tuple[torch.Tenso
 
 
 def build(preset_name: str, ablation: Ablation = Ablation()) -> ImportanceModel:
+    """The model of a preset and variant; with `ablation.boxes_only` a BoxesImportanceModel (the
+    preset gives only N), typed as ImportanceModel since both score boxes the same way."""
     if preset_name not in PRESETS:
         raise ValueError(f"unknown preset {preset_name!r}; choose from {', '.join(PRESETS)}")
+    if ablation.boxes_only:
+        return BoxesImportanceModel(PRESETS[preset_name], ablation).eval()  # type: ignore[return-value]
     return ImportanceModel(PRESETS[preset_name], ablation).eval()

@@ -38,6 +38,10 @@ FIXTURE_IMPORTANCE_SEED = 7
 FIXTURE_DETECTOR_SEED = 3
 # Chosen so that every fixture clip gets between 3 and 40 road-class detections (see README).
 FIXTURE_DETECTOR_THRESHOLD = 0.95
+FIXTURE_BOXES_SEED = 11
+# The boxes-only fixture's variant: the road model's graph (geometric, padding masked, residual).
+FIXTURE_BOXES_ABLATION = importance_model.Ablation(graph="geometric", mask_padding=True, residual=True,
+                                                   boxes_only=True)  # fmt: skip
 
 
 class ExportError(RuntimeError):
@@ -89,7 +93,10 @@ def export_importance(
     opset: int = OPSET,
     verify_seed: int = 1234,
 ) -> float:
-    """Export, attach metadata, verify against PyTorch at batch 1, 2 and 3 (padded); returns max |delta score|."""
+    """Export, attach metadata, verify against PyTorch at batch 1, 2 and 3 (padded); returns max |delta score|.
+    A boxes-only model goes to export_boxes_importance."""
+    if isinstance(model, importance_model.BoxesImportanceModel):
+        return export_boxes_importance(model, out, provenance, opset, verify_seed)
     if opset < MIN_OPSET:
         raise ExportError(f"opset {opset} < {MIN_OPSET}: RoIAlign aligned=True needs opset 16 or later")
     preset = model.preset
@@ -140,6 +147,80 @@ def export_importance(
         out.unlink(missing_ok=True)
         raise ExportError(f"ONNX Runtime differs from PyTorch by {worst:.3g} > {IMPORTANCE_TOLERANCE}")
     return worst
+
+
+def boxes_metadata(model: importance_model.BoxesImportanceModel, opset: int) -> dict[str, object]:
+    """The clip-free contract's metadata: `inputs` names the one input, and there is no `frames`,
+    `height` or `width`, so the CLI decodes only the detector's frame."""
+    return {
+        "contract": 1,
+        "kind": "importance",
+        "inputs": ["boxes"],
+        "proposals": model.preset.proposals,
+        "hood_box": list(importance_model.HOOD_BOX),
+        "channels": model.channels,
+        "ablation": model.describe()["ablation"],
+        "exporter_version": EXPORTER_VERSION,
+        "opset": opset,
+        "torch": torch.__version__,
+    }
+
+
+def export_boxes_importance(
+    model: importance_model.BoxesImportanceModel, out: Path, provenance: dict[str, object], opset: int = OPSET,
+    verify_seed: int = 1234,
+) -> float:  # fmt: skip
+    """The boxes-only model under the clip-free contract: one input `boxes` [B, N, 4], output
+    `scores` [B, N]; verified against PyTorch at batch 1, 2 (random road-like boxes) and 3 (a third
+    of the slots real, the rest hood-box padding, and one item all padding); returns max |delta|."""
+    model = model.eval()
+    proposals = model.preset.proposals
+    boxes = importance_model.random_boxes(1, proposals, verify_seed)
+    data = _onnx_bytes(model, (boxes,), input_names=["boxes"], output_names=["scores"],
+                       dynamic_axes={"boxes": {0: "batch"}, "scores": {0: "batch"}}, opset=opset)  # fmt: skip
+    metadata = boxes_metadata(model, opset) | provenance
+    write_with_metadata(data, metadata, out)
+    session = _session(out)
+    worst = 0.0
+    for batch in (1, 2, 3):
+        boxes = importance_model.random_boxes(batch, proposals, verify_seed + batch,
+                                              real=proposals // 3 if batch == 3 else None)  # fmt: skip
+        if batch == 3:
+            boxes[2] = torch.tensor(importance_model.HOOD_BOX)  # a frame without detections
+        with torch.no_grad():
+            expected = model(boxes).numpy()
+        (got,) = session.run(["scores"], {"boxes": boxes.numpy()})
+        worst = max(worst, float(np.abs(got - expected).max()))
+        if not np.isfinite(got).all():
+            worst = float("inf")
+    if worst > IMPORTANCE_TOLERANCE:
+        out.unlink(missing_ok=True)
+        raise ExportError(f"ONNX Runtime differs from PyTorch by {worst:.3g} > {IMPORTANCE_TOLERANCE}")
+    return worst
+
+
+def boxes_fixture_args(out_dir: Path) -> argparse.Namespace:
+    """export.py importance's options for fixtures/models/importance-boxes-tiny.onnx: a clip-free
+    model (random init, FIXTURE_BOXES_SEED) for the CLI's tests of that contract."""
+    return argparse.Namespace(
+        preset="tiny", checkpoint=None, random_init=FIXTURE_BOXES_SEED, i3d_weights=None,
+        **importance_model.variant_arguments(FIXTURE_BOXES_ABLATION),
+        opset=OPSET, provenance=[], importance_threshold=None, out=str(out_dir / "importance-boxes-tiny.onnx"),
+    )  # fmt: skip
+
+
+def training_data(checkpoint: Path) -> dict[str, object] | None:
+    """What a checkpoint was trained on (`trained_on` in train.py toi-boxes' summary beside it)."""
+    fold = checkpoint.name.split(".")[0]
+    for name in (f"{fold}.summary.json", "summary.json"):
+        try:
+            summary = json.loads((checkpoint.parent / name).read_text())
+        except (OSError, ValueError):
+            continue
+        trained_on = summary.get("trained_on") if isinstance(summary, dict) else None
+        if isinstance(trained_on, dict):
+            return trained_on
+    return None
 
 
 def _unmatched(
@@ -325,12 +406,20 @@ def build_importance(args: argparse.Namespace) -> tuple[importance_model.Importa
         command = training_command(Path(args.checkpoint))
         if command:
             provenance["training_command"] = command
+        trained_on = training_data(Path(args.checkpoint))
+        if trained_on:
+            provenance["trained_on"] = trained_on
+    elif isinstance(model, importance_model.BoxesImportanceModel):
+        importance_model.random_init_boxes(model, args.random_init)
+        provenance.update(trained=False, random_init_seed=args.random_init)
     else:
         version = getattr(args, "random_init_version", importance_model.RANDOM_INIT_VERSION)
         importance_model.random_init(model, args.random_init, version)
         provenance.update(trained=False, random_init_seed=args.random_init)
         if version != 1:  # no key: version 1, as in the exports from before version 2
             provenance["random_init_version"] = version
+    if args.i3d_weights and isinstance(model, importance_model.BoxesImportanceModel):
+        raise ExportError("--i3d-weights: a --boxes-only model has no backbone")
     if args.i3d_weights:
         importance_model.load_i3d_backbone(model, args.i3d_weights)
         provenance.update(i3d_weights=Path(args.i3d_weights).name, i3d_weights_sha256=sha256_of(args.i3d_weights))
