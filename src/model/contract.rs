@@ -16,7 +16,8 @@ pub const CONTRACT_VERSION: u64 = 1;
 pub const METADATA_KEY: &str = "importance-cli";
 
 pub const IMPORTANCE_CONTRACT: &str = "an importance model (contract v1: inputs `clip` float32 \
-    [B,3,T,H,W] and `boxes` float32 [B,N,4], output `scores` float32 [B,N])";
+    [B,3,T,H,W] and `boxes` float32 [B,N,4], or only `boxes` with metadata \"inputs\":[\"boxes\"], \
+    output `scores` float32 [B,N])";
 pub const DETECTOR_CONTRACT: &str =
     "a detector model (contract v1: input `image` float32 [3,h,w], \
     outputs `boxes` float32 [K,4], `labels` int64 [K], `scores` float32 [K])";
@@ -37,7 +38,13 @@ pub const MAX_DIM: u64 = 4096;
 /// What the importance model needs from the CLI.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImportanceMeta {
+    /// Whether the model reads the clip (input `clip`); a clip-free model (metadata
+    /// `"inputs":["boxes"]`) reads only the boxes, so only the target frame is decoded, for the
+    /// detector.
+    pub reads_clip: bool,
+    /// The window length T: 1 for a clip-free model (its window is the target frame).
     pub frames: usize,
+    /// The clip's H and W; 0 for a clip-free model, which is fed no clip.
     pub height: usize,
     pub width: usize,
     pub proposals: usize,
@@ -124,9 +131,13 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
     };
     match kind {
         Some("importance") => {
-            let frames = positive("frames")?;
-            let height = positive("height")?;
-            let width = positive("width")?;
+            let reads_clip = parse_inputs(obj.get("inputs")).map_err(|r| bad(r, contract))?;
+            // A clip-free model has no window: its `frames`, `height` and `width` are not read.
+            let (frames, height, width) = if reads_clip {
+                (positive("frames")?, positive("height")?, positive("width")?)
+            } else {
+                (1, 0, 0)
+            };
             let proposals = positive("proposals")?;
             let hood = obj
                 .get("hood_box")
@@ -160,6 +171,7 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 }
             };
             Ok(Metadata::Importance(ImportanceMeta {
+                reads_clip,
                 frames,
                 height,
                 width,
@@ -207,6 +219,25 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
         Some(other) => Err(bad(
             format!("unknown kind {other:?} (expected \"importance\" or \"detector\")"),
             contract,
+        )),
+    }
+}
+
+/// The importance metadata's optional `inputs`: which of `clip` and `boxes` the model reads
+/// (absent: both, as every model before it). True when it reads the clip.
+fn parse_inputs(v: Option<&Value>) -> std::result::Result<bool, String> {
+    let Some(v) = v else { return Ok(true) };
+    let names = v
+        .as_array()
+        .and_then(|a| a.iter().map(Value::as_str).collect::<Option<Vec<_>>>())
+        .ok_or_else(|| format!("`inputs` must be an array of input names, got {v}"))?;
+    let mut sorted = names.clone();
+    sorted.sort_unstable();
+    match sorted.as_slice() {
+        ["boxes", "clip"] => Ok(true),
+        ["boxes"] => Ok(false),
+        _ => Err(format!(
+            "`inputs` must be [\"clip\",\"boxes\"] or [\"boxes\"], got {v}"
         )),
     }
 }
@@ -302,8 +333,6 @@ impl ImportanceMeta {
             });
         }
         let c = IMPORTANCE_CONTRACT;
-        let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
-        let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
         let fixed = |d: i64, what: &str| -> Result<usize, ModelError> {
             let bounded = u64::try_from(d).ok().filter(|&d| d > 0 && d <= MAX_DIM);
             bounded
@@ -318,11 +347,26 @@ impl ImportanceMeta {
                     )
                 })
         };
+        // The one input `boxes`: a clip-free model, which needs no T, H or W.
+        let reads_clip = !(sig.inputs.len() == 1 && sig.input("boxes").is_some());
+        let boxes = |sig| expect_tensor(sig, "boxes", true, Elem::F32, 3, c);
+        let (frames, height, width) = if reads_clip {
+            let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
+            boxes(sig)?;
+            (
+                fixed(clip.dims[2], "`clip` T")?,
+                fixed(clip.dims[3], "`clip` H")?,
+                fixed(clip.dims[4], "`clip` W")?,
+            )
+        } else {
+            (1, 0, 0)
+        };
         Ok(ImportanceMeta {
-            frames: fixed(clip.dims[2], "`clip` T")?,
-            height: fixed(clip.dims[3], "`clip` H")?,
-            width: fixed(clip.dims[4], "`clip` W")?,
-            proposals: fixed(boxes.dims[1], "`boxes` N")?,
+            reads_clip,
+            frames,
+            height,
+            width,
+            proposals: fixed(boxes(sig)?.dims[1], "`boxes` N")?,
             hood_box: PAPER_HOOD_BOX,
             trained: None,
             importance_threshold: None,
@@ -341,18 +385,28 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
             contract: c,
         });
     }
-    let clip = expect_tensor(sig, "clip", true, Elem::F32, 5, c)?;
+    let clip = if meta.reads_clip {
+        Some(expect_tensor(sig, "clip", true, Elem::F32, 5, c)?)
+    } else {
+        None
+    };
     let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
     let scores = expect_tensor(sig, "scores", false, Elem::F32, 2, c)?;
     if let Some(extra) = sig
         .inputs
         .iter()
-        .find(|t| t.name != "clip" && t.name != "boxes")
+        .find(|t| t.name != "boxes" && (t.name != "clip" || !meta.reads_clip))
     {
-        return Err(contract_err(
-            format!("has an unexpected input `{}`", extra.name),
-            c,
-        ));
+        let reason = if meta.reads_clip {
+            format!("has an unexpected input `{}`", extra.name)
+        } else {
+            // ONNX Runtime would need it fed; the CLI decodes no clip for such a model.
+            format!(
+                "has an input `{}` but its metadata says it reads only `boxes` (\"inputs\":[\"boxes\"])",
+                extra.name
+            )
+        };
+        return Err(contract_err(reason, c));
     }
     let mismatch = |what: &str, got: i64, want: usize, key: &str| {
         contract_err(
@@ -361,7 +415,8 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
         )
     };
     // Batch: we feed one clip; a static batch of more could not be fed.
-    for (name, t) in [("clip", clip), ("boxes", boxes), ("scores", scores)] {
+    for (name, t) in [("clip", clip), ("boxes", Some(boxes)), ("scores", Some(scores))] {
+        let Some(t) = t else { continue };
         if !dim_agrees(t.dims[0], 1) {
             return Err(contract_err(
                 format!(
@@ -372,24 +427,26 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
             ));
         }
     }
-    if !dim_agrees(clip.dims[1], 3) {
-        return Err(contract_err(
-            format!("`clip` has {} channels, expected 3 (RGB)", clip.dims[1]),
-            c,
-        ));
-    }
-    for (i, key, want) in [
-        (2, "frames", meta.frames),
-        (3, "height", meta.height),
-        (4, "width", meta.width),
-    ] {
-        if !dim_agrees(clip.dims[i], want) {
-            return Err(mismatch(
-                &format!("`clip` dimension {i} ({key})"),
-                clip.dims[i],
-                want,
-                key,
+    if let Some(clip) = clip {
+        if !dim_agrees(clip.dims[1], 3) {
+            return Err(contract_err(
+                format!("`clip` has {} channels, expected 3 (RGB)", clip.dims[1]),
+                c,
             ));
+        }
+        for (i, key, want) in [
+            (2, "frames", meta.frames),
+            (3, "height", meta.height),
+            (4, "width", meta.width),
+        ] {
+            if !dim_agrees(clip.dims[i], want) {
+                return Err(mismatch(
+                    &format!("`clip` dimension {i} ({key})"),
+                    clip.dims[i],
+                    want,
+                    key,
+                ));
+            }
         }
     }
     if !dim_agrees(boxes.dims[1], meta.proposals) {
@@ -723,6 +780,62 @@ mod tests {
         let max = i64::try_from(MAX_DIM).unwrap();
         let m = ImportanceMeta::from_shapes(&importance_sig(16, 200, 320, max)).unwrap();
         assert_eq!(m.proposals, MAX_DIM as usize);
+    }
+
+    const CLIP_FREE: &str = r#"{"contract":1,"kind":"importance","inputs":["boxes"],
+        "proposals":40,"hood_box":[0.07,0.91,0.97,1.0]}"#;
+
+    fn boxes_only_sig(n: i64) -> Signature {
+        let mut sig = importance_sig(16, 64, 96, n);
+        sig.inputs.remove(0);
+        sig
+    }
+
+    #[test]
+    fn a_clip_free_model_reads_one_frame_and_no_clip() {
+        let m = importance(CLIP_FREE);
+        assert!(!m.reads_clip);
+        assert_eq!((m.frames, m.height, m.width, m.proposals), (1, 0, 0, 40));
+        check_importance(&m, &boxes_only_sig(40)).unwrap();
+        // Its window keys are not read, so a clip-free model need not have them.
+        assert_eq!(importance(&with_key(CLIP_FREE, "frames", Some("16"))).frames, 1);
+        // Both inputs, in either order, is the model of before.
+        for inputs in [r#"["clip","boxes"]"#, r#"["boxes","clip"]"#] {
+            let m = importance(&with_key(GOOD_IMPORTANCE, "inputs", Some(inputs)));
+            assert!(m.reads_clip);
+            assert_eq!(m.frames, 16);
+        }
+        assert!(importance(GOOD_IMPORTANCE).reads_clip);
+        // Without metadata, the one input `boxes` is a clip-free model.
+        let m = ImportanceMeta::from_shapes(&boxes_only_sig(40)).unwrap();
+        assert_eq!((m.reads_clip, m.frames, m.proposals), (false, 1, 40));
+        assert!(ImportanceMeta::from_shapes(&importance_sig(16, 64, 96, 40))
+            .unwrap()
+            .reads_clip);
+    }
+
+    #[test]
+    fn a_clip_free_model_is_checked_against_its_own_contract() {
+        let m = importance(CLIP_FREE);
+        // A `clip` input the metadata says is not read would have to be fed.
+        let msg = check_importance(&m, &importance_sig(16, 64, 96, 40))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("input `clip` but its metadata says it reads only `boxes`"), "{msg}");
+        let msg = check_importance(&m, &boxes_only_sig(20)).unwrap_err().to_string();
+        assert!(msg.contains("proposals = 40"), "{msg}");
+        // A model of before whose metadata does not say so still needs its clip.
+        let msg = check_importance(&importance(GOOD_IMPORTANCE), &boxes_only_sig(40))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("has no input `clip`"), "{msg}");
+        for bad in [r#"["clip"]"#, r#"[]"#, r#"["boxes","image"]"#, r#""boxes""#, r#"["boxes","boxes"]"#] {
+            let err = parse_metadata(&with_key(CLIP_FREE, "inputs", Some(bad))).unwrap_err();
+            assert!(err.to_string().contains("`inputs` must be"), "{bad}: {err}");
+        }
+        // The window keys stay required where the clip is read.
+        let err = parse_metadata(&with_key(CLIP_FREE, "inputs", None)).unwrap_err();
+        assert!(err.to_string().contains("missing key `frames`"), "{err}");
     }
 
     #[test]

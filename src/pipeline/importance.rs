@@ -1,4 +1,5 @@
-//! The importance stage: `clip [1,3,T,H,W]` and `boxes [1,N,4]` in, `scores [1,N]` out.
+//! The importance stage: `clip [1,3,T,H,W]` (for a model that reads it) and `boxes [1,N,4]` in,
+//! `scores [1,N]` out.
 
 use ndarray::{Array3, Array5};
 
@@ -6,19 +7,20 @@ use crate::error::{Error, ModelError, Result};
 use crate::model::{ImportanceModel, IMPORTANCE_CONTRACT};
 use crate::runtime::session::TensorData;
 
-/// Score every slot (padded ones included); the caller drops the hood slots.
+/// Score every slot (padded ones included); the caller drops the hood slots. `clip` is `None`
+/// exactly when the model reads no clip.
 pub fn score(
     model: &mut ImportanceModel,
-    clip: &Array5<f32>,
+    clip: Option<&Array5<f32>>,
     boxes: &Array3<f32>,
 ) -> Result<Vec<f32>> {
     let m = &model.meta;
-    let want_clip = [1, 3, m.frames, m.height, m.width];
+    let want_clip = m.reads_clip.then_some([1, 3, m.frames, m.height, m.width]);
     let want_boxes = [1, m.proposals, 4];
-    if clip.shape() != want_clip || boxes.shape() != want_boxes {
+    let clip_shape = clip.map(|c| c.shape().to_vec());
+    if clip_shape != want_clip.map(|s| s.to_vec()) || boxes.shape() != want_boxes {
         return Err(Error::Internal(format!(
-            "importance inputs are {:?} and {:?}, expected {want_clip:?} and {want_boxes:?}",
-            clip.shape(),
+            "importance inputs are {clip_shape:?} and {:?}, expected {want_clip:?} and {want_boxes:?}",
             boxes.shape()
         )));
     }
@@ -32,16 +34,11 @@ pub fn score(
         })
     };
 
-    let outputs = model
-        .session
-        .run(
-            &[
-                ("clip", clip.view().into_dyn()),
-                ("boxes", boxes.view().into_dyn()),
-            ],
-            &["scores"],
-        )
-        .map_err(fail)?;
+    let mut inputs = vec![("boxes", boxes.view().into_dyn())];
+    if let Some(clip) = clip {
+        inputs.insert(0, ("clip", clip.view().into_dyn()));
+    }
+    let outputs = model.session.run(&inputs, &["scores"]).map_err(fail)?;
     let scores = outputs
         .into_iter()
         .next()

@@ -146,7 +146,15 @@ impl Scorer {
                 settings.precision.name()
             ));
         }
-        if !importance.meta.from_metadata {
+        if !importance.meta.from_metadata && !importance.meta.reads_clip {
+            notes.push(format!(
+                "{}: no `importance-cli` metadata; its one input is `boxes`, so it reads no clip \
+                 ({} boxes, the paper's hood box {:?})",
+                settings.importance_model.display(),
+                importance.meta.proposals,
+                importance.meta.hood_box
+            ));
+        } else if !importance.meta.from_metadata {
             notes.push(format!(
                 "{}: no `importance-cli` metadata; using its input shapes ({} frames, {}×{}, {} boxes) \
                  and the paper's hood box {:?}",
@@ -245,6 +253,7 @@ impl Scorer {
     /// can prepare clips while this scorer runs the models.
     pub fn preparer(&self) -> Preparer {
         Preparer {
+            reads_clip: self.importance.meta.reads_clip,
             frames: self.importance.meta.frames,
             height: self.importance.meta.height,
             width: self.importance.meta.width,
@@ -322,7 +331,7 @@ impl Scorer {
         };
         let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
         let t = Instant::now();
-        let scores = importance::score(&mut self.importance, &clip_tensor, &slots.boxes)?;
+        let scores = importance::score(&mut self.importance, clip_tensor.as_ref(), &slots.boxes)?;
         timings.importance = elapsed_ms(t);
         drop(clip_tensor);
 
@@ -416,7 +425,7 @@ impl Scorer {
             last.height,
         );
         let t = Instant::now();
-        importance::score(&mut self.importance, &prepared.tensor, &slots.boxes)?;
+        importance::score(&mut self.importance, prepared.tensor.as_ref(), &slots.boxes)?;
         times.first_importance_ms = elapsed_ms(t);
         for _ in 0..repeats {
             if let (Some(image), Boxes::Detector { model, labels, .. }) = (&image, &mut self.boxes)
@@ -426,7 +435,7 @@ impl Scorer {
                 times.detect_ms.push(elapsed_ms(t));
             }
             let t = Instant::now();
-            importance::score(&mut self.importance, &prepared.tensor, &slots.boxes)?;
+            importance::score(&mut self.importance, prepared.tensor.as_ref(), &slots.boxes)?;
             times.importance_ms.push(elapsed_ms(t));
         }
         Ok(times)
@@ -437,6 +446,8 @@ impl Scorer {
 /// can each hold one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Preparer {
+    /// False for a clip-free model: only the target frame is decoded, and nothing is packed.
+    reads_clip: bool,
     frames: usize,
     height: usize,
     width: usize,
@@ -451,16 +462,21 @@ pub struct Prepared {
     /// The target frame (the window's last), full resolution, for the detector.
     pub target: Frame,
     pub window: WindowInfo,
-    /// `[1, 3, T, H, W]`, values in [-1, 1].
-    pub tensor: Array5<f32>,
+    /// `[1, 3, T, H, W]`, values in [-1, 1]; `None` for a model that reads no clip.
+    pub tensor: Option<Array5<f32>>,
     /// Decoding and packing so far (`total`: their wall time); the scorer adds the rest.
     pub timings: Timings,
 }
 
 impl Preparer {
-    /// Frames in a window (T).
+    /// Frames in a window (T; 1 for a model that reads no clip).
     pub fn frames(&self) -> usize {
         self.frames
+    }
+
+    /// Whether the model reads the window's frames (false: only the target frame is needed).
+    pub fn reads_clip(&self) -> bool {
+        self.reads_clip
     }
 
     /// Decode the window of `clip` ending at `target` and pack it.
@@ -488,7 +504,11 @@ impl Preparer {
                 self.frames
             )));
         }
-        let tensor = preprocess::pack_clip(&window, self.height, self.width)?;
+        let tensor = if self.reads_clip {
+            Some(preprocess::pack_clip(&window, self.height, self.width)?)
+        } else {
+            None
+        };
         let info = WindowInfo {
             first_index: window.first_index,
             frames: window.frames.len(),
