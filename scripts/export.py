@@ -10,6 +10,9 @@
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
   export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
                        [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
+  export.py yolo       --model SRC.onnx [--layout auto|yolox|ultralytics] [--labels FILE] [--score-threshold 0.3]
+                       [--nms-iou 0.45] [--top-k 100] [--licence TEXT] --out FILE   (a YOLOX or Ultralytics ONNX
+                       wrapped into a contract detector: letterbox, decoding and NMS inside the graph)
 
 Each export is verified against PyTorch with ONNX Runtime and fails (exit 1) on a mismatch.
 """
@@ -23,7 +26,7 @@ from pathlib import Path
 
 from importance import detector as detector_model
 from importance import model as importance_model
-from importance import onnx_export, quantize
+from importance import onnx_export, quantize, yolo
 from importance.onnx_export import ExportError
 
 RPN_PROPOSALS_HELP = ("region proposals the RPN keeps after NMS at test time; the box head runs on each, so fewer is "
@@ -89,6 +92,19 @@ def cmd_quantize(args: argparse.Namespace) -> None:
           f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
 
 
+def cmd_yolo(args: argparse.Namespace) -> None:
+    started = time.perf_counter()
+    extra = onnx_export.extra_provenance(args.provenance)
+    summary = yolo.wrap(Path(args.model), Path(args.out), args.layout, Path(args.labels) if args.labels else None,
+                        args.score_threshold, args.nms_iou, args.top_k, args.licence, extra)  # fmt: skip
+    size = Path(args.out).stat().st_size
+    height, width = summary["input_size"]  # type: ignore[misc]
+    print(f"{args.out}: {size / 1e6:.1f} MB, {summary['family']} {height}x{width}, "
+          f"{summary['classes']} classes; {summary['compared']} detections matched the reference within "
+          f"{summary['max_box_px']:.2g} px and {summary['max_score']:.2g} in score, "
+          f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -146,6 +162,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                             "untrained models, which nothing relies on, may need more)")  # fmt: skip
     quant.add_argument("--out", required=True)
     quant.set_defaults(func=cmd_quantize)
+
+    yo = sub.add_parser("yolo", help="wrap a YOLOX or Ultralytics ONNX into a contract detector")
+    yo.add_argument("--model", required=True, help="the detector's ONNX file (static input size, one output)")
+    yo.add_argument("--layout", choices=["auto", *yolo.LAYOUTS], default="auto",
+                    help="yolox: output [1,A,5+C]; ultralytics: [1,4+C,A] (yolo export format=onnx); auto: by "
+                         "shape")  # fmt: skip
+    yo.add_argument("--labels", help="class names, one a line in the model's order (required unless 80 COCO classes)")
+    yo.add_argument("--score-threshold", type=float, default=yolo.DEFAULT_SCORE_THRESHOLD,
+                    help="NMS score threshold, also the CLI's default detector threshold "
+                         "(default %(default)s)")  # fmt: skip
+    yo.add_argument("--nms-iou", type=float, default=yolo.DEFAULT_NMS_IOU,
+                    help="NMS IoU threshold (default %(default)s)")  # fmt: skip
+    yo.add_argument("--top-k", type=int, default=yolo.DEFAULT_TOP_K,
+                    help="most detections kept (default %(default)s)")  # fmt: skip
+    yo.add_argument("--licence", help="the source model's licence, recorded in the metadata (e.g. Apache-2.0)")
+    yo.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra metadata (repeatable)")  # fmt: skip
+    yo.add_argument("--out", required=True)
+    yo.set_defaults(func=cmd_yolo)
     return parser.parse_args(argv)
 
 
