@@ -4,7 +4,7 @@
 # labelled boxes as proposals, i.e. a perfect detector, and the bundled detector's boxes), per
 # scene family, each variant trained on 3 folds.
 #
-#   scripts/ablation.sh [--detector models/detector.onnx] [--epochs 20] [--jobs 2] [--preset tiny]
+#   scripts/ablation.sh [--detector models/synth/detector.onnx] [--epochs 20] [--jobs 2] [--preset tiny]
 #                       [--variants "paper pairwise ..."] [--folds "0 1 2"] [--test-count 350]
 #                       [--train-count 600] [--root .cache/ablation]
 #
@@ -37,7 +37,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-detector=models/detector.onnx
+detector=models/synth/detector.onnx
 epochs=20
 jobs=2
 preset=tiny

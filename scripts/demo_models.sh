@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Make the bundled demo models (fixtures/models/synth/, which models/ points at) from training runs:
+# Make the bundled demo models (fixtures/models/synth/, which models/synth/ points at) from training runs:
 #
 #   scripts/demo_models.sh --run DIR --fold K [--name NAME] [--final] [--data TEXT] [--detector-checkpoint DIR/detector.pt]
 #                          [--out-dir fixtures/models/synth]

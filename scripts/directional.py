@@ -3,7 +3,7 @@
 when a lead car stands between it and the ego vehicle, and rank that car above the pedestrian?
 
   directional.py [--pairs 40] [--seed 3000] [--dir .cache/directional] [--bin target/release/importance-cli]
-                 [--importance-model models/importance.onnx ...] [--pairs-dir DIR] [--json OUT.json]
+                 [--importance-model models/synth/importance.onnx ...] [--pairs-dir DIR] [--json OUT.json]
 
 Makes (or reuses) `--pairs` synth.py `lead_and_crossing` clips of `--seed` and the same clips with
 the lead car taken away (`--without-lead`), then scores every clip with `importance-cli score
@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dir", default=str(ROOT / ".cache/directional"))
     parser.add_argument("--bin", default=str(ROOT / "target/release/importance-cli"))
     parser.add_argument("--importance-model", action="append", default=[],
-                        help="model(s) to measure (repeatable; default models/importance.onnx)")  # fmt: skip
+                        help="model(s) to measure (repeatable; default models/synth/importance.onnx)")  # fmt: skip
     parser.add_argument("--pairs-dir", help="score the pairs in DIR/with_lead and DIR/without_lead instead")
     parser.add_argument("--json", help="also write the per-pair figures here")
     args = parser.parse_args(argv)
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         directory = Path(args.dir) / f"seed{args.seed}"
         make_pairs(directory, args.pairs, args.seed)
-    models = [Path(m) for m in args.importance_model] or [ROOT / "models/importance.onnx"]
+    models = [Path(m) for m in args.importance_model] or [ROOT / "models/synth/importance.onnx"]
     results = {}
     print("| model | pairs | pedestrian, car there | pedestrian, no car | pedestrian lowered | car outranks | car |")
     print("|---|---:|---:|---:|---:|---:|---:|")

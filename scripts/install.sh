@@ -4,7 +4,8 @@
 #   PREFIX/bin/importance-cli
 #   PREFIX/lib/                              libonnxruntime.so (from .ort/lib), and OpenVINO's
 #                                            libraries (from .openvino/lib) when the binary has it
-#   PREFIX/share/importance-cli/models/      importance.onnx, detector.onnx (what models/ points at)
+#   PREFIX/share/importance-cli/models/      road/ and synth/ (the model sets of models/), each with
+#                                            importance.onnx and detector.onnx
 #
 # The binary finds these relative to itself (docs/architecture.md, "Install and look-up");
 # flags and the variables ORT_DYLIB_PATH, OPENVINO_LIB_DIR and IMPORTANCE_CLI_MODELS come first.
@@ -43,16 +44,25 @@ fi
 [ -x "$binary" ] || { echo "install: $binary is not an executable" >&2; exit 1; }
 ort=.ort/lib/libonnxruntime.so
 [ -e "$ort" ] || { echo "install: no $ort (run scripts/fetch_ort.sh)" >&2; exit 1; }
-for model in models/importance.onnx models/detector.onnx; do
-    [ -e "$model" ] || { echo "install: no $model" >&2; exit 1; }
+sets=(road synth)
+for set in "${sets[@]}"; do
+    for model in "models/$set/importance.onnx" "models/$set/detector.onnx"; do
+        [ -e "$model" ] || { echo "install: no $model" >&2; exit 1; }
+    done
 done
 
 mkdir -p "$prefix/bin" "$prefix/lib" "$prefix/share/importance-cli/models"
 install -m 755 "$binary" "$prefix/bin/importance-cli"
 # The library under its versioned name and the plain name pointing at it, as in .ort/lib.
 cp -P .ort/lib/libonnxruntime.so* "$prefix/lib/"
-# The models' own files (models/ holds links to the bundled demo models).
-cp -L models/importance.onnx models/detector.onnx "$prefix/share/importance-cli/models/"
+# The models' own files (models/synth holds links to the bundled demo models), with the road
+# models' provenance and the licence of the YOLOX-Nano they are made from.
+for set in "${sets[@]}"; do
+    mkdir -p "$prefix/share/importance-cli/models/$set"
+    cp -L "models/$set/importance.onnx" "models/$set/detector.onnx" "$prefix/share/importance-cli/models/$set/"
+done
+cp models/road/README.md "$prefix/share/importance-cli/models/road/"
+cp models/road/yolox-nano/LICENSE "$prefix/share/importance-cli/models/road/LICENSE-YOLOX"
 
 if "$binary" --version | grep -q '^OpenVINO: built in'; then
     [ -d .openvino/lib ] || { echo "install: no .openvino/lib (run scripts/fetch_openvino.sh)" >&2; exit 1; }

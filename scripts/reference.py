@@ -25,8 +25,8 @@ from importance import reference
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("clip")
-    parser.add_argument("--importance-model", default="models/importance.onnx")
-    parser.add_argument("--detector-model", default="models/detector.onnx")
+    parser.add_argument("--importance-model", default="models/synth/importance.onnx")
+    parser.add_argument("--detector-model", default="models/synth/detector.onnx")
     parser.add_argument("--frame", type=int, default=None, help="target frame K (default: the last)")
     parser.add_argument("--pad-short", action="store_true")
     parser.add_argument(

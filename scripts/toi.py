@@ -5,7 +5,7 @@
          [--preset paper] [--i3d-weights rgb_imagenet.pt] [--epochs 10] [--folds 3]
          [--device auto|cpu|cuda] [--amp off|bf16|fp16] [--batch-size 8] [--lr 3e-4]
          [--variant "--graph geometric ..."] [--frames 16] [--threads N] [--cli importance-cli]
-         [--proposal-importance models/importance.onnx] [--redo STEP ...]
+         [--proposal-importance models/synth/importance.onnx] [--redo STEP ...]
 
 Steps (each skipped when done before with the same parameters; a changed one redoes it and every
 later step; `--redo STEP` forces it):

@@ -31,8 +31,8 @@ from importance.torch_pipeline import Pipeline
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("clips", nargs="+")
-    parser.add_argument("--importance-model", default="models/importance.onnx")
-    parser.add_argument("--detector-model", default="models/detector.onnx")
+    parser.add_argument("--importance-model", default="models/synth/importance.onnx")
+    parser.add_argument("--detector-model", default="models/synth/detector.onnx")
     parser.add_argument("--checkpoint", help="the importance state_dict the ONNX file was exported from")
     parser.add_argument("--detector-weights", help="the detector state_dict the ONNX file was exported from")
     parser.add_argument("--frame", type=int, default=None, help="target frame K (default: the last)")

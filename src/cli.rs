@@ -270,14 +270,22 @@ fn seconds(s: &str) -> Result<f64, String> {
 /// subcommand that scores clips so that they are defined once.
 #[derive(Debug, Args)]
 pub struct ModelArgs {
-    /// Importance model (ONNX, contract v1) [default: importance.onnx in $IMPORTANCE_CLI_MODELS,
-    /// else in PREFIX/share/importance-cli/models of an installed binary, else in the models/ of
-    /// the checkout this binary was built in; see --version].
+    /// The set of default models: road (YOLOX-Nano, a real COCO detector, and an importance
+    /// model trained on real driving labels: for real dashcam video) or synth (the demo models
+    /// of the synthetic clips of scripts/synth.py); --importance-model and --detector-model
+    /// replace one model of the set.
+    #[arg(long, value_name = "SET", value_enum, default_value_t = ModelSetArg::Road)]
+    pub models: ModelSetArg,
+
+    /// Importance model (ONNX, contract v1) [default: importance.onnx of the --models set, in
+    /// $IMPORTANCE_CLI_MODELS/SET, else in PREFIX/share/importance-cli/models/SET of an
+    /// installed binary, else in models/SET of the checkout this binary was built in; see
+    /// --version].
     #[arg(long, value_name = "FILE")]
     pub importance_model: Option<PathBuf>,
 
     /// Detector model (ONNX, contract v1); not needed with --proposals [default: detector.onnx
-    /// in the folder of the default importance model].
+    /// of the --models set, beside its importance.onnx].
     #[arg(long, value_name = "FILE")]
     pub detector_model: Option<PathBuf>,
 
@@ -343,6 +351,24 @@ pub struct ModelArgs {
     pub timings: bool,
 }
 
+/// `--models` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ModelSetArg {
+    /// YOLOX-Nano (COCO) and an importance model trained on real labels: real dashcam video.
+    Road,
+    /// The demo models trained on scripts/synth.py's synthetic clips.
+    Synth,
+}
+
+impl ModelSetArg {
+    fn set(self) -> locate::ModelSet {
+        match self {
+            ModelSetArg::Road => locate::ModelSet::Road,
+            ModelSetArg::Synth => locate::ModelSet::Synth,
+        }
+    }
+}
+
 /// `--backend` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BackendArg {
@@ -406,17 +432,18 @@ impl ScoreArgs {
 impl ModelArgs {
     pub fn settings(&self) -> Settings {
         let defaults = locate::default_models();
+        let set = self.models.set();
         Settings {
             importance_model: self
                 .importance_model
                 .clone()
-                .unwrap_or_else(|| defaults.importance()),
+                .unwrap_or_else(|| defaults.importance(set)),
             boxes: match &self.proposals {
                 Some(path) => BoxSource::Proposals(path.clone()),
                 None => BoxSource::Detector(
                     self.detector_model
                         .clone()
-                        .unwrap_or_else(|| defaults.detector()),
+                        .unwrap_or_else(|| defaults.detector(set)),
                 ),
             },
             threshold: self.threshold,
@@ -516,8 +543,17 @@ mod tests {
         let a = parse(&["clip.mp4"]).unwrap();
         let s = a.settings();
         let models = locate::default_models();
-        assert_eq!(s.importance_model, models.importance());
-        assert_eq!(s.boxes, BoxSource::Detector(models.detector()));
+        let road = locate::ModelSet::Road;
+        assert_eq!(s.importance_model, models.importance(road));
+        assert_eq!(s.boxes, BoxSource::Detector(models.detector(road)));
+        let synth = parse(&["clip.mp4", "--models", "synth"]).unwrap().settings();
+        assert_eq!(synth.importance_model, models.importance(locate::ModelSet::Synth));
+        assert_eq!(
+            synth.boxes,
+            BoxSource::Detector(models.detector(locate::ModelSet::Synth))
+        );
+        assert_ne!(synth.importance_model, s.importance_model);
+        assert_eq!(parse(&["clip.mp4", "--models", "kitti"]).unwrap_err().exit_code(), 2);
         // No threshold here: the importance model's metadata or 0.5 decides (pipeline).
         assert_eq!((s.threshold, s.detector_threshold), (None, None));
         assert_eq!(a.target(), Target::Last);

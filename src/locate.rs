@@ -25,9 +25,44 @@ pub const MODELS_DIR: &str = "share/importance-cli/models";
 pub const CHECKOUT_MODELS: &str = "models";
 /// A folder holding the default models, in place of the installed or checkout ones.
 pub const MODELS_ENV: &str = "IMPORTANCE_CLI_MODELS";
-/// The default models' file names in their folder.
+/// The default models' file names in their set's folder.
 pub const IMPORTANCE_FILE: &str = "importance.onnx";
 pub const DETECTOR_FILE: &str = "detector.onnx";
+
+/// A set of default models: a folder below the models folder holding `importance.onnx` and
+/// `detector.onnx` (`--models`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ModelSet {
+    /// For real dashcam video: YOLOX-Nano (a real COCO detector) and an importance model trained
+    /// on real labels. The default, since the tool is for real roads.
+    #[default]
+    Road,
+    /// The demo models trained on `scripts/synth.py`'s synthetic clips, for those clips.
+    Synth,
+}
+
+impl ModelSet {
+    pub const ALL: [ModelSet; 2] = [ModelSet::Road, ModelSet::Synth];
+
+    /// The set's folder name below the models folder, and its `--models` value.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelSet::Road => "road",
+            ModelSet::Synth => "synth",
+        }
+    }
+
+    /// What the set is, for `--version`.
+    pub fn description(self) -> &'static str {
+        match self {
+            ModelSet::Road => {
+                "YOLOX-Nano (COCO) detector and a boxes-only importance model trained on TOI's \
+                 real KITTI labels, for real dashcam video"
+            }
+            ModelSet::Synth => "the demo models trained on synthetic clips (scripts/synth.py)",
+        }
+    }
+}
 
 /// Where a look-up found its answer (or would have).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -118,14 +153,24 @@ pub struct ModelsDir {
 }
 
 impl ModelsDir {
-    /// The default `--importance-model`.
-    pub fn importance(&self) -> PathBuf {
-        self.dir.join(IMPORTANCE_FILE)
+    /// The folder of one set: `<dir>/<set>/`; a models folder without set folders that holds
+    /// the two files itself (the layout before model sets) is used as it is for every set.
+    pub fn set_dir(&self, set: ModelSet) -> PathBuf {
+        let sub = self.dir.join(set.name());
+        if !sub.is_dir() && self.dir.join(IMPORTANCE_FILE).is_file() {
+            return self.dir.clone();
+        }
+        sub
     }
 
-    /// The default `--detector-model`.
-    pub fn detector(&self) -> PathBuf {
-        self.dir.join(DETECTOR_FILE)
+    /// The default `--importance-model` of a set.
+    pub fn importance(&self, set: ModelSet) -> PathBuf {
+        self.set_dir(set).join(IMPORTANCE_FILE)
+    }
+
+    /// The default `--detector-model` of a set.
+    pub fn detector(&self, set: ModelSet) -> PathBuf {
+        self.set_dir(set).join(DETECTOR_FILE)
     }
 }
 
@@ -240,7 +285,35 @@ mod tests {
         let typo = Some(root.path().join("typo").into_os_string());
         assert!(!default_models_in(typo, Some(&bin), &repo).exists);
         let m = default_models_in(None, None, &repo);
-        assert_eq!(m.importance(), repo.join("importance.onnx"));
-        assert_eq!(m.detector(), repo.join("detector.onnx"));
+        assert_eq!(m.importance(ModelSet::Road), repo.join("road/importance.onnx"));
+        assert_eq!(m.detector(ModelSet::Synth), repo.join("synth/detector.onnx"));
+    }
+
+    #[test]
+    fn a_set_is_a_folder_below_the_models_folder_or_a_flat_folder_for_every_set() {
+        let root = tempfile::tempdir().unwrap();
+        let at = |dir: &Path| ModelsDir {
+            dir: dir.to_path_buf(),
+            source: Source::Checkout,
+            exists: true,
+        };
+        let sets = root.path().join("sets");
+        std::fs::create_dir_all(sets.join("road")).unwrap();
+        std::fs::create_dir_all(sets.join("synth")).unwrap();
+        for set in ModelSet::ALL {
+            assert_eq!(at(&sets).set_dir(set), sets.join(set.name()));
+        }
+        // Before model sets, a models folder held the two files.
+        let flat = root.path().join("flat");
+        std::fs::create_dir_all(&flat).unwrap();
+        std::fs::write(flat.join(IMPORTANCE_FILE), b"").unwrap();
+        for set in ModelSet::ALL {
+            assert_eq!(at(&flat).importance(set), flat.join(IMPORTANCE_FILE));
+        }
+        // An empty folder: the set's folder is where the models are expected.
+        let empty = root.path().join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        assert_eq!(at(&empty).detector(ModelSet::Road), empty.join("road/detector.onnx"));
+        assert_eq!(ModelSet::default(), ModelSet::Road);
     }
 }

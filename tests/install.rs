@@ -58,8 +58,11 @@ fn the_installed_binary_runs_from_anywhere_with_its_default_models() {
     for rel in [
         "bin/importance-cli",
         "lib/libonnxruntime.so",
-        "share/importance-cli/models/importance.onnx",
-        "share/importance-cli/models/detector.onnx",
+        "share/importance-cli/models/road/importance.onnx",
+        "share/importance-cli/models/road/detector.onnx",
+        "share/importance-cli/models/road/LICENSE-YOLOX",
+        "share/importance-cli/models/synth/importance.onnx",
+        "share/importance-cli/models/synth/detector.onnx",
     ] {
         assert!(prefix.join(rel).is_file(), "{rel} not installed");
     }
@@ -70,15 +73,20 @@ fn the_installed_binary_runs_from_anywhere_with_its_default_models() {
             .program(prefix.join("bin/importance-cli"))
             .current_dir(elsewhere.path())
     };
-    let got = installed().arg("score").arg(demo_clip()).run().success();
+    let got = installed()
+        .arg("score")
+        .arg(demo_clip())
+        .args(["--models", "synth"])
+        .run()
+        .success();
     let path = |v: &serde_json::Value| v["path"].as_str().map(PathBuf::from);
     assert_eq!(
         path(&got["models"]["importance"]),
-        Some(models.join("importance.onnx"))
+        Some(models.join("synth/importance.onnx"))
     );
     assert_eq!(
         path(&got["models"]["detector"]),
-        Some(models.join("detector.onnx"))
+        Some(models.join("synth/detector.onnx"))
     );
 
     // The same result as the checkout's binary with the checkout's models named on the command
@@ -86,8 +94,8 @@ fn the_installed_binary_runs_from_anywhere_with_its_default_models() {
     let expected = Cli::new()
         .arg("score")
         .arg(demo_clip())
-        .args(["--importance-model", "models/importance.onnx"])
-        .args(["--detector-model", "models/detector.onnx"])
+        .args(["--importance-model", "models/synth/importance.onnx"])
+        .args(["--detector-model", "models/synth/detector.onnx"])
         .run()
         .success();
     assert!(
@@ -149,7 +157,7 @@ fn an_openvino_build_installs_its_libraries() {
     let got = installed()
         .arg("score")
         .arg(demo_clip())
-        .args(["--backend", "openvino"])
+        .args(["--models", "synth", "--backend", "openvino"])
         .run()
         .success();
     assert_eq!(got["models"]["importance"]["backend"], "openvino");
@@ -158,7 +166,7 @@ fn an_openvino_build_installs_its_libraries() {
 #[test]
 fn version_names_the_runtime_the_backends_and_the_default_models() {
     let lines = version_lines(without_lookup_env(Cli::new()));
-    assert_eq!(lines.len(), 4, "{lines:?}");
+    assert_eq!(lines.len(), 5, "{lines:?}");
     assert_eq!(
         lines[0],
         format!("importance-cli {}", env!("CARGO_PKG_VERSION"))
@@ -192,6 +200,13 @@ fn version_names_the_runtime_the_backends_and_the_default_models() {
             root().join("models").display()
         )
     );
+    // Which set is the default, and why.
+    assert!(
+        lines[4].starts_with("default model set: road (YOLOX-Nano (COCO) detector and ")
+            && lines[4].contains("for real dashcam video")
+            && lines[4].contains("; --models synth: the demo models"),
+        "{lines:?}"
+    );
 
     // The variables come first, and what they name is reported as it is.
     let empty = temp_dir();
@@ -208,8 +223,7 @@ fn version_names_the_runtime_the_backends_and_the_default_models() {
     assert_eq!(
         lines[3],
         format!(
-            "default models: {} (from $IMPORTANCE_CLI_MODELS), without importance.onnx and \
-             detector.onnx",
+            "default models: {} (from $IMPORTANCE_CLI_MODELS), without road/ and synth/",
             empty.path().display()
         )
     );
@@ -246,7 +260,7 @@ fn the_models_variable_chooses_the_default_models() {
     // A variable naming a folder without the models: the model is not found (exit 4), and the
     // message names the file and the flag.
     let empty = temp_dir();
-    let missing = empty.path().join("importance.onnx");
+    let missing = empty.path().join("road/importance.onnx");
     Cli::new()
         .args(["score", util::fixture("fixtures/clips/textured.mp4")])
         .env("IMPORTANCE_CLI_MODELS", empty.path())

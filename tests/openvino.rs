@@ -602,7 +602,7 @@ fn int8_runs_the_int8_demo_model_near_the_float_one() {
                 "--importance-model",
                 DEMO,
                 "--detector-model",
-                "models/detector.onnx",
+                "models/synth/detector.onnx",
             ])
             .run()
             .success();

@@ -1,4 +1,4 @@
-//! The bundled demo models (models/importance.onnx and models/detector.onnx, trained on synth.py
+//! The bundled demo models (models/synth/, `--models synth`, trained on synth.py
 //! clips) on the three bundled synthetic clips: a pedestrian crossing with no lead car, a lead car
 //! in front of crossing pedestrians, and only parked cars. The objects that synth.py's rules call
 //! important must be found, marked `important`, and get the highest importance of all objects of
@@ -54,7 +54,10 @@ fn score_all() -> (Vec<Scored>, usize) {
             "{dir}/{}",
             truth["clip"].as_str().expect("labels name the clip")
         );
-        let report = Cli::new().args(["score", fixture(&clip)]).run().success();
+        let report = Cli::new()
+            .args(["score", fixture(&clip), "--models", "synth"])
+            .run()
+            .success();
         assert_eq!(
             report["models"]["importance"]["trained"], true,
             "demo model trained"

@@ -4,7 +4,7 @@
 
 use std::fmt::Write as _;
 
-use crate::locate::{self, ModelsDir};
+use crate::locate::{self, ModelSet, ModelsDir};
 use crate::runtime::ort_backend;
 
 /// The text after `importance-cli ` (clap prints the name): the crate version on the first
@@ -13,12 +13,26 @@ pub fn report() -> String {
     let mut text = String::from(env!("CARGO_PKG_VERSION"));
     let _ = write!(text, "\nONNX Runtime: {}", ort_line());
     let _ = write!(text, "\nOpenVINO: {}", openvino_line());
-    let _ = write!(
-        text,
-        "\ndefault models: {}",
-        models_line(&locate::default_models())
-    );
+    let models = locate::default_models();
+    let _ = write!(text, "\ndefault models: {}", models_line(&models));
+    let _ = write!(text, "\n{}", sets_line());
     text
+}
+
+/// Which set `--models` takes by default, and why.
+fn sets_line() -> String {
+    let default = ModelSet::default();
+    let others: Vec<String> = ModelSet::ALL
+        .into_iter()
+        .filter(|&set| set != default)
+        .map(|set| format!("--models {}: {}", set.name(), set.description()))
+        .collect();
+    format!(
+        "default model set: {} ({}); {}",
+        default.name(),
+        default.description(),
+        others.join("; ")
+    )
 }
 
 fn ort_line() -> String {
@@ -57,10 +71,24 @@ fn models_line(models: &ModelsDir) -> String {
             locate::MODELS_ENV
         );
     }
-    let missing: Vec<&str> = [locate::IMPORTANCE_FILE, locate::DETECTOR_FILE]
-        .into_iter()
-        .filter(|file| !models.dir.join(file).is_file())
-        .collect();
+    // Relative to the models folder; a flat folder (no set folders) is every set's.
+    let mut missing: Vec<String> = Vec::new();
+    for set in ModelSet::ALL {
+        let dir = models.set_dir(set);
+        if !dir.is_dir() {
+            missing.push(format!("{}/", set.name()));
+            continue;
+        }
+        for file in [locate::IMPORTANCE_FILE, locate::DETECTOR_FILE] {
+            let shown = match dir.strip_prefix(&models.dir) {
+                Ok(sub) if !sub.as_os_str().is_empty() => format!("{}/{file}", sub.display()),
+                _ => file.to_string(),
+            };
+            if !dir.join(file).is_file() && !missing.contains(&shown) {
+                missing.push(shown);
+            }
+        }
+    }
     let mut line = format!("{} ({})", models.dir.display(), models.source);
     if !missing.is_empty() {
         let _ = write!(line, ", without {}", missing.join(" and "));
