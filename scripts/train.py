@@ -12,6 +12,15 @@ training details"), with k-fold cross-validation.
                  [--device auto|cpu|cuda] [--amp off|bf16|fp16]
   train.py train --resume RUN_DIR [--fold K] [--threads N] [--workers N] [--device D]
   train.py speed [--preset paper] [--device auto] [--amp off,bf16] [--batch-size 8] [--steps 5]
+  train.py toi-boxes --annotations fixtures/toi --out-dir DIR [--folds 3] [--fold K] [--epochs 30]
+                 [--graph geometric --mask-padding --graph-residual] [--no-graph] [--box-context]
+                 [--baseline lr|gb] [--no-augment] [--threads 1] [--seed 0]
+  train.py toi-boxes --resume RUN_DIR [--fold K]
+  train.py toi-table RUN_DIR... [--out table.md]
+
+`toi-boxes` trains the boxes-only model (--boxes-only is implied) on TOI's annotation files, folds by
+drive, or with --baseline a scikit-learn baseline on the same per-box features; `toi-table` gives
+their pooled and per-fold AP/F1/accuracy beside TOI's published rows (importance/toi_boxes.py).
 
 Data set (JSON lines, one clip per line; `train.py dataset` makes one from synth.py's labels, the
 proposals being the true boxes jittered and some dropped, or, with --predictions, the boxes that
@@ -91,7 +100,7 @@ from pathlib import Path
 import torch
 
 from importance import model as importance_model
-from importance import training
+from importance import toi_boxes, training
 from importance.console import log
 from importance.dataset import dataset_from_predictions, group_folds, group_of, make_dataset, pack_dataset, read_dataset
 
@@ -289,6 +298,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     speed.add_argument("--steps", type=int, default=5, help="timed steps per precision (after one warm-up)")
     speed.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     speed.set_defaults(func=cmd_speed)
+
+    boxes = sub.add_parser("toi-boxes", help="the boxes-only model (or a baseline) trained on TOI annotations")
+    toi_boxes.add_arguments(boxes)
+    boxes.set_defaults(func=toi_boxes.main)
+    table = sub.add_parser("toi-table", help="the table of toi-boxes runs: pooled and per-fold AP, F1, accuracy")
+    table.add_argument("runs", nargs="+", help="toi-boxes output folders (each with fold*.summary.json)")
+    table.add_argument("--out", help="also write the table (markdown) here")
+    table.set_defaults(func=toi_boxes.table_command)
     return parser.parse_args(argv)
 
 
