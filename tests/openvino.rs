@@ -654,3 +654,25 @@ fn int8_of_a_float_model_exits_4() {
             ],
         );
 }
+
+/// A clip-free model (the one input `boxes`) runs on OpenVINO as on ONNX Runtime.
+#[test]
+fn a_clip_free_model_runs_and_agrees_with_onnx_runtime() {
+    let run = |cli: Cli| {
+        cli.args(["--importance-model", fixture(util::BOXES_TINY)])
+            .args(["--detector-model", fixture(DETECTOR_TINY)])
+            .run()
+            .success()
+    };
+    let ort = run(Cli::new().args(["score", TEXTURED]));
+    let ov = run(with_openvino(Cli::new().args(["score", TEXTURED]), "fp32"));
+    assert_eq!(ov["models"]["importance"]["backend"], "openvino");
+    assert_eq!(ov["window"]["frames"], 1);
+    let (a, b) = (ort["objects"].as_array().unwrap(), ov["objects"].as_array().unwrap());
+    assert!(!a.is_empty() && a.len() == b.len(), "{ort}\n{ov}");
+    for (x, y) in a.iter().zip(b) {
+        assert!(boxes_apart(x, y) <= BOX_TOL_PX, "{x} {y}");
+        let d = (num(&x["importance"]) - num(&y["importance"])).abs();
+        assert!(d <= SCORE_TOL, "importance differs by {d}: {x} {y}");
+    }
+}

@@ -12,6 +12,8 @@ use serde_json::Value;
 
 pub const IMPORTANCE_TINY: &str = "fixtures/models/importance-tiny.onnx";
 pub const DETECTOR_TINY: &str = "fixtures/models/detector-tiny.onnx";
+/// A clip-free importance model (metadata `"inputs":["boxes"]`, the one input `boxes`).
+pub const BOXES_TINY: &str = "fixtures/models/importance-boxes-tiny.onnx";
 
 pub fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
