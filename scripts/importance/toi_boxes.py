@@ -397,10 +397,8 @@ class BoxesTrainer:
 
 
 def model_args(args: argparse.Namespace) -> importance_model.Ablation:
-    ablation = importance_model.ablation_from_args(args)
-    if not ablation.boxes_only:
-        ablation = importance_model.Ablation(**{**ablation.__dict__, "boxes_only": True})
-    return ablation
+    """The variant of the options, --boxes-only implied."""
+    return importance_model.ablation_from_args(argparse.Namespace(**(vars(args) | {"boxes_only": True})))
 
 
 def train_run(args: argparse.Namespace, frames: list[Frame], split: Split, out_dir: Path) -> dict[str, object]:
