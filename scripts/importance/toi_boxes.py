@@ -147,10 +147,18 @@ def drive_folds(frames: Sequence[Frame], folds: int) -> dict[str, int]:
 
 
 def validation_drives(frames: Sequence[Frame], drives: Sequence[str]) -> list[str]:
-    """The validation drives among `drives` (a fold's training drives): the first of VAL_PARTS
-    parts dealt by deal, so validation holds about a quarter of their important boxes."""
+    """The validation drives among `drives` (a fold's training drives): of VAL_PARTS parts dealt by
+    deal (each about a quarter of their important boxes), the one with the most drives that have
+    an important box (then the most frames, then the lowest index), so that one drive's own
+    quirks do not choose the epoch and the threshold."""
     counts = {d: c for d, c in drive_counts(frames).items() if d in set(drives)}
-    return sorted(d for d, part in deal(counts, VAL_PARTS).items() if part == 0)
+    assignment = deal(counts, VAL_PARTS)
+    parts = [[d for d in sorted(counts) if assignment[d] == k] for k in range(VAL_PARTS)]
+
+    def rank(k: int) -> tuple[int, int, int]:
+        return (-sum(counts[d][0] > 0 for d in parts[k]), -sum(counts[d][1] for d in parts[k]), k)
+
+    return parts[min(range(VAL_PARTS), key=rank)]
 
 
 @dataclass(frozen=True)
