@@ -95,7 +95,12 @@ OPENVINO_INT8 = Variant("OpenVINO int8 importance, fp32 detector", ("--backend",
 # Only rows (d) and (e): the option's speed (its AP cost is measured on trained models, docs/performance.md).
 ORT_FEW_PROPOSALS = Variant(f"ONNX Runtime, detector with {FEW_PROPOSALS} RPN proposals", (),
                             f"-p{FEW_PROPOSALS}", detector=DETECTOR_FEW)  # fmt: skip
-VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS]
+# Rows (d), (e) and the stream rows with the bundled road detector (issue 27) in place of the R50-FPN at 512.
+ROAD_DETECTOR = REPO / "models" / "road" / "detector.onnx"
+ORT_ROAD = Variant("ONNX Runtime, road detector YOLOX-Nano", (), "-road", detector=ROAD_DETECTOR)
+VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS, ORT_ROAD]
+# The stream rows' video: a real one, 1280x720, 38 frames (23 windows at stride 1).
+STREAM_CLIP = REPO / "fixtures" / "real" / "udacity-vehicle-detection" / "test_video.mp4"
 OPENVINO_LIBS = REPO / ".openvino" / "lib"
 # Clips and models of the bf16 agreement check: the demo models on the bundled synthetic clips.
 AGREEMENT_CLIPS = [
@@ -414,6 +419,22 @@ def bench_batch(clips: list[Path], variant: Variant) -> Row:
     timings = [r["timings_ms"] for r in records[1:]]
     note = f"{len(intervals)} intervals; {proc.wall_s / len(clips):.3f} s/clip with loading"
     return Row("d" + variant.suffix, f"importance-cli batch ({variant.label})", median(intervals),
+               stage_medians(timings), proc.peak_rss_kib, note)  # fmt: skip
+
+
+def bench_stream(clip: Path, variant: Variant) -> Row:
+    """`stream --stride 1` (every window): per frame, the median interval between consecutive records, so that
+    model loading and the first window's decoding stay out; stages from those records too."""
+    with tempfile.TemporaryDirectory(dir=CACHE, prefix="stream.") as tmp:
+        out = Path(tmp) / "out.jsonl"
+        cmd = [str(BINARY), "stream", str(clip), "--stride", "1", "--out", str(out), *variant.models(), "--timings",
+               *variant.args]  # fmt: skip
+        proc, arrivals = run_watching(cmd, out)
+        records = [json.loads(line) for line in out.read_text().splitlines()]
+    intervals = [b - a for a, b in zip(arrivals, arrivals[1:], strict=False)]
+    timings = [r["timings_ms"] for r in records[1:]]
+    note = f"{clip.name}, {len(intervals)} intervals; {proc.wall_s:.1f} s in all"
+    return Row("s" + variant.suffix, f"importance-cli stream, per frame ({variant.label})", median(intervals),
                stage_medians(timings), proc.peak_rss_kib, note)  # fmt: skip
 
 
@@ -760,6 +781,17 @@ def report(results: dict[str, object]) -> str:
                    "(`export.py proposals`; their AP cost on synthetic test clips: docs/performance.md).")  # fmt: skip
         out.append("")
     checks = []
+    for key, what in (("d", "batch per clip"), ("s", "stream per frame")):
+        r50, road = by_key.get(key), by_key.get(f"{key}-road")
+        if r50 and road:
+            checks.append(f"{what}, R50-FPN ÷ road detector = {r50.per_clip_s / road.per_clip_s:.2f} (detect "
+                          f"{r50.stages['detect']:.3f} s ÷ {road.stages['detect']:.3f} s)")  # fmt: skip
+    if checks:
+        out.append("Road detector (issue 27; target: batch ≥ 3× faster per clip than with the R50-FPN at min size "
+                   f"{DETECTOR_MIN_SIZE}, same importance model; stream on the real {STREAM_CLIP.name}): "
+                   + "; ".join(checks) + ".")  # fmt: skip
+        out.append("")
+    checks = []
     ort_warm, ov_warm = by_key.get("cw"), by_key.get("cw-ov16")
     if ov_warm and ort_warm:
         checks.append(f"OpenVINO bf16 score, warm cache ÷ ONNX Runtime score, warm cache = "
@@ -855,6 +887,8 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             steps.append(("cw", lambda v=variant: rows.append(bench_score(samples, v, warm=True))))
         if "d" in only:
             steps.append(("d", lambda v=variant: rows.append(bench_batch(clips, v))))
+        if "road" in only and variant in (ORT, ORT_ROAD):
+            steps.append(("stream", lambda v=variant: rows.append(bench_stream(STREAM_CLIP, v))))
         if "e" in only:
             steps.append(("e", lambda v=variant: rows.append(bench_sessions(samples[0], repeat, v))))
         if long is not None and variant == ORT:

@@ -20,8 +20,7 @@ reference the wrap is verified against.
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +77,6 @@ class Source:
     opset: int  # of the original file
     sha256: str
     converted_diff: float = 0.0
-    notes: list[str] = field(default_factory=list)
 
 
 def _dims(value: onnx.ValueInfoProto) -> list[int | str]:
@@ -479,9 +477,3 @@ def compare(
             return (f"detection {j} (label {labels_a[j]}, box {boxes_a[j].round(2).tolist()}, score {scores_a[j]:.5f}) "
                     "has no match in the reference", pairs, worst_box, worst_score)  # fmt: skip
     return None, pairs, worst_box, worst_score
-
-
-def describe(path: Path) -> dict[str, object]:
-    """The wrap's metadata entry of an exported file."""
-    entries = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-    return json.loads(entries.get(onnx_export.METADATA_KEY, "{}"))
