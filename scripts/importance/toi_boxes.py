@@ -356,6 +356,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
     parser.add_argument("--l2", type=float, default=5e-4, help="Keras L2 factor on the kernels (the paper's)")
     parser.add_argument("--no-augment", action="store_true", help="train on KITTI's geometry as it is")
+    parser.add_argument("--all-drives", action="store_true",
+                        help="with --folds 1: train on every drive, no validation drives; the last epoch is kept and "
+                        "--threshold is recorded (choose both on the folds' validation)")  # fmt: skip
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="with --all-drives: the importance threshold to record (e.g. the folds' validation F1 "
+                        "thresholds' median)")  # fmt: skip
     parser.add_argument("--max-frames", type=int, default=None, help="first frames of each drive only (tests)")
     parser.add_argument("--preset", choices=sorted(importance_model.PRESETS), default="tiny",
                         help="gives N (40) only: a boxes-only model has no clip")  # fmt: skip
@@ -442,33 +448,41 @@ def train_run(args: argparse.Namespace, frames: list[Frame], split: Split, out_d
             boxes, targets, _ = stacked(chunk, proposals, None if args.no_augment else rng, aug)
             total += trainer.step(boxes, targets)
             steps += 1
-        val = score_frames(model, val_frames, proposals)
-        threshold, val_f1 = best_f1_threshold(val)
-        report = val.report([threshold] * len(val_frames))
-        record = {"epoch": epoch, "loss": total / max(steps, 1), "val_ap_all": report["ap_all"],
-                  "val_ap11": report["ap11"], "val_f1": val_f1, "threshold": threshold}  # fmt: skip
+        record: dict[str, float] = {"epoch": epoch, "loss": total / max(steps, 1)}
+        if val_frames:
+            val = score_frames(model, val_frames, proposals)
+            threshold, val_f1 = best_f1_threshold(val)
+            report = val.report([threshold] * len(val_frames))
+            record |= {"val_ap_all": report["ap_all"], "val_ap11": report["ap11"], "val_f1": val_f1,
+                       "threshold": threshold}  # fmt: skip
         history.append(record)
         with open(log_path, "a") as handle:
             handle.write(json.dumps(record) + "\n")
-        log(f"{name} epoch {epoch}/{args.epochs}  loss {record['loss']:.4f}  val AP {report['ap_all']:.4f}  "
-            f"F1 {val_f1:.4f} at {threshold:.3f}")  # fmt: skip
-        if report["ap_all"] > best:
-            best = float(report["ap_all"])
+        shown = (f"  val AP {record['val_ap_all']:.4f}  F1 {record['val_f1']:.4f} at {record['threshold']:.3f}"
+                 if val_frames else "")  # fmt: skip
+        log(f"{name} epoch {epoch}/{args.epochs}  loss {record['loss']:.4f}{shown}")
+        # Without validation drives (--all-drives) every epoch is the best so far: the last is kept.
+        if record.get("val_ap_all", np.inf) > best:
+            best = float(record.get("val_ap_all", epoch))
             save_atomically(model.state_dict(), out_dir / f"{name}.best.pt")
         save_atomically({"epoch": epoch, "model": model.state_dict(), "optimizer": trainer.optimizer.state_dict(),
                          "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "best": best,
                          "history": history}, saved)  # fmt: skip
     save_atomically(model.state_dict(), out_dir / f"{name}.pt")
     model.load_state_dict(torch.load(out_dir / f"{name}.best.pt", weights_only=True))
-    result = evaluate(lambda chunk: score_frames(model, chunk, proposals), frames, split, by_drive, out_dir, name)
-    best_epoch = max(history, key=lambda r: r["val_ap_all"]) if history else None
+    result = evaluate(lambda chunk: score_frames(model, chunk, proposals), split, by_drive, out_dir, name,
+                      args.threshold)  # fmt: skip
+    best_epoch = max(history, key=lambda r: r.get("val_ap_all", r["epoch"])) if history else None
     return result | {"best_epoch": best_epoch, "seconds": round(time.perf_counter() - started, 1)}
 
 
-def evaluate(score: Callable[[list[Frame]], Scored], frames: list[Frame], split: Split,
-             by_drive: dict[str, list[Frame]], out_dir: Path, name: str) -> dict[str, object]:  # fmt: skip
-    """Validation figures, the best-F1 validation threshold, and the test figures at it; the test
-    predictions as eval records."""
+def evaluate(score: Callable[[list[Frame]], Scored], split: Split, by_drive: dict[str, list[Frame]], out_dir: Path,
+             name: str, fixed_threshold: float | None = None) -> dict[str, object]:  # fmt: skip
+    """Validation figures, the best-F1 validation threshold (`fixed_threshold` without validation
+    drives), and the test figures at it; the test predictions as eval records."""
+    if not split.val:
+        assert fixed_threshold is not None
+        return {"threshold": fixed_threshold, "val": None}
     val = score([f for d in split.val for f in by_drive[d]])
     threshold, _ = best_f1_threshold(val)
     result: dict[str, object] = {"threshold": threshold, "val": val.report([threshold] * len(val.frames))}
@@ -518,7 +532,7 @@ def baseline_run(args: argparse.Namespace, frames: list[Frame], split: Split, ou
         bounds = np.cumsum([0, *counts])
         return Scored(chunk, [probabilities[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)])
 
-    result = evaluate(score, frames, split, by_drive, out_dir, run_name(args))
+    result = evaluate(score, split, by_drive, out_dir, run_name(args), args.threshold)
     return result | {"seconds": round(time.perf_counter() - started, 1)}
 
 
@@ -548,6 +562,8 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     if args.folds < 1 or (args.folds > 1 and args.fold is not None and not 0 <= args.fold < args.folds):
         raise SystemExit("train.py toi-boxes: need --folds >= 1 and 0 <= --fold < --folds")
+    if getattr(args, "all_drives", False) and (args.folds != 1 or args.threshold is None):
+        raise SystemExit("train.py toi-boxes: --all-drives needs --folds 1 and --threshold")
     frames = load_frames(args)
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -558,6 +574,8 @@ def main(args: argparse.Namespace) -> int:
         saved = {k: v for k, v in vars(args).items() if k not in ("func", "resume")}
         (out_dir / f"{name}.run.json").write_text(json.dumps(saved, indent=2) + "\n")
         split = split_of(frames, args.folds, fold)
+        if getattr(args, "all_drives", False):
+            split = Split(sorted({f.drive for f in frames}), [], [])
         log(f"{name}: train {' '.join(split.train)} | val {' '.join(split.val)} | test {' '.join(split.test) or '-'}")
         run = baseline_run if args.baseline else train_run
         result = run(args, frames, split, out_dir)
