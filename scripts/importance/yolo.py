@@ -151,6 +151,11 @@ def inspect(path: Path, layout: str = "auto") -> Source:
     if scores.min() < 0.0 or scores.max() > 1.0:
         raise ExportError(f"{path}: its {found_layout} scores are outside [0, 1] ({scores.min():.3g} to "
                           f"{scores.max():.3g}): expected sigmoid outputs")  # fmt: skip
+    # Raw YOLOX offsets are a few grid cells at most; pixel coordinates mean an export with the
+    # decoding inside (YOLOX's --decode_in_inference), which decoding again would ruin.
+    if found_layout == "yolox" and float(np.abs(raw[0, :, :2]).max()) > 0.25 * min(height, width):
+        raise ExportError(f"{path}: its YOLOX boxes look decoded already (x, y up to {np.abs(raw[0, :, :2]).max():.0f} "
+                          "px); export it without decode_in_inference")  # fmt: skip
     converted_diff = 0.0
     if model is not original:
         (again,) = _session(model).run([output.name], {image.name: probe})

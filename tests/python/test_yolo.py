@@ -65,6 +65,15 @@ class FakeUltralytics(nn.Module):
         return torch.cat(rows, 2)
 
 
+class DecodedYolox(FakeUltralytics):
+    """The YOLOX layout [1, A, 5+C] with boxes already decoded to pixels (YOLOX's decode_in_inference export)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        rows = super().forward(x)
+        objectness = rows[:, 4:5]
+        return torch.cat([rows[:, :4], objectness, rows[:, 4:]], 1).transpose(1, 2)
+
+
 class NeitherLayout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x.flatten(2)[:, :, :50]
@@ -207,6 +216,7 @@ REFUSALS = {
     "forced other layout": (lambda d: ["--model", str(YOLOX), "--layout", "ultralytics"], "not ultralytics"),
     "labels of another count": (lambda d: ["--model", str(YOLOX), "--labels", str(YOLOX.parent / "LICENSE")],
                                 "the model has 80 classes"),
+    "YOLOX decoded already": (lambda d: ["--model", str(save(DecodedYolox(), d / "m.onnx"))], "look decoded already"),
     "not an ONNX file": (lambda d: ["--model", str(YOLOX.parent / "coco_classes.txt")], "not an ONNX model"),
 }  # fmt: skip
 
