@@ -299,6 +299,17 @@ impl Scorer {
 
     /// Run the models on a prepared clip.
     pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
+        self.score_prepared_with(prepared, None)
+    }
+
+    /// [`Scorer::score_prepared`], with `boxes` (a name for the record's `models.detector`, and
+    /// the proposals) in place of this scorer's detector or proposals file when given: a library
+    /// caller's own boxes for one clip, as `--proposals` would give them.
+    pub fn score_prepared_with(
+        &mut self,
+        prepared: Prepared,
+        boxes: Option<(String, Vec<Proposal>)>,
+    ) -> Result<Report> {
         let started = Instant::now();
         let meta = self.importance.meta.clone();
         let Prepared {
@@ -310,13 +321,20 @@ impl Scorer {
         } = prepared;
         let (width, height) = (last.width, last.height);
 
-        let models = self.models_info();
-        let candidates = match &mut self.boxes {
-            Boxes::Detector {
-                model,
-                labels,
-                threshold,
-            } => {
+        let mut models = self.models_info();
+        let candidates = match (boxes, &mut self.boxes) {
+            (Some((name, given)), _) => {
+                models.detector = DetectorInfo::Proposals { proposals: name };
+                proposals::rank(given, meta.proposals)
+            }
+            (
+                None,
+                Boxes::Detector {
+                    model,
+                    labels,
+                    threshold,
+                },
+            ) => {
                 let t = Instant::now();
                 let image = detect::image_tensor(&last)?;
                 timings.preprocess += elapsed_ms(t);
@@ -325,7 +343,7 @@ impl Scorer {
                 timings.detect = elapsed_ms(t);
                 proposals::select(all, &model.meta.keep, *threshold, meta.proposals)
             }
-            Boxes::Proposals { proposals, .. } => {
+            (None, Boxes::Proposals { proposals, .. }) => {
                 proposals::rank(proposals.clone(), meta.proposals)
             }
         };

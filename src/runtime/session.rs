@@ -135,8 +135,9 @@ impl LoadWarnings {
 }
 
 /// A runtime that turns model files into [`Session`]s; shared by the threads that load the two
-/// models side by side.
-pub trait Backend: Sync {
+/// models side by side, and `Send` so that a loaded `Scorer` can move to another thread (the
+/// Python bindings release the GIL while it scores).
+pub trait Backend: Send + Sync {
     fn kind(&self) -> BackendKind;
 
     /// The precision it was opened for (`--precision`).

@@ -52,12 +52,13 @@ pub(super) fn mtime_ns(meta: &fs::Metadata) -> Option<i64> {
     }
 }
 
-/// A scored clip as batch writes it: `score`'s object plus `source`.
+/// A scored clip as batch writes it: `score`'s object plus `source` (public for the Python
+/// bindings, whose Ray runner writes the same lines).
 #[derive(Serialize)]
-pub(super) struct ScoredRecord<'a> {
+pub struct ScoredRecord<'a> {
     #[serde(flatten)]
-    pub(super) report: &'a Report,
-    pub(super) source: Option<Source>,
+    pub report: &'a Report,
+    pub source: Option<Source>,
 }
 
 /// What a batch record says, as far as resuming cares.
@@ -252,7 +253,7 @@ impl Output {
 
 /// What has to happen to an existing `--out` file before new records are appended.
 #[derive(Debug, Clone, PartialEq)]
-pub(super) enum Repair {
+pub enum Repair {
     /// Nothing there yet: create it.
     Create,
     /// Whole lines only, all kept: append.
@@ -271,8 +272,8 @@ pub struct Plan {
     pub clips: Vec<Clip>,
     /// Clips already recorded successfully and unchanged.
     pub skipped: usize,
-    pub(super) output: Output,
-    pub(super) repair: Repair,
+    pub output: Output,
+    pub repair: Repair,
 }
 
 /// Compare `clips` with what `output` already holds. Reads only: nothing is changed until

@@ -268,7 +268,7 @@ pub fn run(
 
 /// Rewrite `path` (temporary file, then rename) with its records in natural order of their
 /// clips, if they are not already.
-pub(super) fn sort_lines(path: &Path) -> Result<(), BatchError> {
+pub fn sort_lines(path: &Path) -> Result<(), BatchError> {
     let fail = |e: io::Error| BatchError::output(path, io_reason(&e));
     let file = File::open(path).map_err(fail)?;
     let existing = parse_existing(io::BufReader::new(file))

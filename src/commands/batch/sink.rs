@@ -53,7 +53,7 @@ pub(super) fn create_parent(path: &Path) -> io::Result<()> {
     }
 }
 
-pub(super) enum Sink {
+pub enum Sink {
     Lines { path: PathBuf, file: File },
     Dir(PathBuf),
     Stdout,
@@ -61,7 +61,7 @@ pub(super) enum Sink {
 
 impl Sink {
     /// Repair the output as planned and open it for appending.
-    pub(super) fn open(output: &Output, repair: &Repair) -> Result<Sink, BatchError> {
+    pub fn open(output: &Output, repair: &Repair) -> Result<Sink, BatchError> {
         match output {
             Output::Stdout => Ok(Sink::Stdout),
             Output::Dir(dir) => {
@@ -97,7 +97,7 @@ impl Sink {
 
     /// One record, whole: a single `write_all` of the line and its `\n` on an unbuffered file
     /// (so it reaches the OS at once), or a whole file renamed into place.
-    pub(super) fn write(&mut self, clip: &Clip, mut line: String) -> Result<(), BatchError> {
+    pub fn write(&mut self, clip: &Clip, mut line: String) -> Result<(), BatchError> {
         line.push('\n');
         match self {
             Sink::Lines { path, file } => file
