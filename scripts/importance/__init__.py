@@ -5,6 +5,8 @@ Models and export:
 - detector: the box-only torchvision detectors, the tiny and small synthetic ones
 - graph_passes: exact ONNX graph rewrites applied after export
 - onnx_export: export to ONNX under the model contract, with metadata, verified against PyTorch
+- yolo: YOLOX and Ultralytics ONNX detectors wrapped under the detector contract (export.py yolo)
+- yolo_reference: the independent numpy reference of those detectors' recipes that the wrap is verified against
 
 Pipelines:
 - reference: the Python reference pipeline (ffmpeg decoding, the contract's resize, onnxruntime)
