@@ -285,8 +285,14 @@ mod tests {
         let typo = Some(root.path().join("typo").into_os_string());
         assert!(!default_models_in(typo, Some(&bin), &repo).exists);
         let m = default_models_in(None, None, &repo);
-        assert_eq!(m.importance(ModelSet::Road), repo.join("road/importance.onnx"));
-        assert_eq!(m.detector(ModelSet::Synth), repo.join("synth/detector.onnx"));
+        assert_eq!(
+            m.importance(ModelSet::Road),
+            repo.join("road/importance.onnx")
+        );
+        assert_eq!(
+            m.detector(ModelSet::Synth),
+            repo.join("synth/detector.onnx")
+        );
     }
 
     #[test]
@@ -313,7 +319,10 @@ mod tests {
         // An empty folder: the set's folder is where the models are expected.
         let empty = root.path().join("empty");
         std::fs::create_dir_all(&empty).unwrap();
-        assert_eq!(at(&empty).detector(ModelSet::Road), empty.join("road/detector.onnx"));
+        assert_eq!(
+            at(&empty).detector(ModelSet::Road),
+            empty.join("road/detector.onnx")
+        );
         assert_eq!(ModelSet::default(), ModelSet::Road);
     }
 }

@@ -29,7 +29,10 @@ fn only_the_target_frame_is_decoded_for_a_clip_free_model() {
     assert_eq!(index(&report["frame"]["index"]), 9);
     assert_eq!(index(&report["window"]["first_index"]), 9);
     assert_eq!(report["window"]["padded"], false);
-    assert!(!report["objects"].as_array().unwrap().is_empty(), "{report}");
+    assert!(
+        !report["objects"].as_array().unwrap().is_empty(),
+        "{report}"
+    );
     // The same clip with a model that reads 16 frames is refused without --pad-short.
     Cli::new()
         .args(["score", SHORT10, "--importance-model", IMPORTANCE_TINY])
@@ -37,9 +40,15 @@ fn only_the_target_frame_is_decoded_for_a_clip_free_model() {
         .run()
         .failure(3, &["only 10 frames, need 16"]);
     // --frame K: the window is frame K alone, even at the start of the clip.
-    let report = clip_free("score", SHORT10).args(["--frame", "2"]).run().success();
+    let report = clip_free("score", SHORT10)
+        .args(["--frame", "2"])
+        .run()
+        .success();
     assert_eq!(
-        (index(&report["frame"]["index"]), index(&report["window"]["first_index"])),
+        (
+            index(&report["frame"]["index"]),
+            index(&report["window"]["first_index"])
+        ),
         (2, 2)
     );
     assert_eq!(report["window"]["frames"], 1);
@@ -69,17 +78,28 @@ fn a_clip_free_model_reads_the_boxes_and_not_the_pixels() {
             .as_array()
             .unwrap()
             .iter()
-            .map(|o| (o["box"][0].as_f64().unwrap(), o["importance"].as_f64().unwrap()))
+            .map(|o| {
+                (
+                    o["box"][0].as_f64().unwrap(),
+                    o["importance"].as_f64().unwrap(),
+                )
+            })
             .collect();
         objects.sort_by(|a, b| a.0.total_cmp(&b.0));
-        objects.into_iter().map(|(_, importance)| importance).collect()
+        objects
+            .into_iter()
+            .map(|(_, importance)| importance)
+            .collect()
     };
     let (a, b) = (scores(BOXES_TINY, SHORT10), scores(BOXES_TINY, TEXTURED));
     assert_eq!(a.len(), 3);
     assert_eq!(a, b, "a clip-free model's scores changed with the pixels");
     // Different boxes get different scores (the model is not blind).
     assert!(a.iter().any(|&s| (s - a[0]).abs() > 1e-4), "{a:?}");
-    let (a, b) = (scores(IMPORTANCE_TINY, SHORT10), scores(IMPORTANCE_TINY, TEXTURED));
+    let (a, b) = (
+        scores(IMPORTANCE_TINY, SHORT10),
+        scores(IMPORTANCE_TINY, TEXTURED),
+    );
     assert_ne!(a, b, "the clip model should see the pixels");
 }
 
@@ -98,7 +118,10 @@ fn stream_scores_every_frame_of_a_short_clip_with_a_clip_free_model() {
         .collect();
     assert_eq!(frames, (0..10).collect::<Vec<_>>());
     // Each record is what `score --frame K` gives.
-    let at_4 = clip_free("score", SHORT10).args(["--frame", "4"]).run().success();
+    let at_4 = clip_free("score", SHORT10)
+        .args(["--frame", "4"])
+        .run()
+        .success();
     let line4: Value = serde_json::from_str(out.stdout.lines().nth(4).unwrap()).unwrap();
     assert_eq!(line4["objects"], at_4["objects"]);
 }
@@ -109,13 +132,21 @@ fn batch_scores_clips_shorter_than_any_window_with_a_clip_free_model() {
     let out = dir.path().join("out.jsonl");
     let run = Cli::new()
         .args(["batch", fixture(SHORT10), fixture(TEXTURED)])
-        .args(["--importance-model", BOXES_TINY, "--detector-model", DETECTOR_TINY])
+        .args([
+            "--importance-model",
+            BOXES_TINY,
+            "--detector-model",
+            DETECTOR_TINY,
+        ])
         .arg("--out")
         .arg(&out)
         .run();
     assert_eq!(run.code, Some(0), "{run:?}");
     let text = std::fs::read_to_string(&out).unwrap();
-    let records: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let records: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(records.len(), 2, "{text}");
     for r in &records {
         assert!(r.get("error").is_none(), "{r}");

@@ -668,7 +668,10 @@ fn a_clip_free_model_runs_and_agrees_with_onnx_runtime() {
     let ov = run(with_openvino(Cli::new().args(["score", TEXTURED]), "fp32"));
     assert_eq!(ov["models"]["importance"]["backend"], "openvino");
     assert_eq!(ov["window"]["frames"], 1);
-    let (a, b) = (ort["objects"].as_array().unwrap(), ov["objects"].as_array().unwrap());
+    let (a, b) = (
+        ort["objects"].as_array().unwrap(),
+        ov["objects"].as_array().unwrap(),
+    );
     assert!(!a.is_empty() && a.len() == b.len(), "{ort}\n{ov}");
     for (x, y) in a.iter().zip(b) {
         assert!(boxes_apart(x, y) <= BOX_TOL_PX, "{x} {y}");

@@ -43,7 +43,10 @@ fn tall(b: [f64; 4]) -> bool {
 /// of the same object is a false positive): (labelled tall objects, of them found, tall vehicle
 /// detections, of them true). A tall detection of a small labelled object is true, a small
 /// detection of anything is not counted.
-fn match_frame(labels: &[[f64; 4]], detections: &[([f64; 4], f64)]) -> (usize, usize, usize, usize) {
+fn match_frame(
+    labels: &[[f64; 4]],
+    detections: &[([f64; 4], f64)],
+) -> (usize, usize, usize, usize) {
     let mut order: Vec<usize> = (0..detections.len()).collect();
     order.sort_by(|&a, &b| detections[b].1.total_cmp(&detections[a].1));
     let mut taken = vec![false; labels.len()];
@@ -112,7 +115,10 @@ fn the_road_detector_finds_the_hand_labelled_cars() {
     let recall = found as f64 / labelled as f64;
     let precision = true_detections as f64 / detected as f64;
     eprintln!("recall {found}/{labelled} = {recall:.3}, precision {true_detections}/{detected} = {precision:.3}");
-    assert!(labelled >= 15, "{labelled} labelled objects at least {MIN_HEIGHT_PX} px tall");
+    assert!(
+        labelled >= 15,
+        "{labelled} labelled objects at least {MIN_HEIGHT_PX} px tall"
+    );
     assert!(recall >= 0.9, "recall {recall:.3} < 0.9");
     assert!(precision >= 0.8, "precision {precision:.3} < 0.8");
 }
@@ -128,12 +134,24 @@ fn the_frame_matching_counts_misses_duplicates_and_small_objects() {
     );
     // A miss; a small stray detection is not counted; a tall one is false.
     assert_eq!(
-        match_frame(&[car], &[([200.0, 0.0, 210.0, 5.0], 0.9), ([300.0, 0.0, 350.0, 40.0], 0.9)]),
+        match_frame(
+            &[car],
+            &[
+                ([200.0, 0.0, 210.0, 5.0], 0.9),
+                ([300.0, 0.0, 350.0, 40.0], 0.9)
+            ]
+        ),
         (1, 0, 1, 0)
     );
     // A tall detection of a small labelled object is true but finds no tall object.
-    assert_eq!(match_frame(&[small], &[([100.0, 0.0, 120.0, 30.0], 0.9)]).3, 0);
-    assert_eq!(match_frame(&[small], &[([99.0, 0.0, 120.0, 11.0], 0.9)]), (0, 0, 0, 0));
+    assert_eq!(
+        match_frame(&[small], &[([100.0, 0.0, 120.0, 30.0], 0.9)]).3,
+        0
+    );
+    assert_eq!(
+        match_frame(&[small], &[([99.0, 0.0, 120.0, 11.0], 0.9)]),
+        (0, 0, 0, 0)
+    );
 }
 
 /// The default road set (no model options) on a real clip, as the README's first command runs it.
@@ -151,7 +169,10 @@ fn score_and_draw_on_both_real_clips_with_the_road_models() {
             Path::new(report["models"]["importance"]["path"].as_str().unwrap()),
             root().join("models/road/importance.onnx")
         );
-        assert_eq!(report["window"]["frames"], 1, "the road model reads no clip: {report}");
+        assert_eq!(
+            report["window"]["frames"], 1,
+            "the road model reads no clip: {report}"
+        );
         let cars = report["objects"]
             .as_array()
             .unwrap()
@@ -160,9 +181,15 @@ fn score_and_draw_on_both_real_clips_with_the_road_models() {
             .count();
         assert!(cars >= 2, "{clip}: {cars} cars found: {report}");
         let picture = image::open(&png).expect("--draw writes a PNG").to_rgb8();
-        let (w, h) = (report["frame"]["width"].as_u64().unwrap(), report["frame"]["height"].as_u64().unwrap());
+        let (w, h) = (
+            report["frame"]["width"].as_u64().unwrap(),
+            report["frame"]["height"].as_u64().unwrap(),
+        );
         assert_eq!(u64::from(picture.width()), w);
-        assert!(u64::from(picture.height()) > h, "the picture has its scale strip below the frame");
+        assert!(
+            u64::from(picture.height()) > h,
+            "the picture has its scale strip below the frame"
+        );
     }
 }
 
@@ -170,10 +197,18 @@ fn score_and_draw_on_both_real_clips_with_the_road_models() {
 fn batch_stream_and_render_on_both_real_clips() {
     let dir = temp_dir();
     let out = dir.path().join("batch.jsonl");
-    let run = Cli::new().arg("batch").args(CLIPS.map(fixture)).arg("--out").arg(&out).run();
+    let run = Cli::new()
+        .arg("batch")
+        .args(CLIPS.map(fixture))
+        .arg("--out")
+        .arg(&out)
+        .run();
     assert_eq!(run.code, Some(0), "{run:?}");
     let text = std::fs::read_to_string(&out).unwrap();
-    let records: Vec<Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let records: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(records.len(), 2, "{text}");
     for record in &records {
         assert!(record.get("error").is_none(), "{record}");
@@ -197,7 +232,11 @@ fn batch_stream_and_render_on_both_real_clips() {
     let indices: Vec<u64> = run
         .stdout
         .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap()["frame"]["index"].as_u64().unwrap())
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["frame"]["index"]
+                .as_u64()
+                .unwrap()
+        })
         .collect();
     // A window of one frame: the targets are 0, 5, … up to 35 of the 38 frames.
     assert_eq!(indices, (0..38).step_by(5).collect::<Vec<u64>>());

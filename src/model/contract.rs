@@ -415,7 +415,11 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
         )
     };
     // Batch: we feed one clip; a static batch of more could not be fed.
-    for (name, t) in [("clip", clip), ("boxes", Some(boxes)), ("scores", Some(scores))] {
+    for (name, t) in [
+        ("clip", clip),
+        ("boxes", Some(boxes)),
+        ("scores", Some(scores)),
+    ] {
         let Some(t) = t else { continue };
         if !dim_agrees(t.dims[0], 1) {
             return Err(contract_err(
@@ -798,7 +802,10 @@ mod tests {
         assert_eq!((m.frames, m.height, m.width, m.proposals), (1, 0, 0, 40));
         check_importance(&m, &boxes_only_sig(40)).unwrap();
         // Its window keys are not read, so a clip-free model need not have them.
-        assert_eq!(importance(&with_key(CLIP_FREE, "frames", Some("16"))).frames, 1);
+        assert_eq!(
+            importance(&with_key(CLIP_FREE, "frames", Some("16"))).frames,
+            1
+        );
         // Both inputs, in either order, is the model of before.
         for inputs in [r#"["clip","boxes"]"#, r#"["boxes","clip"]"#] {
             let m = importance(&with_key(GOOD_IMPORTANCE, "inputs", Some(inputs)));
@@ -809,9 +816,11 @@ mod tests {
         // Without metadata, the one input `boxes` is a clip-free model.
         let m = ImportanceMeta::from_shapes(&boxes_only_sig(40)).unwrap();
         assert_eq!((m.reads_clip, m.frames, m.proposals), (false, 1, 40));
-        assert!(ImportanceMeta::from_shapes(&importance_sig(16, 64, 96, 40))
-            .unwrap()
-            .reads_clip);
+        assert!(
+            ImportanceMeta::from_shapes(&importance_sig(16, 64, 96, 40))
+                .unwrap()
+                .reads_clip
+        );
     }
 
     #[test]
@@ -821,15 +830,26 @@ mod tests {
         let msg = check_importance(&m, &importance_sig(16, 64, 96, 40))
             .unwrap_err()
             .to_string();
-        assert!(msg.contains("input `clip` but its metadata says it reads only `boxes`"), "{msg}");
-        let msg = check_importance(&m, &boxes_only_sig(20)).unwrap_err().to_string();
+        assert!(
+            msg.contains("input `clip` but its metadata says it reads only `boxes`"),
+            "{msg}"
+        );
+        let msg = check_importance(&m, &boxes_only_sig(20))
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("proposals = 40"), "{msg}");
         // A model of before whose metadata does not say so still needs its clip.
         let msg = check_importance(&importance(GOOD_IMPORTANCE), &boxes_only_sig(40))
             .unwrap_err()
             .to_string();
         assert!(msg.contains("has no input `clip`"), "{msg}");
-        for bad in [r#"["clip"]"#, r#"[]"#, r#"["boxes","image"]"#, r#""boxes""#, r#"["boxes","boxes"]"#] {
+        for bad in [
+            r#"["clip"]"#,
+            r#"[]"#,
+            r#"["boxes","image"]"#,
+            r#""boxes""#,
+            r#"["boxes","boxes"]"#,
+        ] {
             let err = parse_metadata(&with_key(CLIP_FREE, "inputs", Some(bad))).unwrap_err();
             assert!(err.to_string().contains("`inputs` must be"), "{bad}: {err}");
         }
