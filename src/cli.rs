@@ -50,6 +50,9 @@ pub enum Command {
     Batch(BatchArgs),
     /// Slide the window along a video and score it once every S frames: one JSON line per
     /// target frame (optionally also PNGs and an annotated H.264 video).
+    // --pad-short is one of the shared model options, but stream always refuses it (its first
+    // window is the first T frames): not offered in its help or completions.
+    #[command(mut_arg("pad_short", |a| a.hide(true)))]
     Stream(StreamArgs),
     /// Benchmark helper (scripts/bench.py): time the two ONNX Runtime sessions alone on one
     /// clip's prepared inputs and print the milliseconds as JSON.
@@ -89,7 +92,22 @@ fn exit_on(e: clap::Error) -> ! {
         | ErrorKind::DisplayVersion
         | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => e.exit(),
         _ => {
-            console::message(&one_line_usage(&e.render().to_string()));
+            let rendered = e.render().to_string();
+            // Some errors (an invalid value) come without the usage: the subcommand's own.
+            let usage = (!rendered.contains("Usage: ")).then(|| {
+                let mut command = Cli::command();
+                command.build();
+                let sub = std::env::args().nth(1).unwrap_or_default();
+                match command.find_subcommand_mut(&sub) {
+                    Some(sub) => sub.render_usage().to_string(),
+                    None => command.render_usage().to_string(),
+                }
+            });
+            let rendered = match usage {
+                Some(usage) => format!("{rendered}\n\n{usage}"),
+                None => rendered,
+            };
+            console::message(&one_line_usage(&rendered));
             std::process::exit(2)
         }
     }
@@ -546,14 +564,24 @@ mod tests {
         let road = locate::ModelSet::Road;
         assert_eq!(s.importance_model, models.importance(road));
         assert_eq!(s.boxes, BoxSource::Detector(models.detector(road)));
-        let synth = parse(&["clip.mp4", "--models", "synth"]).unwrap().settings();
-        assert_eq!(synth.importance_model, models.importance(locate::ModelSet::Synth));
+        let synth = parse(&["clip.mp4", "--models", "synth"])
+            .unwrap()
+            .settings();
+        assert_eq!(
+            synth.importance_model,
+            models.importance(locate::ModelSet::Synth)
+        );
         assert_eq!(
             synth.boxes,
             BoxSource::Detector(models.detector(locate::ModelSet::Synth))
         );
         assert_ne!(synth.importance_model, s.importance_model);
-        assert_eq!(parse(&["clip.mp4", "--models", "kitti"]).unwrap_err().exit_code(), 2);
+        assert_eq!(
+            parse(&["clip.mp4", "--models", "kitti"])
+                .unwrap_err()
+                .exit_code(),
+            2
+        );
         // No threshold here: the importance model's metadata or 0.5 decides (pipeline).
         assert_eq!((s.threshold, s.detector_threshold), (None, None));
         assert_eq!(a.target(), Target::Last);
@@ -777,7 +805,15 @@ impl BatchArgs {
     pub fn jobs(&self) -> usize {
         self.jobs.map_or_else(
             || std::thread::available_parallelism().map_or(2, |n| n.get().min(4)),
-            |n| importance_cli::runtime::capped_threads(usize::from(n)),
+            |n| {
+                let capped = importance_cli::runtime::capped_threads(usize::from(n));
+                if capped < usize::from(n) {
+                    console::message(&format!(
+                        "note: --jobs {n} capped to {capped}, the number of CPUs available"
+                    ));
+                }
+                capped
+            },
         )
     }
 }

@@ -94,6 +94,14 @@ pub enum VideoError {
         found: u64,
         needed: usize,
     },
+    /// `--frame K` ends the window before T frames have passed.
+    #[error("{}: --frame {frame} leaves only {found} frames (0 to {frame}) for the window, need {needed}: use --frame {} or later, or --pad-short to repeat the first frame", path.display(), needed - 1)]
+    TooShortBeforeFrame {
+        path: PathBuf,
+        frame: u64,
+        found: u64,
+        needed: usize,
+    },
     #[error("{}: --frame {requested} is past the last frame (the clip has {total} frames)", path.display())]
     FrameOutOfRange {
         path: PathBuf,
@@ -157,8 +165,9 @@ pub enum Error {
         /// As people call it (`OpenVINO`).
         title: &'static str,
     },
-    /// A setting that is not valid (for callers that build a `Settings` by hand).
-    #[error("settings: {0}")]
+    /// A setting that is not valid (for callers that build a `Settings` by hand): a usage error,
+    /// which reads `usage: …` like clap's own.
+    #[error("usage: {0}")]
     Settings(String),
     /// A broken invariant between stages (a bug, not bad input).
     #[error("internal: {0}")]
@@ -179,7 +188,7 @@ impl Error {
     }
 
     /// The stage that failed, as the message starts with it (`decode`, `proposals`, `model`,
-    /// `detect`, `importance`, `onnxruntime`, `openvino`, `settings`, `internal`); `batch` error records
+    /// `detect`, `importance`, `onnxruntime`, `openvino`, `usage`, `internal`); `batch` error records
     /// carry it as a field.
     pub fn stage(&self) -> &'static str {
         match self {
@@ -189,7 +198,7 @@ impl Error {
             Error::Runtime { .. } => "onnxruntime",
             Error::OpenVino { .. } => "openvino",
             Error::NotBuilt { backend, .. } => backend,
-            Error::Settings(_) => "settings",
+            Error::Settings(_) => "usage",
             Error::Internal(_) => "internal",
         }
     }

@@ -56,6 +56,20 @@ fn finish<E: Failure>(result: Result<importance_cli::ExitCode, E>) -> u8 {
     if broken_pipe {
         return 0;
     }
-    console::message(&format!("{err:#}"));
+    console::message(&one_prefix(code, format!("{err:#}")));
     code.code() as u8
+}
+
+/// Every usage error (exit 2) reads `usage: …` and ends with where to look, as clap's do; the
+/// command's own stage (`output: FILE: …`) follows the prefix.
+fn one_prefix(code: importance_cli::ExitCode, message: String) -> String {
+    if code != importance_cli::ExitCode::Usage {
+        return message;
+    }
+    let rest = message.strip_prefix("usage: ").unwrap_or(&message);
+    let help = match std::env::args().nth(1) {
+        Some(sub) if !sub.starts_with('-') => format!("importance-cli {sub} --help"),
+        _ => "importance-cli --help".to_string(),
+    };
+    format!("usage: {rest} (see {help})")
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use crate::error::Error;
 use crate::pipeline::{BoxSource, Settings};
-use crate::report::draw;
+use crate::report::draw::{self, WriteError};
 
 /// What a command reads: the clip, the models, the proposals file.
 pub fn inputs<'a>(settings: &'a Settings, clip: &'a Path) -> Vec<&'a Path> {
@@ -22,6 +22,26 @@ pub fn check_writable_dir(dir: &Path) -> std::io::Result<()> {
     let probe = dir.join(format!(".importance-cli-probe-{}", std::process::id()));
     std::fs::File::create(&probe)?;
     std::fs::remove_file(&probe)
+}
+
+/// Check that the folder of `output` (the current one for a bare name) can take files, so that a
+/// missing or read-only folder fails before any work; the error names the folder.
+pub fn check_output_folder(output: &Path, stage: &'static str) -> Result<(), WriteError> {
+    let folder = match output.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    check_writable_dir(folder).map_err(|e| {
+        let folder = folder.display();
+        let cause = match e.kind() {
+            std::io::ErrorKind::NotFound => format!("no such folder {folder}"),
+            std::io::ErrorKind::PermissionDenied => {
+                format!("the folder {folder} cannot take files (permission denied)")
+            }
+            _ => format!("the folder {folder} cannot take files ({e})"),
+        };
+        WriteError::new(stage, output, cause)
+    })
 }
 
 /// Refuse `output` (given with `flag`) when it names one of `inputs`: the same path, or the

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use std::time::Instant;
 
-use crate::commands::console::{print_stdout, tell, OutputError};
+use crate::commands::console::{message, print_stdout, tell, OutputError};
 use crate::commands::paths;
 use crate::error::{Error, ExitCode, Failure, VideoError};
 use crate::model;
@@ -77,6 +77,7 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
             &paths::inputs(&options.settings, &options.clip),
             "--draw",
         )?;
+        paths::check_output_folder(path, "draw")?;
     }
     let (scorer, decoded) = load_while_decoding(options);
     let mut scorer = scorer?;
@@ -96,6 +97,18 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
         let picture = draw::annotate(&frame, &report.objects, report.threshold);
         let format = draw::picture_format(path).unwrap_or(image::ImageFormat::Png);
         draw::write_picture(&picture, path, format)?;
+    }
+    if options.clip.is_dir() {
+        let videos = video::count_videos(&options.clip);
+        if videos > 0 {
+            message(&format!(
+                "note: {}: scored its png/jpg images as the frames of one clip; it also holds {videos} \
+                 video file{}, which `importance-cli batch {}` scores",
+                options.clip.display(),
+                if videos == 1 { "" } else { "s" },
+                options.clip.display()
+            ));
+        }
     }
     print_stdout(&json)?;
     Ok(ExitCode::Success)

@@ -172,6 +172,7 @@ pub fn run(
     let mut lines = Lines::open(outputs.jsonl.as_deref())?;
     let bar = progress_bar(outputs.progress, streamer.frames_expected());
     let mut renderer: Option<Renderer> = None;
+    let mut last_target = None;
 
     // Ok(true): stopped on request.
     let mut body = || -> std::result::Result<bool, StreamError> {
@@ -182,6 +183,7 @@ pub fn run(
                 .is_some_and(|f| f.load(Ordering::SeqCst))
         };
         while let Some(scored) = streamer.next_scored()? {
+            last_target = Some(scored.report.frame.index);
             bar.set_position(streamer.position());
             bar.set_message(format!("{} scored", streamer.emitted()));
             let json = json::to_json(&scored.report, false)
@@ -232,9 +234,28 @@ pub fn run(
         }
         _ => {}
     }
+    let frames_read = streamer.position();
+    let schedule = streamer.schedule();
+    // A clip shorter than one stride past its first window: one record, and the frames after it
+    // are never a target. Say so, with what scores them.
+    if let (1, false, false, Some(target)) =
+        (records, stopped, schedule.end_s.is_finite(), last_target)
+    {
+        if frames_read > target + 1 {
+            message(&format!(
+                "note: {}: 1 target frame ({target}) in {frames_read} frames: stream scores \
+                 frames {target}, {}, … (T-1 + j·S, --stride {}); a smaller --stride scores more, \
+                 `score` scores the last frame ({})",
+                clip.display(),
+                target + schedule.stride,
+                schedule.stride,
+                frames_read - 1
+            ));
+        }
+    }
     Ok(Summary {
         records,
-        frames_read: streamer.position(),
+        frames_read,
         stopped,
     })
 }

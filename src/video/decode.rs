@@ -62,8 +62,8 @@ pub(super) fn read_video_file(
         decoded: wasted + decoder.pictures,
     };
     // `count` frames end at the target (decoding stopped right after frame K).
-    let plan =
-        plan_window(count, frames, pad_short).map_err(|()| too_short(path, count, frames))?;
+    let plan = plan_window(count, frames, pad_short)
+        .map_err(|()| too_short(path, count, frames, target))?;
 
     let mut converter = Converter::default();
     let mut out: Vec<Frame> = Vec::with_capacity(frames);

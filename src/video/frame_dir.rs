@@ -10,6 +10,32 @@ use crate::video::window::{corrupt, io_error, not_a_video, pad_front, plan_windo
 /// File extensions (lower case) read from a frame directory.
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
+/// Extensions (lower case) of the video files that a folder of clips holds: what `batch` takes
+/// from a directory it walks (any other container FFmpeg reads is scored when named directly).
+pub const VIDEO_EXTENSIONS: [&str; 15] = [
+    "mp4", "mkv", "mov", "avi", "webm", "ts", "m2ts", "mts", "flv", "m4v", "mpg", "mpeg", "wmv",
+    "3gp", "ogv",
+];
+
+/// How many of `dir`'s files (not dot-files) are videos by their extension.
+pub fn count_videos(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+        .filter(|e| {
+            let path = e.path();
+            path.is_file()
+                && path
+                    .extension()
+                    .and_then(|x| x.to_str())
+                    .is_some_and(|x| VIDEO_EXTENSIONS.contains(&x.to_ascii_lowercase().as_str()))
+        })
+        .count()
+}
+
 /// Natural order of file names: runs of digits compare by numeric value (`frame2` < `frame10`),
 /// everything else byte-wise; ties (`01` vs `1`) fall back to plain byte order.
 pub fn natural_cmp(a: &str, b: &str) -> Ordering {
@@ -72,7 +98,7 @@ pub(super) fn read_frame_dir(
         }
     };
     let plan = plan_window(available, frames, pad_short)
-        .map_err(|()| too_short(dir, available, frames))?;
+        .map_err(|()| too_short(dir, available, frames, target))?;
 
     let mut out = Vec::with_capacity(frames);
     for index in plan.first..available {
@@ -105,7 +131,15 @@ pub(super) fn list_frame_dir(dir: &Path) -> Result<Vec<PathBuf>, VideoError> {
         }
     }
     if images.is_empty() {
-        return Err(not_a_video(dir, "no png/jpg images in the directory"));
+        let reason = match count_videos(dir) {
+            0 => "no png/jpg images in the directory".to_string(),
+            n => format!(
+                "no png/jpg images in the directory, but {n} video file{}: a directory is one clip \
+                 of frame images; `importance-cli batch DIR` scores a folder of videos",
+                if n == 1 { "" } else { "s" }
+            ),
+        };
+        return Err(not_a_video(dir, reason));
     }
     images.sort_by(|a, b| natural_cmp(&a.0, &b.0));
 

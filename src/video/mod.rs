@@ -68,7 +68,7 @@ pub(crate) use crate::video::decode::init_ffmpeg;
 pub use crate::video::frame::{
     decode_index_pattern, DecodeTrace, Frame, Target, Window, FRAME_DIR_FPS,
 };
-pub use crate::video::frame_dir::natural_cmp;
+pub use crate::video::frame_dir::{count_videos, natural_cmp, VIDEO_EXTENSIONS};
 pub use crate::video::stream::{open_stream, FrameStream, Position};
 
 use crate::video::decode::read_video_file;

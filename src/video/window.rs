@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use std::path::Path;
 
 use crate::error::VideoError;
-use crate::video::frame::Frame;
+use crate::video::frame::{Frame, Target};
 
 /// Which frames make up a window, given how many frames exist up to and including the target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,11 +90,20 @@ pub(super) fn frame_time(own: Option<f64>, previous: Option<f64>, index: u64, fp
     }
 }
 
-pub(super) fn too_short(path: &Path, found: u64, needed: usize) -> VideoError {
-    VideoError::TooShort {
-        path: path.to_path_buf(),
-        found,
-        needed,
+/// A window of `needed` frames that has only `found`; with `--frame K`, K names the cause.
+pub(super) fn too_short(path: &Path, found: u64, needed: usize, target: Target) -> VideoError {
+    match target {
+        Target::Frame(frame) => VideoError::TooShortBeforeFrame {
+            path: path.to_path_buf(),
+            frame,
+            found,
+            needed,
+        },
+        Target::Last => VideoError::TooShort {
+            path: path.to_path_buf(),
+            found,
+            needed,
+        },
     }
 }
 

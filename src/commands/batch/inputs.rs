@@ -12,7 +12,7 @@ use crate::commands::batch::error::{io_reason, BatchError};
 use crate::video::natural_cmp;
 
 /// Extensions (lower case) of the video files a directory walk picks up.
-pub const VIDEO_EXTENSIONS: [&str; 5] = ["mp4", "mkv", "mov", "avi", "webm"];
+pub use crate::video::VIDEO_EXTENSIONS;
 /// Extensions of frame images; a directory with some and no videos is one clip.
 pub(super) const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 /// Extensions of text files that list clips, one per line.
@@ -54,8 +54,51 @@ impl Clip {
 /// directory; blank lines and `#` comments skipped; entries are clips or directories), or else a
 /// clip. An INPUT that does not exist and holds `*`, `?` or `[` is a glob.
 pub fn expand(inputs: &[PathBuf]) -> Result<Vec<Clip>, BatchError> {
+    expand_noting_skipped(inputs).map(|(clips, _)| clips)
+}
+
+/// Files that a directory walk left out: not a video, an image or a list by their extension.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Skipped {
+    /// Count per extension (lower case; `""` for none).
+    pub by_extension: std::collections::BTreeMap<String, usize>,
+}
+
+impl Skipped {
+    pub fn total(&self) -> usize {
+        self.by_extension.values().sum()
+    }
+
+    /// `3 files (.ts 2, .gif 1)`.
+    pub fn describe(&self) -> String {
+        let total = self.total();
+        let parts: Vec<String> = self
+            .by_extension
+            .iter()
+            .map(|(ext, n)| match ext.as_str() {
+                "" => format!("no extension {n}"),
+                ext => format!(".{ext} {n}"),
+            })
+            .collect();
+        format!(
+            "{total} file{} ({})",
+            if total == 1 { "" } else { "s" },
+            parts.join(", ")
+        )
+    }
+}
+
+/// The directory walk's state: the folders walked (canonical), the files it left out.
+#[derive(Default)]
+pub(super) struct Walked {
+    seen: HashSet<PathBuf>,
+    skipped: Skipped,
+}
+
+/// [`expand`], and what the directory walks skipped.
+pub fn expand_noting_skipped(inputs: &[PathBuf]) -> Result<(Vec<Clip>, Skipped), BatchError> {
     let mut clips = Vec::new();
-    let mut walked = HashSet::new();
+    let mut walked = Walked::default();
     for input in inputs {
         let text = input.to_string_lossy();
         if text == "-" {
@@ -92,13 +135,13 @@ pub fn expand(inputs: &[PathBuf]) -> Result<Vec<Clip>, BatchError> {
     // Stable: of two spellings of one clip, the first given keeps its `rel`.
     clips.sort_by(|a, b| natural_path_cmp(&a.path, &b.path));
     clips.dedup_by(|later, first| later.path == first.path);
-    Ok(clips)
+    Ok((clips, walked.skipped))
 }
 
 pub(super) fn add_input(
     path: &Path,
     clips: &mut Vec<Clip>,
-    walked: &mut HashSet<PathBuf>,
+    walked: &mut Walked,
 ) -> Result<(), BatchError> {
     let meta = fs::metadata(path).map_err(|e| BatchError::input(path, io_reason(&e)))?;
     if meta.is_dir() {
@@ -118,7 +161,7 @@ pub(super) fn add_input(
 pub(super) fn add_list(
     list: &str,
     clips: &mut Vec<Clip>,
-    walked: &mut HashSet<PathBuf>,
+    walked: &mut Walked,
 ) -> Result<(), BatchError> {
     for line in list.lines().map(str::trim) {
         if line.is_empty() || line.starts_with('#') {
@@ -140,15 +183,16 @@ pub(super) fn walk(
     root: &Path,
     dir: &Path,
     clips: &mut Vec<Clip>,
-    walked: &mut HashSet<PathBuf>,
+    walked: &mut Walked,
 ) -> Result<(), BatchError> {
     // Symbolic links are followed; the canonical path keeps a link loop from walking forever.
     let canonical = fs::canonicalize(dir).map_err(|e| BatchError::input(dir, io_reason(&e)))?;
-    if !walked.insert(canonical) {
+    if !walked.seen.insert(canonical) {
         return Ok(());
     }
     let entries = fs::read_dir(dir).map_err(|e| BatchError::input(dir, io_reason(&e)))?;
     let (mut videos, mut subdirs, mut images) = (Vec::new(), Vec::new(), 0usize);
+    let mut image_extensions = Vec::new();
     for entry in entries {
         let entry = entry.map_err(|e| BatchError::input(dir, io_reason(&e)))?;
         if entry.file_name().to_string_lossy().starts_with('.') {
@@ -165,6 +209,14 @@ pub(super) fn walk(
             videos.push(path);
         } else if has_extension(&path, &IMAGE_EXTENSIONS) {
             images += 1;
+            image_extensions.push(extension_of(&path));
+        } else if !has_extension(&path, &LIST_EXTENSIONS) && !has_extension(&path, &TEXT_EXTENSIONS)
+        {
+            *walked
+                .skipped
+                .by_extension
+                .entry(extension_of(&path))
+                .or_default() += 1;
         }
     }
     let below_root = |p: &Path| -> PathBuf {
@@ -185,6 +237,10 @@ pub(super) fn walk(
         });
         return Ok(());
     }
+    // Beside videos, images are not a clip: the videos are taken.
+    for ext in image_extensions {
+        *walked.skipped.by_extension.entry(ext).or_default() += 1;
+    }
     for video in videos {
         clips.push(Clip {
             rel: below_root(&video),
@@ -195,6 +251,17 @@ pub(super) fn walk(
         walk(root, &sub, clips, walked)?;
     }
     Ok(())
+}
+
+/// Extensions of the data and text files that sit beside clips (labels, lists, notes): a walk
+/// leaves them out without a word.
+const TEXT_EXTENSIONS: [&str; 10] = [
+    "json", "jsonl", "csv", "md", "yaml", "yml", "xml", "log", "svg", "sha256",
+];
+
+fn extension_of(path: &Path) -> String {
+    path.extension()
+        .map_or_else(String::new, |e| e.to_string_lossy().to_ascii_lowercase())
 }
 
 pub(super) fn has_extension(path: &Path, extensions: &[&str]) -> bool {

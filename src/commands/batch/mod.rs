@@ -32,7 +32,8 @@ use std::sync::Arc;
 
 pub use crate::commands::batch::error::BatchError;
 pub use crate::commands::batch::inputs::{
-    expand, fnv1a64, natural_path_cmp, normalise, Clip, Shard, LIST_EXTENSIONS, VIDEO_EXTENSIONS,
+    expand, expand_noting_skipped, fnv1a64, natural_path_cmp, normalise, Clip, Shard,
+    LIST_EXTENSIONS, VIDEO_EXTENSIONS,
 };
 pub use crate::commands::batch::lock::OutputLock;
 pub use crate::commands::batch::plan::{
@@ -68,9 +69,24 @@ pub struct BatchCommand {
 /// usage or model problem stops with the output untouched; then the run. Returns the batch's
 /// exit code (130 after Ctrl-C, 1 if a clip failed).
 pub fn execute(command: &BatchCommand) -> Result<ExitCode, BatchError> {
-    let mut clips = expand(&command.inputs)?;
+    let (mut clips, skipped) = expand_noting_skipped(&command.inputs)?;
+    if skipped.total() > 0 && !command.quiet {
+        message(&format!(
+            "note: skipped {} in the folders walked: not a video by its extension ({}); \
+             name such a file directly to score it, as `score` reads any container FFmpeg reads",
+            skipped.describe(),
+            VIDEO_EXTENSIONS.join(", ")
+        ));
+    }
     if let Some(shard) = command.shard {
+        let found = clips.len();
         clips.retain(|clip| shard.contains(&clip.path));
+        if clips.is_empty() {
+            message(&format!(
+                "note: shard {shard} holds none of the {found} clip{} found: nothing to score",
+                if found == 1 { "" } else { "s" }
+            ));
+        }
     }
     if let Output::Lines(path) = &command.output {
         check_lines_target(path)?;

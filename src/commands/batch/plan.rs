@@ -323,11 +323,17 @@ fn check_made_with(
         return Ok(());
     }
     let place = line.map_or(String::new(), |n| format!("line {n} "));
+    // Only the threshold differs: the same models, but its `important` flags were set otherwise.
+    let mixed = if was.models == now.models {
+        "resuming would mix two thresholds' `important` flags"
+    } else {
+        "resuming would mix two models' results"
+    };
     Err(BatchError::refused(
         path,
         format!(
-            "{place}({}) was scored with {}; resuming would mix two models' results: choose \
-             another output, or move this one away to rescore",
+            "{place}({}) was scored with {}; {mixed}: choose another output, or move this one \
+             away to rescore",
             info.clip,
             was.difference(now)
         ),

@@ -38,16 +38,19 @@ pub enum EvalError {
         bbox: BoxPx,
     },
     #[error("eval: {}:{line}: clip {clip:?} is not in the ground truth {} (clips are matched by \
-             {key}; try --key {})", path.display(), gt.display(), other_key(*key))]
+             {key}; {})", path.display(), gt.display(), key_hint(*key, *stems_unique))]
     UnknownClip {
         path: PathBuf,
         line: usize,
         clip: String,
         gt: PathBuf,
         key: ClipKey,
+        /// Whether the ground truth's clips have distinct file stems (else `--key stem` cannot
+        /// match them either).
+        stems_unique: bool,
     },
     #[error("eval: {}:{line}: duplicate clip {clip:?} (first on line {first}; clips are matched \
-             by {key})", path.display())]
+             by {key}{})", path.display(), duplicate_hint(*key))]
     DuplicateClip {
         path: PathBuf,
         line: usize,
@@ -68,10 +71,24 @@ pub enum EvalError {
     Output(#[from] OutputError),
 }
 
-fn other_key(key: ClipKey) -> ClipKey {
+/// What to try when a clip is not found.
+fn key_hint(key: ClipKey, stems_unique: bool) -> String {
+    match (key, stems_unique) {
+        (ClipKey::Path, true) => "try --key stem".to_string(),
+        (ClipKey::Path, false) => "--key stem cannot help: the ground truth's clips share file \
+                                   stems; write the clips' paths as the ground truth does"
+            .to_string(),
+        (ClipKey::Stem, _) => "try --key path".to_string(),
+    }
+}
+
+fn duplicate_hint(key: ClipKey) -> &'static str {
     match key {
-        ClipKey::Path => ClipKey::Stem,
-        ClipKey::Stem => ClipKey::Path,
+        ClipKey::Path => "",
+        ClipKey::Stem => {
+            ", and two clips have this file stem: --key stem needs every stem to \
+                          be unique; use --key path"
+        }
     }
 }
 

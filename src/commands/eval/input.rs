@@ -31,6 +31,8 @@ pub(super) struct GroundTruth {
     pub(super) has_unimportant: bool,
     /// Key → (index in `clips`, line).
     pub(super) index: HashMap<String, (usize, usize)>,
+    /// Whether every clip has its own file stem (so that `--key stem` can match them).
+    pub(super) stems_unique: bool,
 }
 
 #[derive(Deserialize)]
@@ -121,6 +123,44 @@ pub(super) fn read_lines(
     Ok(lines)
 }
 
+/// What a line of JSON looks like: a `score`/`batch` record or a ground-truth line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RecordKind {
+    Prediction,
+    GroundTruth,
+}
+
+fn record_kind(text: &str) -> Option<RecordKind> {
+    let value: serde_json::Value = serde_json::from_str(text).ok()?;
+    let has = |key: &str| value.get(key).is_some();
+    if has("objects") || (has("error") && has("schema_version")) {
+        Some(RecordKind::Prediction)
+    } else if has("important") {
+        Some(RecordKind::GroundTruth)
+    } else {
+        None
+    }
+}
+
+/// A line of the other file's kind: say which file was read as what.
+fn swapped(path: &Path, line: usize, kind: RecordKind) -> EvalError {
+    let reason = match kind {
+        RecordKind::Prediction => {
+            "a prediction record (it has `objects`), read as the ground \
+                                   truth (--gt): are --pred and --gt swapped?"
+        }
+        RecordKind::GroundTruth => {
+            "a ground-truth line (it has `important`), read as the \
+                                    predictions (--pred): are --pred and --gt swapped?"
+        }
+    };
+    EvalError::Malformed {
+        path: path.to_owned(),
+        line,
+        reason: reason.to_owned(),
+    }
+}
+
 pub(super) fn parse_line<T: serde::de::DeserializeOwned>(
     path: &Path,
     line: usize,
@@ -139,10 +179,16 @@ pub(super) fn parse_line<T: serde::de::DeserializeOwned>(
         // serde_json counts lines within the one line we gave it; keep only the column. (Every
         // error of from_str has a position, so its message always ends " at line L column C".)
         let message = e.to_string();
-        let reason = match message.rsplit_once(" at line ") {
+        let mut reason = match message.rsplit_once(" at line ") {
             Some((head, _)) => format!("{head} (column {})", e.column()),
             None => message,
         };
+        if e.is_eof() {
+            // An indented document (`score --pretty`) spans lines; eval reads one per line.
+            reason.push_str(
+                "; eval reads one JSON record per line (`score` without --pretty, or `batch`)",
+            );
+        }
         EvalError::Malformed {
             path: path.to_owned(),
             line,
@@ -183,9 +229,16 @@ pub(super) fn read_gt(path: &Path, key: ClipKey) -> Result<GroundTruth, EvalErro
         zero_area_important: 0,
         has_unimportant: false,
         index: HashMap::new(),
+        stems_unique: true,
     };
+    let mut stems = std::collections::HashSet::new();
     for (line, text) in read_lines(path, "ground-truth clips")? {
-        let record: GtLine = parse_line(path, line, &text)?;
+        let record: GtLine =
+            parse_line(path, line, &text).map_err(|e| match record_kind(&text) {
+                Some(RecordKind::Prediction) => swapped(path, line, RecordKind::Prediction),
+                _ => e,
+            })?;
+        gt.stems_unique &= stems.insert(ClipKey::Stem.key(&record.clip));
         let (boxes, zero_important) = gt_boxes(path, line, "important", record.important)?;
         gt.has_unimportant |= record.unimportant.is_some();
         let (unimportant, zero_unimportant) = gt_boxes(
@@ -264,6 +317,7 @@ pub(super) fn read_predictions(
                 clip: record.clip,
                 gt: gt.path.clone(),
                 key: opts.key,
+                stems_unique: gt.stems_unique,
             });
         };
         if let Some(first) = out.seen[clip] {
@@ -281,6 +335,9 @@ pub(super) fn read_predictions(
             continue;
         }
         let Some(objects) = record.objects else {
+            if record_kind(&text) == Some(RecordKind::GroundTruth) {
+                return Err(swapped(path, line, RecordKind::GroundTruth));
+            }
             return Err(malformed(
                 "neither `objects` nor `error` (expected a `score`/`batch` record)".to_owned(),
             ));
@@ -322,6 +379,7 @@ pub(super) fn read_split(
                 clip,
                 gt: gt.path.clone(),
                 key: opts.key,
+                stems_unique: gt.stems_unique,
             });
         };
         if let Some(&first) = first_line.get(&index) {
