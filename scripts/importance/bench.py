@@ -98,6 +98,13 @@ ORT_FEW_PROPOSALS = Variant(f"ONNX Runtime, detector with {FEW_PROPOSALS} RPN pr
 # Rows (d), (e) and the stream rows with the bundled road detector (issue 27) in place of the R50-FPN at 512.
 ROAD_DETECTOR = REPO / "models" / "road" / "detector.onnx"
 ORT_ROAD = Variant("ONNX Runtime, road detector YOLOX-Nano", (), "-road", detector=ROAD_DETECTOR)
+# The whole road set (issue 28): the road detector and the clip-free boxes-only importance model, which
+# reads no frames, so `stream` decodes each frame once and never packs a clip.
+ROAD_IMPORTANCE = REPO / "models" / "road" / "importance.onnx"
+ORT_ROAD_SET = Variant("ONNX Runtime, road models (YOLOX-Nano, boxes-only importance)", (), "-roadset",
+                       importance=ROAD_IMPORTANCE, detector=ROAD_DETECTOR)  # fmt: skip
+# The real clip's own frame rate: the road set's stream row is real time at or above it.
+STREAM_CLIP_FPS = 25.0
 VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS, ORT_ROAD]
 # The stream rows' video: a real one, 1280x720, 38 frames (23 windows at stride 1).
 STREAM_CLIP = REPO / "fixtures" / "real" / "udacity-vehicle-detection" / "test_video.mp4"
@@ -562,7 +569,7 @@ def bench_long(clip: Path, long: Path, repeat: int, variant: Variant) -> dict[st
     short_s, long_s, short_decode, long_decode = [], [], [], []
     for _ in range(repeat):
         for path, walls, decodes in ((clip, short_s, short_decode), (long, long_s, long_decode)):
-            proc = run([str(BINARY), "score", str(path), *MODELS, "--timings", *variant.args])
+            proc = run([str(BINARY), "score", str(path), *variant.models(), "--timings", *variant.args])
             walls.append(proc.wall_s)
             decodes.append(json.loads(proc.stdout)["timings_ms"]["decode"] / 1e3)
     return {"short_s": median(short_s), "long_s": median(long_s),
@@ -736,6 +743,17 @@ def report(results: dict[str, object]) -> str:
         checks.append(f"(b) ÷ batch = {by_key['b'].per_clip_s / d.per_clip_s:.2f} (target ≥ 1.1)")
     if long:
         checks.append(f"10-minute last window ÷ 1-s clip = {long['long_s'] / long['short_s']:.2f} (target ≤ 1.2)")
+    long_road: dict[str, float] | None = results.get("long_road")  # type: ignore[assignment]
+    if long_road:
+        checks.append(f"road set (clip-free, one frame decoded): 10-minute video ÷ 1-s clip = "
+                      f"{long_road['long_s'] / long_road['short_s']:.2f} (target ≤ 1.2; decode "
+                      f"{long_road['long_decode_s']:.3f} s vs {long_road['short_decode_s']:.3f} s)")  # fmt: skip
+    road_stream = by_key.get("s-roadset")
+    if road_stream:
+        stages = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in road_stream.stages.items() if k != "total")
+        checks.append(f"stream with the road models, every frame of the 720p real clip: "
+                      f"{1 / road_stream.per_clip_s:.1f} frames/s (target ≥ {STREAM_CLIP_FPS:.0f}, the clip's own "
+                      f"rate; per frame {stages})")  # fmt: skip
     if "c" in by_key and by_key["c"].peak_rss_kib:
         checks.append(f"score peak RSS = {by_key['c'].peak_rss_kib / 1024**2:.2f} GiB (target ≤ 1.5)")
     if gemm and flops and d:
@@ -889,10 +907,15 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             steps.append(("d", lambda v=variant: rows.append(bench_batch(clips, v))))
         if "road" in only and variant in (ORT, ORT_ROAD):
             steps.append(("stream", lambda v=variant: rows.append(bench_stream(STREAM_CLIP, v))))
+        if "road" in only and variant == ORT_ROAD:
+            steps.append(("stream", lambda: rows.append(bench_stream(STREAM_CLIP, ORT_ROAD_SET))))
         if "e" in only:
             steps.append(("e", lambda v=variant: rows.append(bench_sessions(samples[0], repeat, v))))
         if long is not None and variant == ORT:
             steps.append(("long", lambda v=variant: results.update(long=bench_long(samples[0], long, repeat, v))))
+            if "road" in only:
+                steps.append(("long-road", lambda: results.update(
+                    long_road=bench_long(samples[0], long, repeat, ORT_ROAD_SET))))  # fmt: skip
         if variant.openvino and "agreement" in only:
             steps.append(("agreement", lambda v=variant: agreements.append(bench_agreement(v, samples[0]))))
     steps.append(("f", lambda: gemm_runs.append(bench_gemm(ort_threads()))))
