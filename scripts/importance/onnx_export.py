@@ -397,6 +397,11 @@ def extra_provenance(pairs: list[str]) -> dict[str, object]:
 def build_importance(args: argparse.Namespace) -> tuple[importance_model.ImportanceModel, dict[str, object]]:
     ablation = importance_model.ablation_from_args(args)
     model = importance_model.build(args.preset, ablation)
+    if ablation.boxes_only and args.checkpoint:  # its width C is the checkpoint's (toi-boxes --channels)
+        weight = importance_model._read_state_dict(args.checkpoint).get("encoder.0.weight")
+        if weight is not None:
+            preset = importance_model.PRESETS[args.preset]
+            model = importance_model.BoxesImportanceModel(preset, ablation, int(weight.shape[0])).eval()
     provenance: dict[str, object] = {}
     if args.checkpoint:
         importance_model.load_checkpoint(model, args.checkpoint)

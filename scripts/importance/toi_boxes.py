@@ -354,6 +354,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--batch-size", type=int, default=32, help="frames per step")
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
+    parser.add_argument("--channels", type=int, default=importance_model.BOXES_CHANNELS,
+                        help="node width C of the boxes-only model")  # fmt: skip
     parser.add_argument("--l2", type=float, default=5e-4, help="Keras L2 factor on the kernels (the paper's)")
     parser.add_argument("--no-augment", action="store_true", help="train on KITTI's geometry as it is")
     parser.add_argument("--all-drives", action="store_true",
@@ -419,7 +421,8 @@ def train_run(args: argparse.Namespace, frames: list[Frame], split: Split, out_d
     """Train one fold (or the --folds 1 model) and report validation and test figures."""
     name = run_name(args)
     torch.manual_seed(args.seed)
-    model = importance_model.build(args.preset, model_args(args))
+    preset = importance_model.PRESETS[args.preset]
+    model = importance_model.BoxesImportanceModel(preset, model_args(args), getattr(args, "channels", 64)).eval()
     proposals = model.preset.proposals
     trainer = BoxesTrainer(model, args.lr, args.l2)
     rng = np.random.default_rng(np.random.SeedSequence([args.seed, 28]))
