@@ -2,53 +2,52 @@
 //!
 //! The first one sets a flag that `batch` and `stream` check between records: they finish the
 //! record in hand, remove their temporaries and exit 130 (SIGINT) or 143 (SIGTERM). A second one
-//! ends the process at once with `_exit`: `exit` would run the atexit handlers, which tear ONNX
-//! Runtime down under the inference still running, and the clip in hand would then get a false
-//! error record (seen as "GetElementType is not implemented").
+//! ends the process at once with `_exit` (signal-hook's conditional shutdown): `exit` would run
+//! the atexit handlers, which tear ONNX Runtime down under the inference still running, and the
+//! clip in hand would then get a false error record (seen as "GetElementType is not
+//! implemented").
 
 use std::io;
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use crate::error::ExitCode;
 
-/// The flag of [`install`], read by the handler (an atomic load once set: signal-safe).
+/// The flag of [`install`], registered once per process.
 static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
 /// The first signal received, 0 before.
-static RECEIVED: AtomicI32 = AtomicI32::new(0);
-
-#[cfg(unix)]
-extern "C" fn on_signal(signal: libc::c_int) {
-    if RECEIVED
-        .compare_exchange(0, signal, Ordering::SeqCst, Ordering::SeqCst)
-        .is_err()
-    {
-        // SAFETY: _exit is async-signal-safe.
-        unsafe { libc::_exit(exit_code_of(signal).code()) };
-    }
-    if let Some(flag) = FLAG.get() {
-        flag.store(true, Ordering::SeqCst);
-    }
-}
+static RECEIVED: AtomicUsize = AtomicUsize::new(0);
 
 /// Handle SIGINT and SIGTERM from now on; the returned flag is set by the first of them.
+///
+/// signal-hook's actions run in the order they were registered, so for each signal: a second
+/// signal (the flag already set) ends the process with `_exit` and that signal's code
+/// (`register_conditional_shutdown`); otherwise the signal is recorded, then the flag set.
 pub fn install() -> io::Result<Arc<AtomicBool>> {
-    let flag = Arc::clone(FLAG.get_or_init(|| Arc::new(AtomicBool::new(false))));
-    #[cfg(unix)]
-    for signal in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: a zeroed sigaction with our handler is a valid argument; the handler only
-        // touches atomics and calls _exit.
-        unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-            action.sa_flags = libc::SA_RESTART;
-            libc::sigemptyset(&mut action.sa_mask);
-            if libc::sigaction(signal, &action, std::ptr::null_mut()) != 0 {
-                return Err(io::Error::last_os_error());
-            }
-        }
+    let mut result = Ok(());
+    let flag = FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        result = register(&flag);
+        flag
+    });
+    result.map(|()| Arc::clone(flag))
+}
+
+#[cfg(unix)]
+fn register(flag: &Arc<AtomicBool>) -> io::Result<()> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    use signal_hook::flag;
+    for signal in [SIGINT, SIGTERM] {
+        flag::register_conditional_shutdown(signal, exit_code_of(signal).code(), Arc::clone(flag))?;
+        flag::register_usize(signal, &RECEIVED, signal as usize)?;
+        flag::register(signal, Arc::clone(flag))?;
     }
-    Ok(flag)
+    Ok(())
+}
+
+#[cfg(not(unix))]
+fn register(_flag: &Arc<AtomicBool>) -> io::Result<()> {
+    Ok(())
 }
 
 /// The exit code after a stop request: 130 for SIGINT, 143 for SIGTERM (128 + the signal).
@@ -63,7 +62,7 @@ pub fn exit_code_of(signal: i32) -> ExitCode {
 
 /// The exit code for the stop request received, [`ExitCode::Interrupted`] if none was.
 pub fn stop_exit_code() -> ExitCode {
-    exit_code_of(RECEIVED.load(Ordering::SeqCst))
+    exit_code_of(i32::try_from(RECEIVED.load(Ordering::SeqCst)).unwrap_or(0))
 }
 
 #[cfg(test)]
