@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One idempotent set-up for a fresh machine: system packages (FFmpeg for video-rs), the ONNX Runtime
 # shared library (.ort/), the OpenVINO libraries for `--features openvino` builds (.openvino/), the
-# Python environment (.venv/) and the release binary.
+# Python environment (.venv/), the release binary and the Python bindings.
 # Re-running skips whatever is already in place.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,4 +39,17 @@ fi
 
 say "building the release binary"
 cargo build --release --locked --quiet
-say "ready: target/release/importance-cli"
+
+# The Python bindings (bindings/python, `import importance_cli`) installed into .venv as an
+# editable package: rebuilt only when the Rust they are made of changes (the library, the
+# bindings, the manifests and the lock file; their hash is kept beside the venv).
+stamp=.venv/.bindings.sha256
+want=$(find src bindings/python/src -name '*.rs' | LC_ALL=C sort |
+  cat - <(printf '%s\n' Cargo.toml Cargo.lock bindings/python/Cargo.toml bindings/python/pyproject.toml) |
+  xargs cat | sha256sum | cut -d' ' -f1)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] || ! .venv/bin/python -c "import importance_cli._native" 2>/dev/null; then
+  say "building the Python bindings into .venv (maturin)"
+  (cd bindings/python && VIRTUAL_ENV="$OLDPWD/.venv" "$OLDPWD/.venv/bin/maturin" develop --release --locked --quiet)
+  echo "$want" >"$stamp"
+fi
+say "ready: target/release/importance-cli, and importance_cli in .venv"

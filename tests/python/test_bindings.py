@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -16,7 +17,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-importance_cli = pytest.importorskip("importance_cli", reason="the bindings are built by scripts/setup.sh")
+if os.environ.get("IMPORTANCE_CLI_REQUIRE_BINDINGS"):
+    import importance_cli
+else:
+    importance_cli = pytest.importorskip("importance_cli", reason="the bindings are built by scripts/setup.sh")
 
 ROOT = Path(__file__).resolve().parents[2]
 CLI = ROOT / "target" / "release" / "importance-cli"
@@ -234,46 +238,69 @@ def test_the_default_models_are_the_clis() -> None:
         assert paths == {f"{folder}/{models}/importance.onnx", f"{folder}/{models}/detector.onnx"}
 
 
-def busy_intervals(scorer: importance_cli.Scorer, clip: str, n: int, out: list[tuple[float, float]]) -> None:
+def score_n(scorer: importance_cli.Scorer, clip: str, n: int) -> None:
     for _ in range(n):
-        start = time.perf_counter()
         scorer.score(clip)
-        out.append((start, time.perf_counter()))
 
 
-def overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
-    return sum(max(0.0, min(e1, e2) - max(s1, s2)) for s1, e1 in a for s2, e2 in b)
+class Ticker(threading.Thread):
+    """Pure Python work on a thread of its own: it only advances while it holds the GIL."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.ticks = 0
+        self.stopped = False
+
+    def run(self) -> None:
+        while not self.stopped:
+            self.ticks += 1
 
 
 def test_the_gil_is_released_while_a_clip_is_scored() -> None:
     clip, n = "fixtures/clips/textured.mkv", 12
     scorers = [importance_cli.Scorer(IMPORTANCE, DETECTOR, threads=1) for _ in range(2)]
-    busy_intervals(scorers[0], clip, 2, [])  # warm-up
-    one: list[tuple[float, float]] = []
-    start = time.perf_counter()
-    busy_intervals(scorers[0], clip, n, one)
-    alone = time.perf_counter() - start
+    score_n(scorers[0], clip, 2)  # warm-up
 
-    calls: list[list[tuple[float, float]]] = [[], []]
-    threads = [
-        threading.Thread(target=busy_intervals, args=(s, clip, n, c)) for s, c in zip(scorers, calls, strict=True)
-    ]
+    # Two threads, each with its own scorer, against one thread doing half the work.
+    start = time.perf_counter()
+    score_n(scorers[0], clip, n)
+    alone = time.perf_counter() - start
+    threads = [threading.Thread(target=score_n, args=(s, clip, n)) for s in scorers]
     start = time.perf_counter()
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     together = time.perf_counter() - start
-    busy = sum(e - s for s, e in calls[0])
-    shared = overlap(*calls)
     print(
         f"one thread: {alone:.3f} s for {n} clips; two threads: {together:.3f} s for {2 * n} ({together / alone:.2f}x)"
     )
-    print(f"the two threads' calls overlapped for {shared:.3f} s of {busy:.3f} s")
-    # With the GIL held through a call, the other thread could not even start one: no overlap.
-    assert shared > 0.3 * busy
+
+    # The ticker's progress while clips are scored, against its progress alone: with the GIL
+    # held through a call it could not advance at all until the call returned.
+    # A short switch interval: the GIL's hand-overs between calls give the ticker little time.
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    ticker = Ticker()
+    ticker.start()
+    time.sleep(0.3)
+    before, t0 = ticker.ticks, time.perf_counter()
+    time.sleep(0.3)
+    rate = (ticker.ticks - before) / (time.perf_counter() - t0)
+    during, busy = 0, 0.0
+    for _ in range(n):
+        before, t0 = ticker.ticks, time.perf_counter()
+        scorers[0].score_json(clip)
+        during += ticker.ticks - before
+        busy += time.perf_counter() - t0
+    ticker.stopped = True
+    ticker.join()
+    sys.setswitchinterval(interval)
+    share = during / (rate * busy)
+    print(f"the ticker ran at {share:.0%} of its own pace while {n} clips were scored ({busy:.3f} s)")
+    assert share > 0.2
     # The wall-time ratio is printed, not asserted: on a shared 2-core machine it measures the
-    # neighbours as much as the GIL (about 1.1x when idle, 2.2x seen under a load of 9).
+    # neighbours as much as the GIL (1.6x to 2.2x seen under a load of 9).
 
 
 def test_bad_inputs_give_one_clear_error_and_change_nothing(scorer: importance_cli.Scorer, tmp_path: Path) -> None:

@@ -24,7 +24,10 @@ from pathlib import Path
 
 import pytest
 
-importance_cli = pytest.importorskip("importance_cli", reason="the bindings are built by scripts/setup.sh")
+if os.environ.get("IMPORTANCE_CLI_REQUIRE_BINDINGS"):
+    import importance_cli
+else:
+    importance_cli = pytest.importorskip("importance_cli", reason="the bindings are built by scripts/setup.sh")
 pytest.importorskip("ray", reason="ray is in scripts/requirements.txt")
 
 ROOT = Path(__file__).resolve().parents[2]
