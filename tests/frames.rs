@@ -108,10 +108,14 @@ fn frame_past_the_end_is_out_of_range() {
 fn frame_before_a_full_window_is_too_short_or_padded() {
     for name in INDEX_CLIPS {
         match read_window(&clip(name), 16, Target::Frame(5), false) {
-            Err(VideoError::TooShort { found, needed, .. }) => {
-                assert_eq!((found, needed), (6, 16), "{name}")
-            }
-            other => panic!("{name}: expected TooShort, got {other:?}"),
+            // Named as --frame's doing (issue 30, item 17).
+            Err(VideoError::TooShortBeforeFrame {
+                frame,
+                found,
+                needed,
+                ..
+            }) => assert_eq!((frame, found, needed), (5, 6, 16), "{name}"),
+            other => panic!("{name}: expected TooShortBeforeFrame, got {other:?}"),
         }
         let w = window(name, 16, Target::Frame(5), true);
         let mut expected = vec![0u64; 10];
