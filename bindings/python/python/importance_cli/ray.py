@@ -62,9 +62,14 @@ class Summary:
     interrupted: int | None = None
     crashes: int = 0
     elapsed_s: float = 0.0
+    # From the first clip sent to the last record written (the workers already started).
+    scoring_s: float = 0.0
 
     def line(self) -> str:
         text = f"{self.scored} scored, {self.failed} failed, {self.skipped} skipped in {self.elapsed_s:.1f} s"
+        done = self.scored + self.failed
+        if done:
+            text += f" ({done / max(self.scoring_s, 1e-9):.1f} clips/s once the workers were ready)"
         if self.crashes:
             text += f", {self.crashes} worker{'s' if self.crashes != 1 else ''} lost and replaced"
         if self.left:
@@ -269,6 +274,7 @@ def dispatch(
     running: dict[Any, tuple[Any, int]] = {}
     starting: dict[Any, Any] = {}
     progress = Progress(len(todo), options.quiet)
+    started = time.monotonic()
     try:
         while queue or running:
             while idle and queue:
@@ -319,6 +325,7 @@ def dispatch(
             else:
                 summary.scored += 1
     finally:
+        summary.scoring_s = time.monotonic() - started
         summary.left = len(todo) - summary.scored - summary.failed
         for actor in [*idle, *(a for a, _ in running.values()), *starting.values()]:
             ray.kill(actor, no_restart=True)
