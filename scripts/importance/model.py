@@ -106,7 +106,8 @@ class Ablation:
     each node is its box's geometry (box_geometry) through a small MLP, the global descriptor is
     pooled over the real boxes, the graph and head are the same; its ONNX export has the one input
     `boxes`. `box_context` (boxes-only): each node also carries where its box stands among the
-    others (box_context_features).
+    others (box_context_features). `box_linear` (boxes-only): a linear term over both feature sets
+    is added to each logit, the logistic regression that the network then corrects.
     """
 
     interaction_graph: bool = True
@@ -119,14 +120,15 @@ class Ablation:
     frame_roi: bool = False
     boxes_only: bool = False
     box_context: bool = False
+    box_linear: bool = False
 
     def __post_init__(self) -> None:
         if self.graph not in GRAPHS:
             raise ValueError(f"unknown graph {self.graph!r}; choose from {', '.join(GRAPHS)}")
         if self.boxes_only and self.frame_roi:
             raise ValueError("--frame-roi reads the clip's pixels: it does not go with --boxes-only")
-        if self.box_context and not self.boxes_only:
-            raise ValueError("--box-context is a cue of the boxes-only model: it needs --boxes-only")
+        if (self.box_context or self.box_linear) and not self.boxes_only:
+            raise ValueError("--box-context and --box-linear belong to the boxes-only model: they need --boxes-only")
 
 
 def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
@@ -148,6 +150,9 @@ def add_variant_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--box-context", action="store_true",
                         help="with --boxes-only: nodes also carry where a box stands among the others (size and "
                         "bottom-edge rank, a box in front of it)")  # fmt: skip
+    parser.add_argument("--box-linear", action="store_true",
+                        help="with --boxes-only: a linear term over the box's geometry and context added to "
+                        "its logit")  # fmt: skip
 
 
 def ablation_from_args(args: argparse.Namespace) -> Ablation:
@@ -162,6 +167,7 @@ def ablation_from_args(args: argparse.Namespace) -> Ablation:
         frame_roi=args.frame_roi,
         boxes_only=getattr(args, "boxes_only", False),
         box_context=getattr(args, "box_context", False),
+        box_linear=getattr(args, "box_linear", False),
     )
 
 
@@ -191,6 +197,8 @@ def variant_flags(ablation: Ablation) -> list[str]:
         flags.append("--boxes-only")
     if ablation.box_context:
         flags.append("--box-context")
+    if ablation.box_linear:
+        flags.append("--box-linear")
     return flags
 
 
@@ -526,7 +534,7 @@ class ImportanceModel(nn.Module):
 # ---------------------------------------------------------------------------------------------
 # The boxes-only variant (issue 28): no pixels, so it can be trained on annotations alone (TOI)
 
-BOXES_ONLY_KEYS = ("boxes_only", "box_context")
+BOXES_ONLY_KEYS = ("boxes_only", "box_context", "box_linear")
 # Node width of the boxes-only model: its inputs are a few numbers per box.
 BOXES_CHANNELS = 64
 # Features of one box alone (see box_geometry).
@@ -608,11 +616,13 @@ class BoxesImportanceModel(nn.Module):
             self.descriptor = nn.Linear(2 * channels + 1, channels)
         head_in = 2 * channels if ablation.global_descriptor else channels
         self.mlp = nn.Sequential(nn.Linear(head_in, channels), nn.ReLU(), nn.Linear(channels, 1))
+        if ablation.box_linear:
+            self.linear = nn.Linear(BOX_FEATURES + CONTEXT_FEATURES, 1)
 
-    def features(self, boxes: torch.Tensor) -> torch.Tensor:
-        """The node encoder's input [B, N, F]."""
+    def features(self, boxes: torch.Tensor, context: bool | None = None) -> torch.Tensor:
+        """The node encoder's input [B, N, F] (with `context`, the context features whatever the switch)."""
         geometry = box_geometry(boxes)
-        if not self.ablation.box_context:
+        if not (self.ablation.box_context if context is None else context):
             return geometry
         real = (~padding_mask(boxes)).to(boxes.dtype)
         return torch.cat([geometry, box_context_features(boxes, real)], dim=2)
@@ -640,10 +650,15 @@ class BoxesImportanceModel(nn.Module):
             pooled = torch.cat([mean, peak, count / boxes.shape[1]], dim=1)
             descriptor = F.relu(self.descriptor(pooled))
             nodes = torch.cat([nodes, descriptor.unsqueeze(1).expand(-1, nodes.shape[1], -1)], dim=2)
-        return self.mlp(nodes).squeeze(2)
+        logits = self.mlp(nodes).squeeze(2)
+        if self.ablation.box_linear:
+            logits = logits + self.linear(self.features(boxes, context=True)).squeeze(2)
+        return logits
 
     def describe(self) -> dict[str, object]:
-        return {"proposals": self.preset.proposals, "ablation": asdict(self.ablation), "channels": self.channels}
+        # box_linear is left out while off, so the exports from before it have the same metadata.
+        ablation = {k: v for k, v in asdict(self.ablation).items() if k != "box_linear" or v}
+        return {"proposals": self.preset.proposals, "ablation": ablation, "channels": self.channels}
 
 
 def random_boxes(batch: int, proposals: int, seed: int, real: int | None = None) -> torch.Tensor:

@@ -35,6 +35,7 @@ VARIANTS = [
     im.Ablation(graph="paper", boxes_only=True),
     im.Ablation(interaction_graph=False, boxes_only=True, box_context=True),
     im.Ablation(interaction_graph=False, global_descriptor=False, boxes_only=True),
+    im.Ablation(graph="geometric", mask_padding=True, residual=True, boxes_only=True, box_linear=True),
 ]
 
 
