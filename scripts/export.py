@@ -66,7 +66,8 @@ def cmd_proposals(args: argparse.Namespace) -> None:
 def cmd_fixtures(args: argparse.Namespace) -> None:
     out_dir = Path(args.out_dir)
     importance_args = argparse.Namespace(
-        preset="tiny", checkpoint=None, random_init=onnx_export.FIXTURE_IMPORTANCE_SEED, random_init_version=1,
+        preset="tiny", checkpoint=None, random_init=onnx_export.FIXTURE_IMPORTANCE_SEED,
+        random_init_version=importance_model.RANDOM_INIT_VERSION,
         i3d_weights=None,
         **importance_model.variant_arguments(importance_model.Ablation()),
         opset=onnx_export.OPSET, provenance=[], importance_threshold=None,

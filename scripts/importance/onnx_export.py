@@ -33,8 +33,11 @@ DETECTOR_BOX_TOLERANCE_PX = 0.5
 DETECTOR_SCORE_MARGIN = 1e-3
 METADATA_KEY = "importance-cli"
 
-# Fixed seeds of the committed fixture models (fixtures/models/*-tiny.onnx).
-FIXTURE_IMPORTANCE_SEED = 7
+# Fixed seeds of the committed fixture models (fixtures/models/*-tiny.onnx). The importance
+# model's (random init version 2): of seeds 1-8, 6 keeps the scores apart across the boxes of
+# every clip checked (standard deviation >= 0.012; seed 7, before, gave 0.0065 on smooth clips
+# with version 2 and 1e-4 on uniform noise with version 1).
+FIXTURE_IMPORTANCE_SEED = 6
 FIXTURE_DETECTOR_SEED = 3
 # Chosen so that every fixture clip gets between 3 and 40 road-class detections (see README).
 FIXTURE_DETECTOR_THRESHOLD = 0.95

@@ -411,6 +411,34 @@ def test_coco_weights_without_network_fail_with_a_clear_message(tmp_path, capsys
     assert not out.exists()
 
 
+def test_the_tiny_fixture_model_scores_spread_across_boxes_on_any_clip() -> None:
+    """The goldens see a slot or box bug only where the boxes' scores differ: a standard
+    deviation of at least 0.01 across 40 boxes on smooth clips, uniform noise and the bundled
+    fixture clips (the first fixtures, random init version 1, gave 8.7e-4 on uniform noise)."""
+    from importance import reference
+
+    path = FIXTURE_MODELS / "importance-tiny.onnx"
+    assert metadata_of(path)["random_init_version"] == im.RANDOM_INIT_VERSION
+    model, preset = session(path), im.PRESETS["tiny"]
+    rng = np.random.default_rng(21)
+    centres, sizes = rng.uniform(0.1, 0.9, (40, 2)), rng.uniform(0.05, 0.4, (40, 2))
+    spread_boxes = np.clip(np.concatenate([centres - sizes / 2, centres + sizes / 2], 1), 0, 1)[None]
+    clips: list[tuple[str, np.ndarray, np.ndarray]] = []
+    for seed in range(3):
+        smooth, boxes = im.synthetic_inputs(preset, batch=1, seed=12 + seed)
+        noise = np.random.default_rng(13 + seed).uniform(-1, 1, smooth.shape).astype(np.float32)
+        clips += [(f"smooth {seed}", smooth.numpy(), boxes.numpy()), (f"noise {seed}", noise, boxes.numpy())]
+    for name in ("textured.mp4", "index.mp4", "frames"):
+        window, _ = reference.read_window(REPO / "fixtures" / "clips" / name, preset.frames, None, pad_short=False)
+        packed = np.stack([reference.resize_bilinear(f.rgb, preset.height, preset.width) for f in window])
+        clip = (packed / np.float32(127.5) - np.float32(1.0)).transpose(3, 0, 1, 2)[None].astype(np.float32)
+        clips.append((name, np.ascontiguousarray(clip), spread_boxes.astype(np.float32)))
+    for name, clip, boxes in clips:
+        for these in (boxes, spread_boxes.astype(np.float32)):
+            (scores,) = model.run(["scores"], {"clip": clip, "boxes": these})
+            assert scores.std() >= 0.01, f"{name}: {scores.std():.2g} across 40 boxes"
+
+
 def test_fixture_models_regenerate_identically(tmp_path) -> None:
     assert export.main(["fixtures", "--out-dir", str(tmp_path)]) == 0
     clip, boxes = im.synthetic_inputs(im.PRESETS["tiny"], batch=2, seed=77)
