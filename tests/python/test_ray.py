@@ -4,7 +4,7 @@ worker SIGKILLed at a random point (seed printed), Ctrl-C, resume, a clip that k
 twice, and the refusals before any work. The cluster is stopped by the PIDs the tests started
 (never `ray stop`, which ends every Ray process of the machine).
 
-Cost on 2 cores: about a minute (the cluster's start, five runs of a few seconds each, and one run
+Cost on 2 cores: 40 to 60 s (the cluster's start, five runs of a few seconds each, and two runs
 on a local Ray instance, whose start is about 7 s)."""
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -32,7 +33,22 @@ pytest.importorskip("ray", reason="ray is in scripts/requirements.txt")
 
 ROOT = Path(__file__).resolve().parents[2]
 CLI = ROOT / "target" / "release" / "importance-cli"
-RAY = Path(sys.executable).parent / "ray"
+# Ray turns 127.0.0.1 into the machine's address (services.resolve_ip_for_localhost, in `ray
+# start` and `ray.init` alike, so its servers listen on every interface); undone here, so that the
+# test cluster, its nodes and its drivers stay on the loopback.
+LOOPBACK = "import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "
+RAY_START = [
+    sys.executable,
+    "-c",
+    LOOPBACK + "import sys; from ray.scripts.scripts import main; sys.argv[0] = 'ray'; sys.exit(main())",
+    "start",
+]
+SCORE_DATASET = [
+    sys.executable,
+    "-c",
+    LOOPBACK + "import runpy; runpy.run_module('importance_cli.ray', run_name='__main__', alter_sys=True)",
+    "score-dataset",
+]
 MODELS = ROOT / "fixtures" / "models"
 MODEL_FLAGS = [
     "--importance-model",
@@ -103,9 +119,21 @@ def stop(processes: list[subprocess.Popen[bytes]]) -> None:
         p.wait(timeout=10)
 
 
+@dataclass
+class Cluster:
+    address: str
+    processes: list[subprocess.Popen[bytes]]
+
+    def listening(self) -> list[str]:
+        """The TCP addresses the cluster's processes listen on (from `ss`)."""
+        pids = {p.pid for p in self.processes} | descendants([p.pid for p in self.processes])
+        ss = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True, check=True).stdout
+        return [line.split()[3] for line in ss.splitlines() if any(f"pid={pid}," in line for pid in pids)]
+
+
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A head and a second node, one CPU each, on 127.0.0.1; yields the address."""
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    """A head and a second node, one CPU each, on 127.0.0.1."""
     base = tmp_path_factory.mktemp("ray")
     # Ray's socket paths must stay short (108 bytes): temp dirs of their own below /tmp.
     temps = [Path(f"/tmp/rt-{os.getpid()}-{i}") for i in range(2)]
@@ -117,8 +145,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     def node(i: int, first: list[str]) -> list[str]:
         p = others[7 * i : 7 * i + 7]
         return [
-            str(RAY),
-            "start",
+            *RAY_START,
             "--block",
             *first,
             "--node-ip-address=127.0.0.1",
@@ -155,7 +182,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
                 stderr=subprocess.STDOUT,
             )
         )
-        yield address
+        yield Cluster(address, processes)
     finally:
         stop(processes)
         for t in temps:
@@ -194,7 +221,7 @@ class Driver:
 
     def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "importance_cli.ray", "score-dataset", *args, *MODEL_FLAGS],
+            [*SCORE_DATASET, *args, *MODEL_FLAGS],
             env=env or ENV,
             stderr=subprocess.PIPE,
             text=True,
@@ -243,13 +270,13 @@ def records(path: Path) -> list[dict]:
 
 
 def test_a_cluster_run_with_a_killed_worker_equals_batch(
-    cluster: str, clips: Path, batch_lines: list[str], tmp_path: Path
+    cluster: Cluster, clips: Path, batch_lines: list[str], tmp_path: Path
 ) -> None:
     seed = int(os.environ.get("IMPORTANCE_CLI_RAY_SEED", random.randrange(1 << 30)))
     print(f"seed {seed} (IMPORTANCE_CLI_RAY_SEED={seed} repeats this run)")
     rng = random.Random(seed)
     out = tmp_path / "ray.jsonl"
-    driver = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster])
+    driver = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster.address])
     pids = driver.pids()
     victim, after = rng.choice(pids), rng.randrange(1, 12)
     wait_for_lines(out, after, driver)
@@ -262,16 +289,19 @@ def test_a_cluster_run_with_a_killed_worker_equals_batch(
     names = [r["clip"] for r in records(out)]
     assert len(names) == len(set(names)) == 26, log  # exactly one record per clip
     assert sorted(out.read_text().splitlines()) == batch_lines
+    # Loopback only: every server of the cluster listens on 127.0.0.1.
+    listening = cluster.listening()
+    assert listening and all(a.startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")) for a in listening), listening
     assert out.read_text().splitlines() == sorted(
         out.read_text().splitlines(), key=lambda line: json.loads(line)["clip"]
     )
 
 
 def test_ctrl_c_leaves_whole_lines_and_a_rerun_finishes(
-    cluster: str, clips: Path, batch_lines: list[str], tmp_path: Path
+    cluster: Cluster, clips: Path, batch_lines: list[str], tmp_path: Path
 ) -> None:
     out = tmp_path / "ray.jsonl"
-    driver = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster])
+    driver = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster.address])
     driver.pids()
     wait_for_lines(out, 5, driver)
     driver.process.send_signal(signal.SIGINT)
@@ -279,13 +309,13 @@ def test_ctrl_c_leaves_whole_lines_and_a_rerun_finishes(
     assert code == 130, "\n".join(driver.lines)
     done = records(out)  # every line whole
     assert 5 <= len(done) < 26
-    rerun = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster])
+    rerun = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster.address])
     assert rerun.wait() == 1, "\n".join(rerun.lines)
     assert f"{len([r for r in done if 'error' not in r])} skipped" in rerun.lines[-1]
     assert sorted(out.read_text().splitlines()) == batch_lines
 
 
-def test_refusals_come_before_any_work(cluster: str, clips: Path, tmp_path: Path) -> None:
+def test_refusals_come_before_any_work(cluster: Cluster, clips: Path, tmp_path: Path) -> None:
     # An output folder that is a file: batch's refusal and exit code, nothing created or changed.
     blocker = tmp_path / "results"
     blocker.write_text("mine\n")
@@ -315,9 +345,9 @@ def test_refusals_come_before_any_work(cluster: str, clips: Path, tmp_path: Path
     # A broken model: the CLI's message once, exit 4, no output.
     broken = tmp_path / "broken.onnx"
     broken.write_bytes(b"not a model")
-    flags = [str(clips), "--out", str(tmp_path / "o.jsonl"), "--address", cluster, "--quiet"]
+    flags = [str(clips), "--out", str(tmp_path / "o.jsonl"), "--address", cluster.address, "--quiet"]
     run = subprocess.run(
-        [sys.executable, "-m", "importance_cli.ray", "score-dataset", *flags, "--importance-model", str(broken)],
+        [*SCORE_DATASET, *flags, "--importance-model", str(broken)],
         env=ENV,
         capture_output=True,
         text=True,
@@ -340,7 +370,9 @@ def test_a_local_run_turns_a_clip_that_kills_its_worker_twice_into_an_error_reco
 ) -> None:
     out = tmp_path / "ray.jsonl"
     victim = str(clips / "clip03.mkv")
-    env = {**ENV, "IMPORTANCE_CLI_RAY_TEST_CRASH": victim}
+    # Ray's single-machine mode: a local instance on the loopback.
+    local = {**ENV, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    env = {**local, "IMPORTANCE_CLI_RAY_TEST_CRASH": victim}
     driver = Driver([str(clips), "--out", str(out), "--workers", "2"], env=env)
     assert driver.wait() == 1
     log = "\n".join(driver.lines)
@@ -354,7 +386,7 @@ def test_a_local_run_turns_a_clip_that_kills_its_worker_twice_into_an_error_reco
         clip = json.loads(line)["clip"]
         assert clip == victim or line == expected[clip]
     # The rerun without the crash scores it (and the two bad clips again), skipping the rest.
-    rerun = Driver([str(clips), "--out", str(out), "--workers", "2"])
+    rerun = Driver([str(clips), "--out", str(out), "--workers", "2"], env=local)
     assert rerun.wait() == 1
     assert rerun.lines[-1].startswith("importance_cli.ray: 1 scored, 2 failed, 23 skipped"), rerun.lines
     assert sorted(out.read_text().splitlines()) == batch_lines
