@@ -356,6 +356,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
     parser.add_argument("--channels", type=int, default=importance_model.BOXES_CHANNELS,
                         help="node width C of the boxes-only model")  # fmt: skip
+    parser.add_argument("--loss", choices=("hard-negative", "bce"), default="hard-negative",
+                        help="the paper's (all positives and the max(5 N_pos, 10) hardest negatives, over N_pos), or "
+                        "plain binary cross entropy over every real box (a variant, not the paper's)")  # fmt: skip
     parser.add_argument("--l2", type=float, default=5e-4, help="Keras L2 factor on the kernels (the paper's)")
     parser.add_argument("--no-augment", action="store_true", help="train on KITTI's geometry as it is")
     parser.add_argument("--all-drives", action="store_true",
@@ -397,15 +400,22 @@ class BoxesTrainer:
     """Adam with L2 on the kernels (Keras' l2 * sum(w^2) in the loss: weight_decay 2 * l2 on them)
     and the paper's hard-negative loss."""
 
-    def __init__(self, model: torch.nn.Module, lr: float, l2: float) -> None:
+    def __init__(self, model: torch.nn.Module, lr: float, l2: float, loss: str = "hard-negative") -> None:
         self.model = model
+        self.loss = loss
         kernels, others = training.kernel_parameters(model)
         self.optimizer = torch.optim.Adam([{"params": kernels, "weight_decay": 2.0 * l2},
                                            {"params": others, "weight_decay": 0.0}], lr=lr)  # fmt: skip
 
     def step(self, boxes: torch.Tensor, targets: torch.Tensor) -> float:
         self.model.train()
-        loss, _, _ = training.hard_negative_loss(self.model.logits(boxes), targets)
+        logits = self.model.logits(boxes)
+        if self.loss == "bce":  # every real slot, as logistic regression weighs them (not the paper's)
+            real = (~importance_model.padding_mask(boxes)).to(logits.dtype)
+            losses = torch.nn.functional.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+            loss = (losses * real).sum() / real.sum().clamp_min(1.0)
+        else:
+            loss, _, _ = training.hard_negative_loss(logits, targets)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -424,7 +434,7 @@ def train_run(args: argparse.Namespace, frames: list[Frame], split: Split, out_d
     preset = importance_model.PRESETS[args.preset]
     model = importance_model.BoxesImportanceModel(preset, model_args(args), getattr(args, "channels", 64)).eval()
     proposals = model.preset.proposals
-    trainer = BoxesTrainer(model, args.lr, args.l2)
+    trainer = BoxesTrainer(model, args.lr, args.l2, getattr(args, "loss", "hard-negative"))
     rng = np.random.default_rng(np.random.SeedSequence([args.seed, 28]))
     aug = NO_AUGMENT if args.no_augment else Augment()
     by_drive = {d: [f for f in frames if f.drive == d] for d in split.train + split.val + split.test}
