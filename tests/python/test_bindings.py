@@ -327,3 +327,16 @@ def test_bad_inputs_give_one_clear_error_and_change_nothing(scorer: importance_c
     assert sorted(os.listdir(tmp_path)) == ["results"]
     # The scorer still works after every one of them.
     assert scorer.score("fixtures/clips/textured.mp4")["objects"]
+
+
+def test_expand_inputs_takes_the_clips_batch_takes(tmp_path: Path) -> None:
+    out = tmp_path / "b.jsonl"
+    run = cli("batch", "fixtures/clips", "--out", out, "--quiet", *model_flags())
+    assert run.returncode == 1, run.stderr  # the fixture clips that fail on purpose
+    batch_order = [json.loads(line)["clip"] for line in out.read_text().splitlines()]
+    assert importance_cli.expand_inputs(["fixtures/clips"]) == batch_order
+    code, message = cli_message("batch", "fixtures/none", "--out", tmp_path / "c.jsonl", *model_flags())
+    with pytest.raises(importance_cli.UsageError) as missing:
+        importance_cli.expand_inputs(["fixtures/none"])
+    assert missing.value.exit_code == code == 2
+    assert str(missing.value) in message

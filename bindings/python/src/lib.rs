@@ -595,15 +595,7 @@ impl PyStream {
 fn expand_inputs(py: Python<'_>, inputs: Vec<PathBuf>) -> PyResult<Vec<String>> {
     py.detach(|| batch::expand(&inputs))
         .map(|clips| clips.iter().map(batch::Clip::name).collect())
-        .map_err(|e| {
-            let code = e.exit_code().code();
-            let exception = if code == ExitCode::Usage.code() {
-                UsageError::new_err(format!("batch: {e}"))
-            } else {
-                ImportanceError::new_err(format!("batch: {e}"))
-            };
-            annotate(exception, "batch", code)
-        })
+        .map_err(|e| batch_error(&e))
 }
 
 fn batch_error(e: &BatchError) -> PyErr {
