@@ -39,7 +39,7 @@ fn scored(half: &str, record: &Value) -> Vec<(String, f64)> {
         record["clip"].as_str().expect("a clip name")
     );
     let report = Cli::new()
-        .args(["score", fixture(&clip), "--proposals"])
+        .args(["score", fixture(&clip), "--models", "synth", "--proposals"])
         .arg(&file)
         .run()
         .success();
