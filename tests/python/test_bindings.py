@@ -108,6 +108,20 @@ def test_stream_yields_the_cli_stream_lines(scorer: importance_cli.Scorer) -> No
     first = next(iter(scorer.stream("fixtures/clips/textured.mp4", stride=1)))
     assert first["frame"]["index"] == 15
     assert scorer.score("fixtures/clips/textured.mp4")["frame"]["index"] > 15
+    # A call while a stream is open is refused at once (from inside the loop it would wait for
+    # ever), and close() frees the scorer.
+    stream = scorer.stream("fixtures/clips/textured.mp4", stride=1)
+    next(stream)
+    for call in (lambda: scorer.score("fixtures/clips/textured.mp4"), lambda: scorer.stream("x.mp4")):
+        with pytest.raises(importance_cli.UsageError, match="streaming a video"):
+            call()
+    stream.close()
+    assert list(stream) == []
+    assert scorer.score("fixtures/clips/textured.mp4")["frame"]["index"] > 15
+    # An error ends the stream, and the scorer is free again.
+    with pytest.raises(importance_cli.ClipError, match="no such file"):
+        list(scorer.stream("fixtures/clips/nope.mp4"))
+    assert scorer.score("fixtures/clips/textured.mp4")["frame"]["index"] > 15
 
 
 def test_batch_line_is_the_batch_record(scorer: importance_cli.Scorer, tmp_path: Path) -> None:

@@ -8,8 +8,10 @@
 //! sharing one, one call at a time) overlap.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
 
 use numpy::{PyReadonlyArray4, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -212,6 +214,9 @@ fn settings(o: Options) -> PyResult<Settings> {
 struct PyScorer {
     // Shared with a running `stream` (which holds the lock until it ends); one call at a time.
     inner: Arc<Mutex<LibScorer>>,
+    // Set while a stream holds `inner`: other calls are refused rather than left waiting (a
+    // call from inside the loop over the stream would wait for ever).
+    streaming: Arc<AtomicBool>,
     notes: Vec<String>,
     warnings: Vec<String>,
     reads_clip: bool,
@@ -223,6 +228,18 @@ struct PyScorer {
 
 // The closures that run without the GIL return library errors; they become exceptions once the
 // GIL is held again.
+impl PyScorer {
+    fn not_streaming(&self) -> PyResult<()> {
+        if self.streaming.load(Ordering::SeqCst) {
+            return Err(usage(
+                "this Scorer is streaming a video: exhaust or close() that stream first, or use \
+                 another Scorer",
+            ));
+        }
+        Ok(())
+    }
+}
+
 fn lock(scorer: &Mutex<LibScorer>) -> Result<MutexGuard<'_, LibScorer>, Error> {
     scorer
         .lock()
@@ -373,6 +390,7 @@ impl PyScorer {
             pad_short: settings.pad_short,
             models_json,
             inner: Arc::new(Mutex::new(scorer)),
+            streaming: Arc::new(AtomicBool::new(false)),
         })
     }
 
@@ -416,6 +434,7 @@ impl PyScorer {
     /// `importance-cli score CLIP [--frame K]`'s JSON document (one line, with its newline).
     #[pyo3(signature = (path, frame=None))]
     fn score_json(&self, py: Python<'_>, path: PathBuf, frame: Option<u64>) -> PyResult<String> {
+        self.not_streaming()?;
         let target = frame.map_or(Target::Last, Target::Frame);
         let inner = Arc::clone(&self.inner);
         py.detach(move || {
@@ -436,6 +455,7 @@ impl PyScorer {
         name: Option<String>,
         frame: Option<u64>,
     ) -> PyResult<String> {
+        self.not_streaming()?;
         let target = frame.map_or(Target::Last, Target::Frame);
         let inner = Arc::clone(&self.inner);
         py.detach(move || {
@@ -469,6 +489,7 @@ impl PyScorer {
         first_index: u64,
         fps: f64,
     ) -> PyResult<String> {
+        self.not_streaming()?;
         let frames = frames_from_array(&frames, first_index, fps)?;
         let inner = Arc::clone(&self.inner);
         let pad_short = self.pad_short;
@@ -510,41 +531,62 @@ impl PyScorer {
             start_s: start,
             end_s: end,
         };
+        if self.streaming.swap(true, Ordering::SeqCst) {
+            return Err(usage(
+                "this Scorer is streaming a video already: exhaust or close() that stream first, \
+                 or use another Scorer",
+            ));
+        }
         let inner = Arc::clone(&self.inner);
+        let streaming = Arc::clone(&self.streaming);
         // A rendezvous channel: the stream thread scores the next window only once the one
         // before was taken, so an abandoned iterator costs at most one window.
         let (tx, rx) = mpsc::sync_channel::<Result<String, Error>>(0);
-        std::thread::spawn(move || {
-            let mut scorer = match lock(&inner) {
-                Ok(s) => s,
-                Err(e) => {
-                    let _ = tx.send(Err(e));
-                    return;
-                }
-            };
-            let mut stream = match StreamScorer::new(&mut scorer, &path, &options) {
-                Ok(s) => s,
-                Err(e) => {
-                    let _ = tx.send(Err(e));
-                    return;
-                }
-            };
-            loop {
-                let item = match stream.next_scored() {
-                    Ok(Some(scored)) => to_json(&scored.report),
-                    Ok(None) => return,
-                    Err(e) => Err(e),
-                };
-                let stop = item.is_err();
-                // The receiver gone (the iterator dropped): stop decoding.
-                if tx.send(item).is_err() || stop {
-                    return;
-                }
-            }
+        let handle = std::thread::spawn(move || {
+            stream_windows(&inner, &path, &options, &tx);
+            // After the scorer's lock is released (inside), so a call that sees false gets it.
+            streaming.store(false, Ordering::SeqCst);
         });
         Ok(PyStream {
             rx: Mutex::new(Some(rx)),
+            handle: Mutex::new(Some(handle)),
         })
+    }
+}
+
+/// The stream thread: score the windows of `path` and send each record, until the end, an
+/// error, or the receiver is gone.
+fn stream_windows(
+    inner: &Mutex<LibScorer>,
+    path: &std::path::Path,
+    options: &StreamOptions,
+    tx: &mpsc::SyncSender<Result<String, Error>>,
+) {
+    let mut scorer = match lock(inner) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = tx.send(Err(e));
+            return;
+        }
+    };
+    let mut stream = match StreamScorer::new(&mut scorer, path, options) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = tx.send(Err(e));
+            return;
+        }
+    };
+    loop {
+        let item = match stream.next_scored() {
+            Ok(Some(scored)) => to_json(&scored.report),
+            Ok(None) => return,
+            Err(e) => Err(e),
+        };
+        let stop = item.is_err();
+        // The receiver gone (the iterator dropped): stop decoding.
+        if tx.send(item).is_err() || stop {
+            return;
+        }
     }
 }
 
@@ -552,6 +594,28 @@ impl PyScorer {
 #[pyclass(module = "importance_cli._native", name = "Stream")]
 struct PyStream {
     rx: Mutex<Option<mpsc::Receiver<Result<String, Error>>>>,
+    handle: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl PyStream {
+    /// Drop the receiver and wait for the thread (at most the window it is scoring), so that
+    /// the scorer is free again once this returns.
+    fn stop(&self) {
+        if let Ok(mut rx) = self.rx.lock() {
+            *rx = None;
+        }
+        let handle = self.handle.lock().ok().and_then(|mut h| h.take());
+        if let Some(handle) = handle {
+            // A panic in the stream thread was reported as the end of the stream already.
+            let _ = handle.join();
+        }
+    }
+}
+
+impl Drop for PyStream {
+    fn drop(&mut self) {
+        self.stop();
+    }
 }
 
 #[pymethods]
@@ -570,22 +634,22 @@ impl PyStream {
             let item = rx.recv();
             (rx, item)
         });
+        if let Ok(Ok(line)) = item {
+            *guard = Some(rx);
+            return Ok(Some(line));
+        }
+        drop(guard);
+        // The thread has ended or is ending: wait for it, so the scorer is free on return.
+        py.detach(|| self.stop());
         match item {
-            Ok(Ok(line)) => {
-                *guard = Some(rx);
-                Ok(Some(line))
-            }
             Ok(Err(e)) => Err(raise(&e)),
-            // The thread ended: no more windows.
-            Err(_) => Ok(None),
+            _ => Ok(None),
         }
     }
 
-    /// Stop the stream now (its thread ends after the window it is scoring).
-    fn close(&self) -> PyResult<()> {
-        let mut guard = self.rx.lock().map_err(|_| internal("stream", "poisoned"))?;
-        *guard = None;
-        Ok(())
+    /// Stop the stream now: returns once its thread has finished the window it was scoring.
+    fn close(&self, py: Python<'_>) {
+        py.detach(|| self.stop());
     }
 }
 

@@ -76,7 +76,8 @@ class Scorer:
     Raises `ModelError` for a missing or broken model (or runtime), `ProposalsError` for a bad
     proposals file, `UsageError` for a bad argument. `notes` and `warnings` are the lines the
     CLI prints on stderr. One scorer runs one call at a time (calls from several threads take
-    turns); use one scorer per thread for parallel work.
+    turns, except while a `stream` is open: then they raise `UsageError`); use one scorer per
+    thread for parallel work.
     """
 
     def __init__(
@@ -205,7 +206,9 @@ class Scorer:
         [start, end] seconds; each record is what `score(path, frame=k)` gives.
 
         The video is decoded once, in order, on a thread of its own, one window ahead of the
-        consumer; other calls on this scorer wait until the iterator is exhausted or closed.
+        consumer. While the stream is open, other calls on this scorer raise `UsageError` (from
+        inside the loop they could never proceed); exhaust it or `close()` it first, or use
+        another scorer.
         """
         return _Stream(self._native.stream_json(os.fspath(path), stride, start, end))
 
@@ -229,6 +232,7 @@ class _Stream(Iterator[Record]):
         return json.loads(next(self._native))
 
     def close(self) -> None:
+        """Stop decoding; returns once the window being scored is done and the scorer is free."""
         self._native.close()
 
 
