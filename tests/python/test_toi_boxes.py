@@ -311,3 +311,29 @@ def test_an_exported_toi_checkpoint_records_the_drives_it_was_trained_on(trained
     assert meta["trained_on"] == summary["trained_on"] and meta["trained"] is True
     assert meta["importance_threshold"] == 0.4 and meta["inputs"] == ["boxes"]
     assert "toi-boxes" in str(meta["training_command"])
+
+
+def test_the_bundled_road_model_is_clip_free_trained_on_the_15_drives_and_what_its_recipe_makes(tmp_path: Path) -> None:
+    import export
+
+    bundled = ROOT / "models" / "road" / "importance.onnx"
+    meta = metadata(bundled)
+    assert meta["inputs"] == ["boxes"] and not {"frames", "height", "width"} & set(meta)
+    drives = sorted(p.stem for p in TOI.glob("[0-9]*.txt"))
+    assert meta["trained_on"] == {"data": "TOI", "drives": drives, "validated_on": []}  # type: ignore[comparison-overlap]
+    flags = im.variant_flags(im.Ablation(**meta["ablation"]))  # type: ignore[arg-type]
+    threshold = str(meta["importance_threshold"])
+    command = str(meta["training_command"]).split()[1:]  # the recipe, as the metadata records it
+    epochs = command[command.index("--epochs") + 1]
+    train = [sys.executable, str(SCRIPTS / "train.py"), "toi-boxes", "--annotations", str(TOI), "--out-dir",
+             str(tmp_path), "--folds", "1", "--all-drives", "--threshold", threshold, "--epochs", epochs,
+             *[f for f in flags if f != "--boxes-only"]]  # fmt: skip
+    subprocess.run(train, check=True, capture_output=True, timeout=600)
+    out = tmp_path / "remade.onnx"
+    assert export.main(["importance", *flags, "--checkpoint", str(tmp_path / "model.pt"), "--importance-threshold",
+                        threshold, "--out", str(out)]) == 0  # fmt: skip
+    boxes = im.random_boxes(8, 40, 21, real=9).numpy()
+    scores = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]).run(None, {"boxes": boxes})[0]
+              for p in (bundled, out)]  # fmt: skip
+    np.testing.assert_array_equal(scores[0], scores[1])
+    assert metadata(out)["checkpoint_sha256"] != "" and metadata(out)["trained_on"] == meta["trained_on"]
