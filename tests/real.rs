@@ -250,3 +250,82 @@ fn batch_stream_and_render_on_both_real_clips() {
     }
     assert_eq!(count, indices.len());
 }
+
+/// One record's objects as (box, importance, important).
+fn objects(record: &Value) -> Vec<([f64; 4], f64, bool)> {
+    record["objects"]
+        .as_array()
+        .expect("objects")
+        .iter()
+        .map(|o| {
+            let importance = o["importance"].as_f64().expect("importance");
+            (boxed(&o["box"]), importance, o["important"] == true)
+        })
+        .collect()
+}
+
+fn stream_records(clip: &str) -> Vec<Value> {
+    let run = road("stream", clip).args(["--stride", "1"]).run();
+    assert_eq!(run.code, Some(0), "{run:?}");
+    run.stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+/// fixtures/real/derived/test_video_right_lane.mp4: test_video.mp4 cut so that the camera's
+/// centre line is in the black car's lane (fixtures/real/README.md). The black car, ahead in that
+/// lane, in the cut's pixels (its hand label at frame 37, less the cut's origin 510, 200).
+const RIGHT_LANE: &str = "fixtures/real/derived/test_video_right_lane.mp4";
+const CAR_AHEAD: [f64; 4] = [304.0, 210.0, 432.0, 292.0];
+/// The same car in test_video.mp4 itself, where it is in the lane to the right.
+const CAR_RIGHT_LANE: [f64; 4] = [814.0, 410.0, 942.0, 492.0];
+
+#[test]
+fn a_car_ahead_in_the_ego_lane_is_the_most_important_and_side_cars_are_not_marked() {
+    // Every window of the cut: the car ahead in the lane is first, and the only one marked.
+    let records = stream_records(RIGHT_LANE);
+    assert_eq!(records.len(), 38);
+    let mut marked_ahead = 0;
+    for record in &records {
+        let objects = objects(record);
+        let (top, _, top_marked) = objects[0];
+        assert!(
+            iou(top, CAR_AHEAD) >= IOU,
+            "not the car ahead first: {record}"
+        );
+        marked_ahead += usize::from(top_marked);
+        assert!(
+            objects[1..].iter().all(|o| !o.2),
+            "a car beside the lane is marked: {record}"
+        );
+    }
+    // Its importance crosses the model's threshold in most windows (30 of 38 when written).
+    assert!(
+        marked_ahead * 2 > records.len(),
+        "marked in {marked_ahead} of 38"
+    );
+
+    // The uncut clip: the same car, now in the lane to the right, is still the nearest and first,
+    // and the white car two lanes to the right is never marked.
+    for record in stream_records(CLIPS[0]) {
+        let objects = objects(&record);
+        assert!(iou(objects[0].0, CAR_RIGHT_LANE) >= IOU, "{record}");
+        assert!(objects[1..].iter().all(|o| !o.2), "{record}");
+    }
+
+    // The hand-labelled frames of solidWhiteRight.mp4, chosen before any road model ran on them:
+    // every car there is in the lanes to the left, and none is marked.
+    for k in [0, 100, 160, 220] {
+        let record = road("score", CLIPS[1])
+            .args(["--frame", &k.to_string()])
+            .run()
+            .success();
+        let objects = objects(&record);
+        assert!(objects.len() >= 3, "{record}");
+        assert!(
+            objects.iter().all(|o| !o.2),
+            "a car to the side is marked: {record}"
+        );
+    }
+}
