@@ -153,6 +153,20 @@ fn the_readme_synthetic_example_quotes_its_run() {
 }
 
 #[test]
+fn the_readme_real_road_picture_quotes_its_run() {
+    // The caption of the picture at the top: the default (road) models on the real clip.
+    let report = Cli::new()
+        .args(["score", "fixtures/real/udacity-vehicle-detection/test_video.mp4"])
+        .run()
+        .success();
+    let threshold = report["threshold"].as_f64().expect("threshold");
+    let mut values = importances(&report);
+    values.push(threshold);
+    let text = paragraph(&page("README.md"), "*The last frame of `fixtures/real/");
+    figures_hold("README.md's real-road picture", &text, &values, &values);
+}
+
+#[test]
 fn the_training_page_quotes_the_three_bundled_clips() {
     let mut values = Vec::new();
     for clip in SYNTH_CLIPS {
