@@ -119,7 +119,11 @@ echo "demo_models: importance threshold $threshold (F1 ${best% *} on fold $fold'
 # shellcheck disable=SC2086
 $py scripts/export.py importance --preset "$preset" --checkpoint "$checkpoint" $flags \
   --provenance "data=$data" --importance-threshold "$threshold" --out "$out_dir/importance.onnx"
-# Its int8 copy (--precision int8), calibrated on the first 32 training clips, checked on the next 16.
+# Its int8 copy (--precision int8), calibrated on the first 32 training clips and windows of the
+# bundled real and fixture clips, checked on the next 16 training clips.
 $py scripts/export.py quantize --model "$out_dir/importance.onnx" --clips "$clips" --calibration-clips 32 \
-  --check-clips 16 --out "$out_dir/importance-int8.onnx"
+  --check-clips 16 --calibration-video fixtures/real/udacity-lanelines/solidWhiteRight.mp4 \
+  --calibration-video fixtures/real/udacity-vehicle-detection/test_video.mp4 \
+  --calibration-video fixtures/clips/textured.mp4 --calibration-video fixtures/clips/index.mp4 \
+  --calibration-video fixtures/clips/frames --out "$out_dir/importance-int8.onnx"
 echo "demo_models: wrote $out_dir/detector.onnx, $out_dir/importance.onnx and $out_dir/importance-int8.onnx" >&2

@@ -9,6 +9,7 @@
   export.py proposals  --model DETECTOR.onnx --rpn-proposals N --out FILE   (fewer RPN proposals, no checkpoint)
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
   export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
+                       [--calibration-video CLIP ...] [--windows-per-video 4]
                        [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
   export.py yolo       --model SRC.onnx [--layout auto|yolox|ultralytics] [--labels FILE] [--score-threshold 0.3]
                        [--nms-iou 0.45] [--top-k 100] [--licence TEXT] --out FILE   (a YOLOX or Ultralytics ONNX
@@ -86,8 +87,12 @@ def cmd_fixtures(args: argparse.Namespace) -> None:
 def cmd_quantize(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     out = Path(args.out)
-    check = quantize.quantize_importance(Path(args.model), out, Path(args.clips), args.calibration_clips,
-                                         args.check_clips, args.tolerance)["check"]  # fmt: skip
+    videos = [Path(v) for v in args.calibration_video]
+    provenance = quantize.quantize_importance(
+        Path(args.model), out, Path(args.clips), args.calibration_clips, args.check_clips, args.tolerance,
+        videos, args.windows_per_video,
+    )  # fmt: skip
+    check = provenance["check"]
     print(f"{args.out}: {out.stat().st_size / 1e6:.1f} MB int8, max |int8 - float| = {check['max_abs_diff']:.3g} "  # type: ignore[index]
           f"(mean {check['mean_abs_diff']:.3g}) on {args.check_clips} held-out clips, "  # type: ignore[index]
           f"{time.perf_counter() - started:.1f} s", file=sys.stderr)  # fmt: skip
@@ -161,6 +166,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     quant.add_argument("--tolerance", type=float, default=quantize.INT8_TOLERANCE,
                        help="largest |int8 - float| score allowed on the check clips (default %(default)s; "
                             "untrained models, which nothing relies on, may need more)")  # fmt: skip
+    quant.add_argument("--calibration-video", action="append", default=[], metavar="CLIP",
+                       help="a video or frame directory whose windows join the calibration (repeatable): real "
+                            "clips keep real frames inside the activation ranges")  # fmt: skip
+    quant.add_argument("--windows-per-video", type=int, default=4,
+                       help="windows spread along each --calibration-video (default 4)")  # fmt: skip
     quant.add_argument("--out", required=True)
     quant.set_defaults(func=cmd_quantize)
 

@@ -641,6 +641,96 @@ fn int8_runs_the_int8_demo_model_near_the_float_one() {
     );
 }
 
+/// Every clip the project bundles, real dashcam clips included (issue 30, item 27).
+const BUNDLED_CLIPS: [&str; 16] = [
+    "fixtures/synth/crossing/clip_00001.mp4",
+    "fixtures/synth/lead_and_crossing/clip_00000.mp4",
+    "fixtures/synth/parked/clip_00000.mp4",
+    "fixtures/clips/textured.mp4",
+    "fixtures/clips/index.mp4",
+    "fixtures/clips/frames",
+    "fixtures/pairs/with_lead/clip_00000.mp4",
+    "fixtures/pairs/with_lead/clip_00001.mp4",
+    "fixtures/pairs/with_lead/clip_00002.mp4",
+    "fixtures/pairs/with_lead/clip_00003.mp4",
+    "fixtures/pairs/without_lead/clip_00000.mp4",
+    "fixtures/pairs/without_lead/clip_00001.mp4",
+    "fixtures/pairs/without_lead/clip_00002.mp4",
+    "fixtures/pairs/without_lead/clip_00003.mp4",
+    "fixtures/real/udacity-lanelines/solidWhiteRight.mp4",
+    "fixtures/real/udacity-vehicle-detection/test_video.mp4",
+];
+
+/// The int8 demo model in OpenVINO against the float one in ONNX Runtime on every bundled clip,
+/// on the same boxes: the demo detector's (fp32), and twelve fixed boxes across the frame (the
+/// detector finds little on real roads); as this CPU runs it, and as an AVX2 CPU without VNNI or
+/// AMX does (oneDNN's `ONEDNN_MAX_CPU_ISA=AVX2`, no model cache: the copy calibrated on synthetic
+/// clips alone was 0.29 off there on index.mp4, 0.09 here). docs/openvino.md gives the figures.
+#[test]
+fn int8_demo_model_stays_near_the_float_one_on_every_bundled_clip() {
+    int8_on_every_bundled_clip(None);
+    int8_on_every_bundled_clip(Some("AVX2"));
+}
+
+fn int8_on_every_bundled_clip(isa: Option<&str>) {
+    let mut worst = (0.0f64, "");
+    for clip in BUNDLED_CLIPS {
+        let detected = Cli::new()
+            .args(["score", fixture(clip), "--importance-model", DEMO])
+            .args(["--detector-model", "fixtures/models/synth/detector.onnx"])
+            .run()
+            .success();
+        let (width, height) = (
+            num(&detected["frame"]["width"]),
+            num(&detected["frame"]["height"]),
+        );
+        let mut boxes: Vec<Value> = detected["objects"].as_array().cloned().unwrap_or_default();
+        for i in 0..12 {
+            let (x, y) = ((i % 4) as f64, (i / 4) as f64);
+            let bbox = [
+                width * (0.05 + 0.22 * x),
+                height * (0.2 + 0.22 * y),
+                width * (0.05 + 0.22 * x + 0.12 + 0.05 * y),
+                height * (0.2 + 0.22 * y + 0.15 + 0.04 * x),
+            ];
+            boxes.push(serde_json::json!({"box": bbox, "label": "car", "score": 0.9}));
+        }
+        let dir = temp_dir();
+        let proposals = write(dir.path(), "p.json", &Value::Array(boxes).to_string());
+        let on_boxes = |cli: Cli, model: &str| {
+            cli.args(["--importance-model", model])
+                .arg("--proposals")
+                .arg(&proposals)
+                .run()
+                .success()
+        };
+        let f = on_boxes(Cli::new().args(["score", clip]), DEMO);
+        let mut int8 = with_openvino(Cli::new().args(["score", clip]), "int8");
+        if let Some(isa) = isa {
+            int8 = int8.env("ONEDNN_MAX_CPU_ISA", isa).arg("--no-cache");
+        }
+        let q = on_boxes(int8, fixture(DEMO_INT8));
+        let a = agreement(&f, &q, 1e-3);
+        assert_eq!(a.matched, a.counts.0, "{clip}: {a:?}");
+        assert!(a.counts.0 >= 12, "{clip}: {a:?}");
+        assert!(
+            a.max_importance <= 0.1,
+            "{clip} (ISA {isa:?}): int8 {:.3} from fp32 ({a:?})",
+            a.max_importance
+        );
+        if a.max_importance > worst.0 {
+            worst = (a.max_importance, clip);
+        }
+    }
+    eprintln!(
+        "int8 (OpenVINO, ISA {isa:?}) against fp32 (ONNX Runtime) on {} bundled clips: largest \
+         importance difference {:.3} ({})",
+        BUNDLED_CLIPS.len(),
+        worst.0,
+        worst.1
+    );
+}
+
 #[test]
 fn int8_of_a_float_model_exits_4() {
     with_openvino(score(fixture(TEXTURED)), "int8")

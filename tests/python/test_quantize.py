@@ -11,7 +11,7 @@ import onnx
 import pytest
 
 import export
-from importance import onnx_export, quantize, synth
+from importance import onnx_export, quantize, reference, synth
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "fixtures" / "models" / "synth" / "importance.onnx"
@@ -122,3 +122,55 @@ def test_quantize_never_overwrites_the_float_model(tmp_path: Path, clips: Path, 
     assert export.main(args) == 1
     assert "is the --model file" in capsys.readouterr().err
     assert model.read_bytes() == DEMO.read_bytes()
+
+
+# Every clip the project bundles, real dashcam clips included (issue 30, item 27).
+BUNDLED_CLIPS = [
+    "fixtures/synth/crossing/clip_00001.mp4",
+    "fixtures/synth/lead_and_crossing/clip_00000.mp4",
+    "fixtures/synth/parked/clip_00000.mp4",
+    "fixtures/clips/textured.mp4",
+    "fixtures/clips/index.mp4",
+    "fixtures/clips/frames",
+    *(f"fixtures/pairs/{half}/clip_0000{i}.mp4" for half in ("with_lead", "without_lead") for i in range(4)),
+    "fixtures/real/udacity-lanelines/solidWhiteRight.mp4",
+    "fixtures/real/udacity-vehicle-detection/test_video.mp4",
+]
+
+
+def test_the_bundled_int8_demo_model_stays_near_float_on_every_bundled_clip() -> None:
+    """On the same boxes (40 spread over the frame) for the last window of every bundled clip:
+    the copy calibrated on synth.py clips alone was 0.26 from float here on a paired scene."""
+    meta = metadata_of(DEMO)
+    frames, height, width, slots = (int(meta[k]) for k in ("frames", "height", "width", "proposals"))  # type: ignore[call-overload]
+    boxes = quantize.spread_boxes(slots, seed=5)
+    differences = {}
+    for name in BUNDLED_CLIPS:
+        window, _ = reference.read_window(REPO / name, frames, None, pad_short=True)
+        packed = np.stack([reference.resize_bilinear(f.rgb, height, width) for f in window])
+        clip = (packed / np.float32(127.5) - np.float32(1.0)).transpose(3, 0, 1, 2)[None].astype(np.float32)
+        feed = {"clip": np.ascontiguousarray(clip), "boxes": boxes}
+        worst, _ = quantize.score_difference(DEMO, DEMO_INT8, [feed], [-1.0] * 4)
+        differences[name] = worst
+    assert max(differences.values()) <= quantize.INT8_TOLERANCE, differences
+    # The real clips were part of its calibration.
+    calibration = metadata_of(DEMO_INT8)["quantization"]["calibration"]  # type: ignore[index]
+    assert {"fixtures/real/udacity-lanelines/solidWhiteRight.mp4"} <= set(calibration["videos"])  # type: ignore[index]
+
+
+def test_calibration_videos_add_windows_along_each_video(tmp_path: Path, clips: Path) -> None:
+    meta = metadata_of(DEMO)
+    video = REPO / "fixtures" / "clips" / "textured.mp4"
+    feeds = quantize.video_inputs([video], meta, 3)
+    assert len(feeds) == 3 and all(f["boxes"].shape == (1, meta["proposals"], 4) for f in feeds)
+    assert not np.array_equal(feeds[0]["clip"], feeds[-1]["clip"])  # windows along the video
+    out = tmp_path / "int8.onnx"
+    args = ["quantize", "--model", str(DEMO), "--clips", str(clips), "--calibration-clips", "4", "--check-clips", "2",
+            "--calibration-video", str(video), "--windows-per-video", "2", "--out", str(out)]  # fmt: skip
+    assert export.main(args) == 0
+    calibration = metadata_of(out)["quantization"]["calibration"]  # type: ignore[index]
+    assert calibration["videos"] == [str(video)] and calibration["windows_per_video"] == 2  # type: ignore[index]
+    missing = ["quantize", "--model", str(DEMO), "--clips", str(clips), "--calibration-video", str(tmp_path / "no.mp4"),
+               "--out", str(tmp_path / "x.onnx")]  # fmt: skip
+    assert export.main(missing) == 1
+    assert not (tmp_path / "x.onnx").exists()
