@@ -156,7 +156,10 @@ fn the_readme_synthetic_example_quotes_its_run() {
 fn the_readme_real_road_picture_quotes_its_run() {
     // The caption of the picture at the top: the default (road) models on the real clip.
     let report = Cli::new()
-        .args(["score", "fixtures/real/udacity-vehicle-detection/test_video.mp4"])
+        .args([
+            "score",
+            "fixtures/real/udacity-vehicle-detection/test_video.mp4",
+        ])
         .run()
         .success();
     let threshold = report["threshold"].as_f64().expect("threshold");
