@@ -9,7 +9,7 @@ cargo fmt --check
 cargo clippy --locked --all-targets --quiet -- -D warnings
 # The Python bindings, a second member of the workspace (pyo3 finds the venv's Python).
 cargo fmt --check -p importance-cli-python
-PYO3_PYTHON=.venv/bin/python cargo clippy --locked -p importance-cli-python --all-targets --quiet -- -D warnings
+PYO3_PYTHON="$PWD/.venv/bin/python" cargo clippy --locked -p importance-cli-python --all-targets --quiet -- -D warnings
 cargo test --locked --release
 # The second backend (cargo feature `openvino`, libraries from scripts/fetch_openvino.sh).
 cargo clippy --locked --all-targets --features openvino --quiet -- -D warnings
