@@ -142,12 +142,8 @@ fn batch_scores_clips_shorter_than_any_window_with_a_clip_free_model() {
         .arg(&out)
         .run();
     assert_eq!(run.code, Some(0), "{run:?}");
-    let text = std::fs::read_to_string(&out).unwrap();
-    let records: Vec<Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(records.len(), 2, "{text}");
+    let records = util::read_jsonl(&out);
+    assert_eq!(records.len(), 2, "{records:?}");
     for r in &records {
         assert!(r.get("error").is_none(), "{r}");
         assert_eq!(r["window"]["frames"], 1, "{r}");

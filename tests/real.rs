@@ -9,7 +9,7 @@ use std::path::Path;
 
 use importance_cli::video;
 use serde_json::Value;
-use util::{fixture, root, temp_dir, Cli, BOXES_TINY};
+use util::{fixture, iou, root, temp_dir, Cli, BOXES_TINY};
 
 const CLIPS: [&str; 2] = [
     "fixtures/real/udacity-vehicle-detection/test_video.mp4",
@@ -25,14 +25,6 @@ const VEHICLES: [&str; 3] = ["car", "truck", "bus"];
 fn boxed(v: &Value) -> [f64; 4] {
     let get = |i: usize| v[i].as_f64().unwrap_or_else(|| panic!("not a box: {v}"));
     [get(0), get(1), get(2), get(3)]
-}
-
-fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let w = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = w * h;
-    let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
-    inter / (area(a) + area(b) - inter)
 }
 
 fn tall(b: [f64; 4]) -> bool {
@@ -204,12 +196,8 @@ fn batch_stream_and_render_on_both_real_clips() {
         .arg(&out)
         .run();
     assert_eq!(run.code, Some(0), "{run:?}");
-    let text = std::fs::read_to_string(&out).unwrap();
-    let records: Vec<Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(records.len(), 2, "{text}");
+    let records = util::read_jsonl(&out);
+    assert_eq!(records.len(), 2, "{records:?}");
     for record in &records {
         assert!(record.get("error").is_none(), "{record}");
         // The batch record is the score record of the same clip.

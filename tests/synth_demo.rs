@@ -7,7 +7,7 @@
 mod util;
 
 use serde_json::Value;
-use util::{fixture, root, Cli};
+use util::{fixture, iou, root, Cli};
 
 const CLIPS: [&str; 3] = [
     "fixtures/synth/crossing",
@@ -26,14 +26,6 @@ fn labels(dir: &str) -> Value {
 fn corners(v: &Value) -> [f64; 4] {
     let get = |i: usize| v[i].as_f64().expect("a box holds four numbers");
     [get(0), get(1), get(2), get(3)]
-}
-
-fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let w = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
-    let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
-    let inter = w * h;
-    let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
-    inter / (area(a) + area(b) - inter)
 }
 
 /// One scored object: its clip, what the rules say of it (the kind of the important object it
