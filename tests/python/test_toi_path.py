@@ -46,8 +46,8 @@ def test_the_toi_path_runs_every_step_by_drive_and_resumes(tmp_path: Path, capfd
     fake_kitti(tmp_path / "kitti_raw", tmp_path / "toi")
     work = tmp_path / "work"
     args = ["--annotations", str(tmp_path / "toi"), "--kitti-raw", str(tmp_path / "kitti_raw"), "--work", str(work),
-            "--detector", str(ROOT / "models/synth/detector.onnx"), "--cli", str(CLI), "--preset", "tiny", "--epochs", "1",
-            "--batch-size", "2", "--lr", "3e-3", "--device", "cpu", "--threads", "1"]  # fmt: skip
+            "--detector", str(ROOT / "models/synth/detector.onnx"), "--cli", str(CLI), "--preset", "tiny",
+            "--epochs", "1", "--batch-size", "2", "--lr", "3e-3", "--device", "cpu", "--threads", "1"]  # fmt: skip
     assert toi.main(args) == 0
     err = capfd.readouterr().err
 
