@@ -57,7 +57,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--kitti-raw", type=Path, required=True, help="the KITTI raw root (2011_09_26/...)")
     parser.add_argument("--work", type=Path, required=True, help="where every step's outputs go")
     parser.add_argument("--detector", type=Path, required=True, help="the detector (ONNX, contract v1)")
-    parser.add_argument("--proposal-importance", type=Path, default=ROOT / "models" / "importance.onnx",
+    parser.add_argument("--proposal-importance", type=Path, default=ROOT / "models" / "synth" / "importance.onnx",
                         help="any importance model, for the proposals step's `batch` (scores unused)")  # fmt: skip
     parser.add_argument("--cli", type=Path, default=ROOT / "target" / "release" / "importance-cli")
     parser.add_argument("--frames", type=int, default=16, help="frames per clip, T")
