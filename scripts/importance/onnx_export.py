@@ -214,15 +214,22 @@ def boxes_fixture_args(out_dir: Path) -> argparse.Namespace:
 
 def training_data(checkpoint: Path) -> dict[str, object] | None:
     """What a checkpoint was trained on (`trained_on` in train.py toi-boxes' summary beside it)."""
+    trained_on = _summary_value(checkpoint, "trained_on", dict)
+    return trained_on if isinstance(trained_on, dict) else None
+
+
+def _summary_value(checkpoint: Path, key: str, kind: type) -> object | None:
+    """`key` of the first summary beside a checkpoint (`foldK.summary.json`, then `summary.json`) that
+    holds it as a `kind`; None when none does."""
     fold = checkpoint.name.split(".")[0]
     for name in (f"{fold}.summary.json", "summary.json"):
         try:
             summary = json.loads((checkpoint.parent / name).read_text())
         except (OSError, ValueError):
             continue
-        trained_on = summary.get("trained_on") if isinstance(summary, dict) else None
-        if isinstance(trained_on, dict):
-            return trained_on
+        value = summary.get(key) if isinstance(summary, dict) else None
+        if isinstance(value, kind):
+            return value
     return None
 
 
@@ -375,15 +382,8 @@ def limit_rpn_proposals(source: Path, out: Path, proposals: int) -> int:
 def training_command(checkpoint: Path) -> str | None:
     """The command that trained a checkpoint (train.py's `foldK*.pt` or `model*.pt`, train_detector.py's
     `detector.pt`), from the summary the script wrote beside it; None when there is none."""
-    fold = checkpoint.name.split(".")[0]
-    for name in (f"{fold}.summary.json", "summary.json"):
-        try:
-            summary = json.loads((checkpoint.parent / name).read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(summary, dict) and isinstance(summary.get("command"), str):
-            return summary["command"]
-    return None
+    command = _summary_value(checkpoint, "command", str)
+    return command if isinstance(command, str) else None
 
 
 def extra_provenance(pairs: list[str]) -> dict[str, object]:
