@@ -18,6 +18,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+import model_compare
 from importance import model as im
 from importance import onnx_export, toi_boxes
 
@@ -91,7 +92,8 @@ def test_the_committed_clip_free_fixture_is_what_export_py_fixtures_makes_and_it
     import export
 
     export.cmd_importance(onnx_export.boxes_fixture_args(tmp_path))
-    assert (tmp_path / "importance-boxes-tiny.onnx").read_bytes() == FIXTURE.read_bytes()
+    # The same graph and metadata; the weights within float rounding (see model_compare).
+    assert model_compare.weight_difference(tmp_path / "importance-boxes-tiny.onnx", FIXTURE) <= WEIGHT_TOLERANCE
     meta = metadata(FIXTURE)
     assert meta["inputs"] == ["boxes"] and "frames" not in meta and meta["trained"] is False
     session = ort.InferenceSession(str(FIXTURE), providers=["CPUExecutionProvider"])
@@ -313,6 +315,32 @@ def test_an_exported_toi_checkpoint_records_the_drives_it_was_trained_on(trained
     assert "toi-boxes" in str(meta["training_command"])
 
 
+# The bundled road model (made on an Intel CPU with AMX) against the one its recipe remakes on an AMD
+# CPU with AVX2: scores up to 0.022 apart, pooled AP 3.4e-4, 11-point AP 1.8e-6, mean per-drive AP
+# 4.9e-4 and F1 4.4e-3. The margins are 10 to 30 times that; the same recipe with 2 epochs instead of
+# 4 moves pooled AP by 0.018 and fails.
+FIGURE_MARGINS = {"ap_all": 0.01, "ap11": 0.01, "mean_drive_ap": 0.015, "f1": 0.02}
+# importance-boxes-tiny.onnx re-exported on the AMD CPU: 4.8e-7 from the committed weights (one last bit).
+WEIGHT_TOLERANCE = 1e-5
+
+
+def onnx_figures(model: Path, frames: list[toi_boxes.Frame], threshold: float) -> dict[str, float]:
+    """Pooled AP, F1 at `threshold` and the mean of per-drive APs (drives with an important box) of an
+    exported boxes-only model on `frames`, by the metric code of toi_boxes (eval's)."""
+    session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
+    boxes, _, real = toi_boxes.stacked(frames, 40)
+    (out,) = session.run(None, {"boxes": boxes.numpy()})
+    scored = toi_boxes.Scored(list(frames), [row[mask] for row, mask in zip(out, real.numpy(), strict=True)])
+    figures = scored.report([threshold] * len(frames))
+    per_drive = []
+    for drive in sorted({f.drive for f in frames}):
+        index = [i for i, f in enumerate(frames) if f.drive == drive]
+        if any(f.important.any() for f in (frames[i] for i in index)):
+            per_drive.append(toi_boxes.Scored([frames[i] for i in index], [scored.scores[i] for i in index])
+                             .report([threshold] * len(index))["ap_all"])  # fmt: skip
+    return {**figures, "mean_drive_ap": float(np.mean(per_drive))}
+
+
 def test_the_bundled_road_model_is_clip_free_trained_on_the_15_drives_and_what_its_recipe_makes(tmp_path: Path) -> None:
     import export
 
@@ -332,8 +360,10 @@ def test_the_bundled_road_model_is_clip_free_trained_on_the_15_drives_and_what_i
     out = tmp_path / "remade.onnx"
     assert export.main(["importance", *flags, "--checkpoint", str(tmp_path / "model.pt"), "--importance-threshold",
                         threshold, "--out", str(out)]) == 0  # fmt: skip
-    boxes = im.random_boxes(8, 40, 21, real=9).numpy()
-    scores = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]).run(None, {"boxes": boxes})[0]
-              for p in (bundled, out)]  # fmt: skip
-    np.testing.assert_array_equal(scores[0], scores[1])
+    # Retrained on another CPU the scores move (up to 0.022 between AVX2 and AMX), so what is compared
+    # is what a user relies on: the ranking figures on the 15 drives, pooled and per drive.
+    frames = toi_boxes.read_frames(toi_boxes.annotation_files([str(TOI)]))
+    bundled_figures, remade_figures = (onnx_figures(p, frames, float(threshold)) for p in (bundled, out))
+    for key, margin in FIGURE_MARGINS.items():
+        assert abs(bundled_figures[key] - remade_figures[key]) <= margin, (key, bundled_figures, remade_figures)
     assert metadata(out)["checkpoint_sha256"] != "" and metadata(out)["trained_on"] == meta["trained_on"]
