@@ -21,4 +21,8 @@ export IMPORTANCE_CLI_REQUIRE_OPENVINO=1
 # tests/python/test_bindings.py and test_ray.py (a two-node Ray cluster; about a minute) fail
 # rather than skip when the bindings are missing.
 export IMPORTANCE_CLI_REQUIRE_BINDINGS=1
-.venv/bin/python -m pytest -q
+# pytest gets an empty HOME of its own (removed after), so that nothing earlier runs left in the
+# home folder (~/.ray/auth_token, caches) can hide a missing step; nothing it runs needs ~/.cargo.
+home=$(mktemp -d)
+trap 'rm -rf "$home"' EXIT
+HOME="$home" .venv/bin/python -m pytest -q

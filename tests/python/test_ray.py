@@ -2,7 +2,10 @@
 cluster of two nodes on this machine (`ray start --block`, separate temp dirs, loopback only) with a
 worker SIGKILLed at a random point (seed printed), Ctrl-C, resume, a clip that kills its worker
 twice, and the refusals before any work. The cluster is stopped by the PIDs the tests started
-(never `ray stop`, which ends every Ray process of the machine).
+(never `ray stop`, which ends every Ray process of the machine). Every Ray process of the tests
+runs with a HOME of the tests' own and the auth token they make there (`ray get-auth-token
+--generate`; Ray 2.61 refuses to start a cluster without one), so nothing in the home folder
+counts.
 
 Cost on 2 cores: 40 to 60 s (the cluster's start, five runs of a few seconds each, and two runs
 on a local Ray instance, whose start is about 7 s)."""
@@ -37,11 +40,10 @@ CLI = ROOT / "target" / "release" / "importance-cli"
 # start` and `ray.init` alike, so its servers listen on every interface); undone here, so that the
 # test cluster, its nodes and its drivers stay on the loopback.
 LOOPBACK = "import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "
-RAY_START = [
+RAY = [
     sys.executable,
     "-c",
     LOOPBACK + "import sys; from ray.scripts.scripts import main; sys.argv[0] = 'ray'; sys.exit(main())",
-    "start",
 ]
 SCORE_DATASET = [
     sys.executable,
@@ -59,11 +61,35 @@ MODEL_FLAGS = [
     "--threads",
     "1",
 ]
+# Completed by the `ray_home` fixture (HOME and RAY_AUTH_TOKEN_PATH) before any test runs.
 ENV = {
-    **os.environ,
+    **{k: v for k, v in os.environ.items() if k not in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH", "RAY_AUTH_MODE")},
     "ORT_DYLIB_PATH": str(ROOT / ".ort" / "lib" / "libonnxruntime.so"),
     "RAY_USAGE_STATS_ENABLED": "0",
 }
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A home folder of the tests' own, with the cluster's auth token made in it as a user makes
+    it (`ray get-auth-token --generate` writes ~/.ray/auth_token); every Ray process and driver of
+    the tests gets HOME and RAY_AUTH_TOKEN_PATH pointing there."""
+    home = tmp_path_factory.mktemp("home")
+    made = subprocess.run(
+        [*RAY, "get-auth-token", "--generate"],
+        env={**ENV, "HOME": str(home)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    token = home / ".ray" / "auth_token"
+    assert made.returncode == 0 and token.is_file(), made.stderr
+    assert token.stat().st_mode & 0o077 == 0, oct(token.stat().st_mode)  # a secret: the owner's only
+    before = dict(ENV)
+    ENV.update(HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token))
+    yield home
+    ENV.clear()
+    ENV.update(before)
 
 
 def free_ports(n: int) -> list[int]:
@@ -145,7 +171,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     def node(i: int, first: list[str]) -> list[str]:
         p = others[7 * i : 7 * i + 7]
         return [
-            *RAY_START,
+            *RAY,
+            "start",
             "--block",
             *first,
             "--node-ip-address=127.0.0.1",
@@ -172,7 +199,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
         # The second node joins once the head's GCS listens.
         deadline = time.monotonic() + 60
         while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
-            assert time.monotonic() < deadline, (base / "head.log").read_text()
+            assert processes[0].poll() is None and time.monotonic() < deadline, (base / "head.log").read_text()
             time.sleep(0.2)
         processes.append(
             subprocess.Popen(
