@@ -108,6 +108,9 @@ STREAM_CLIP_FPS = 25.0
 VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS, ORT_ROAD]
 # The stream rows' video: a real one, 1280x720, 38 frames (23 windows at stride 1).
 STREAM_CLIP = REPO / "fixtures" / "real" / "udacity-vehicle-detection" / "test_video.mp4"
+# Rows (g): the real clips (two dashcam clips and the ego-lane cut of the first).
+REAL_CLIPS = [STREAM_CLIP, REPO / "fixtures" / "real" / "udacity-lanelines" / "solidWhiteRight.mp4",
+              REPO / "fixtures" / "real" / "derived" / "test_video_right_lane.mp4"]  # fmt: skip
 OPENVINO_LIBS = REPO / ".openvino" / "lib"
 # Clips and models of the bf16 agreement check: the demo models on the bundled synthetic clips.
 AGREEMENT_CLIPS = [
@@ -429,6 +432,34 @@ def bench_batch(clips: list[Path], variant: Variant) -> Row:
                stage_medians(timings), proc.peak_rss_kib, note)  # fmt: skip
 
 
+def bench_road_pipelines(clips: list[Path], repeat: int) -> list[Row]:
+    """(g) the independent Python road pipeline (scripts/road_pipeline.py: OpenCV, the raw YOLOX-Nano
+    in onnxruntime, numpy decoding and NMS, the same importance model) and (g-batch) `importance-cli
+    batch` with the road models, each one process over the real clips, model loading and the
+    interpreter's start included; alternating, `repeat` runs each, seconds per clip (median)."""
+    python_cmd = [sys.executable, str(SCRIPTS / "road_pipeline.py"), *map(str, clips)]
+    python_runs: list[Proc] = []
+    batch_runs: list[Proc] = []
+    for _ in range(repeat):
+        python_runs.append(run(python_cmd))
+        with tempfile.TemporaryDirectory(dir=CACHE, prefix="road-batch.") as tmp:
+            out = Path(tmp) / "out.jsonl"
+            batch_runs.append(run([str(BINARY), "batch", *map(str, clips), "--out", str(out), "--quiet",
+                                   *ORT_ROAD_SET.models()]))  # fmt: skip
+            records = [json.loads(line) for line in out.read_text().splitlines()]
+        if len(records) != len(clips) or any("error" in r for r in records):
+            raise BenchError("batch did not score every real clip")
+    names = ", ".join(c.name for c in clips)
+    return [
+        Row("g", "independent Python road pipeline, one process (OpenCV, onnxruntime, numpy)",
+            median([p.wall_s for p in python_runs]) / len(clips), {}, max(p.peak_rss_kib for p in python_runs),
+            f"{len(clips)} real clips ({names}); incl. model loading"),
+        Row("g-batch", f"importance-cli batch ({ORT_ROAD_SET.label}), one process",
+            median([p.wall_s for p in batch_runs]) / len(clips), {}, max(p.peak_rss_kib for p in batch_runs),
+            "the same clips; incl. model loading"),
+    ]  # fmt: skip
+
+
 def bench_stream(clip: Path, variant: Variant) -> Row:
     """`stream --stride 1` (every window): per frame, the median interval between consecutive records, so that
     model loading and the first window's decoding stay out; stages from those records too."""
@@ -748,6 +779,11 @@ def report(results: dict[str, object]) -> str:
         checks.append(f"road set (clip-free, one frame decoded): 10-minute video ÷ 1-s clip = "
                       f"{long_road['long_s'] / long_road['short_s']:.2f} (target ≤ 1.2; decode "
                       f"{long_road['long_decode_s']:.3f} s vs {long_road['short_decode_s']:.3f} s)")  # fmt: skip
+    python_road, batch_road = by_key.get("g"), by_key.get("g-batch")
+    if python_road and batch_road:
+        ratio = python_road.per_clip_s / batch_road.per_clip_s
+        checks.append(f"the real clips, independent Python road pipeline (g) ÷ importance-cli batch (g-batch), "
+                      f"model loading included = {ratio:.2f} (target ≥ 3)")  # fmt: skip
     road_stream = by_key.get("s-roadset")
     if road_stream:
         stages = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in road_stream.stages.items() if k != "total")
@@ -909,6 +945,7 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             steps.append(("stream", lambda v=variant: rows.append(bench_stream(STREAM_CLIP, v))))
         if "road" in only and variant == ORT_ROAD:
             steps.append(("stream", lambda: rows.append(bench_stream(STREAM_CLIP, ORT_ROAD_SET))))
+            steps.append(("g", lambda: rows.extend(bench_road_pipelines(REAL_CLIPS, max(repeat, 3)))))
         if "e" in only:
             steps.append(("e", lambda v=variant: rows.append(bench_sessions(samples[0], repeat, v))))
         if long is not None and variant == ORT:

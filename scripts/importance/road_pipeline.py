@@ -18,7 +18,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import onnx
 import onnxruntime as ort
 
 # torchvision's 91-id COCO category ids of YOLOX's 80 classes, and the names of the road ones.
@@ -59,28 +58,27 @@ class RoadPipeline:
             strides.append(np.full((grids[-1].shape[0], 1), s))
         self.grid, self.stride = np.concatenate(grids), np.concatenate(strides)
         self.settings = settings
-        props = {p.key: p.value for p in onnx.load(str(importance), load_external_data=False).metadata_props}
-        meta = json.loads(props.get("importance-cli", "{}"))
+        meta = json.loads(self.importance.get_modelmeta().custom_metadata_map.get("importance-cli", "{}"))
         self.threshold = float(meta.get("importance_threshold", 0.5))
 
     def last_frame(self, clip: Path) -> tuple[np.ndarray, int]:
-        """The clip's last frame (BGR uint8) and its index. Every frame is demuxed and decoded (grab);
-        only the frame the container says is last is converted (retrieve), and any frame after it too,
-        in case the container's count is short."""
+        """The clip's last frame (BGR uint8) and its index. OpenCV seeks to the frame the container
+        says is last (it decodes from the keyframe before it, as the CLI does); any frame after it is
+        read too, in case the container's count is short."""
         capture = cv2.VideoCapture(str(clip))
         if not capture.isOpened():
             raise ValueError(f"{clip}: OpenCV cannot open it")
-        expected_last = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) - 1
-        index, frame = -1, None
-        while capture.grab():
-            index += 1
-            if index >= expected_last:
-                ok, frame = capture.retrieve()
-                if not ok:
-                    raise ValueError(f"{clip}: frame {index} does not convert")
+        index = max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) - 1, 0)
+        capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, frame = capture.read()
+        if not ok:
+            raise ValueError(f"{clip}: no frame {index}")
+        while True:
+            ok, following = capture.read()
+            if not ok:
+                break
+            index, frame = index + 1, following
         capture.release()
-        if frame is None:
-            raise ValueError(f"{clip}: no frame decoded")
         return frame, index
 
     def detect(self, bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
