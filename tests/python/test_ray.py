@@ -1,17 +1,19 @@
 """`python -m importance_cli.ray score-dataset` against `importance-cli batch` on the same clips: a
 cluster of two nodes on this machine (`ray start --block`, separate temp dirs, loopback only) with a
 worker SIGKILLed at a random point (seed printed), Ctrl-C, resume, a clip that kills its worker
-twice, and the refusals before any work. The cluster is stopped by the PIDs the tests started
-(never `ray stop`, which ends every Ray process of the machine). Every Ray process of the tests
-runs with a HOME of the tests' own and the auth token they make there (`ray get-auth-token
---generate`; Ray 2.61 refuses to start a cluster without one), so nothing in the home folder
-counts.
+twice, and the refusals before any work; a local run (the product as a user runs it, Ray
+unpatched) that listens on the loopback only and stops on SIGTERM with whole lines. The cluster
+is stopped by the PIDs the tests started (never `ray stop`, which ends every Ray process of the
+machine). Every Ray process of the tests runs with a HOME of the tests' own and the auth token
+they make there (`ray get-auth-token --generate`; Ray 2.61 refuses to start a cluster without
+one), so nothing in the home folder counts.
 
-Cost on 2 cores: 40 to 60 s (the cluster's start, five runs of a few seconds each, and two runs
-on a local Ray instance, whose start is about 7 s)."""
+Cost on 2 cores: 50 to 75 s when quiet (the cluster's start, six runs of a few seconds each, and
+three runs on a local Ray instance, whose start is about 7 s)."""
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import random
@@ -51,6 +53,8 @@ SCORE_DATASET = [
     LOOPBACK + "import runpy; runpy.run_module('importance_cli.ray', run_name='__main__', alter_sys=True)",
     "score-dataset",
 ]
+# The product as a user runs it, Ray unpatched: a local run must keep to the loopback by itself.
+PRODUCT = [sys.executable, "-m", "importance_cli.ray", "score-dataset"]
 MODELS = ROOT / "fixtures" / "models"
 MODEL_FLAGS = [
     "--importance-model",
@@ -123,6 +127,49 @@ def descendants(pids: list[int]) -> set[int]:
     return found
 
 
+def start_time(pid: int) -> str | None:
+    """When the process `pid` started (/proc/PID/stat), to tell it from a later one of that PID."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[19]
+    except OSError:
+        return None
+
+
+def listening(pids: set[int]) -> dict[int, list[str]]:
+    """The TCP addresses each of `pids` listens on: its sockets (/proc/PID/fd) found by inode in
+    /proc/net/tcp and tcp6 (state 0A, LISTEN)."""
+    owner: dict[str, int] = {}
+    for pid in pids:
+        try:
+            fds = list((Path("/proc") / str(pid) / "fd").iterdir())
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                owner[target[len("socket:[") : -1]] = pid
+    found: dict[int, list[str]] = {}
+    for table in ("tcp", "tcp6"):
+        for row in Path(f"/proc/net/{table}").read_text().splitlines()[1:]:
+            fields = row.split()
+            if fields[3] == "0A" and fields[9] in owner:
+                host, port = fields[1].split(":")
+                # Each 32-bit word of the address is printed in the host's byte order.
+                words = [bytes.fromhex(host[i : i + 8]) for i in range(0, len(host), 8)]
+                raw = b"".join(w[::-1] if sys.byteorder == "little" else w for w in words)
+                found.setdefault(owner[fields[9]], []).append(f"{ipaddress.ip_address(raw)} {int(port, 16)}")
+    return found
+
+
+def loopback(address: str) -> bool:
+    ip = ipaddress.ip_address(address.split()[0])
+    mapped = getattr(ip, "ipv4_mapped", None)
+    return ip.is_loopback or (mapped is not None and mapped.is_loopback)
+
+
 def stop(processes: list[subprocess.Popen[bytes]]) -> None:
     """SIGTERM to the `ray start --block` processes we started (they stop their node), then
     SIGKILL for anything of theirs still there."""
@@ -151,10 +198,9 @@ class Cluster:
     processes: list[subprocess.Popen[bytes]]
 
     def listening(self) -> list[str]:
-        """The TCP addresses the cluster's processes listen on (from `ss`)."""
+        """The TCP addresses the cluster's processes listen on."""
         pids = {p.pid for p in self.processes} | descendants([p.pid for p in self.processes])
-        ss = subprocess.run(["ss", "-ltnpH"], capture_output=True, text=True, check=True).stdout
-        return [line.split()[3] for line in ss.splitlines() if any(f"pid={pid}," in line for pid in pids)]
+        return [a for addresses in listening(pids).values() for a in addresses]
 
 
 @pytest.fixture(scope="module")
@@ -246,9 +292,9 @@ def batch_lines(clips: Path, tmp_path_factory: pytest.TempPathFactory) -> list[s
 class Driver:
     """score-dataset in a process of its own, its stderr read as it comes."""
 
-    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+    def __init__(self, args: list[str], env: dict[str, str] | None = None, command: list[str] = SCORE_DATASET) -> None:
         self.process = subprocess.Popen(
-            [*SCORE_DATASET, *args, *MODEL_FLAGS],
+            [*command, *args, *MODEL_FLAGS],
             env=env or ENV,
             stderr=subprocess.PIPE,
             text=True,
@@ -317,8 +363,8 @@ def test_a_cluster_run_with_a_killed_worker_equals_batch(
     assert len(names) == len(set(names)) == 26, log  # exactly one record per clip
     assert sorted(out.read_text().splitlines()) == batch_lines
     # Loopback only: every server of the cluster listens on 127.0.0.1.
-    listening = cluster.listening()
-    assert listening and all(a.startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")) for a in listening), listening
+    addresses = cluster.listening()
+    assert addresses and all(loopback(a) for a in addresses), addresses
     assert out.read_text().splitlines() == sorted(
         out.read_text().splitlines(), key=lambda line: json.loads(line)["clip"]
     )
@@ -397,10 +443,8 @@ def test_a_local_run_turns_a_clip_that_kills_its_worker_twice_into_an_error_reco
 ) -> None:
     out = tmp_path / "ray.jsonl"
     victim = str(clips / "clip03.mkv")
-    # Ray's single-machine mode: a local instance on the loopback.
-    local = {**ENV, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-    env = {**local, "IMPORTANCE_CLI_RAY_TEST_CRASH": victim}
-    driver = Driver([str(clips), "--out", str(out), "--workers", "2"], env=env)
+    env = {**ENV, "IMPORTANCE_CLI_RAY_TEST_CRASH": victim}
+    driver = Driver([str(clips), "--out", str(out), "--workers", "2"], env=env, command=PRODUCT)
     assert driver.wait() == 1
     log = "\n".join(driver.lines)
     assert log.count(f"died while scoring {victim}") == 2, log
@@ -413,7 +457,44 @@ def test_a_local_run_turns_a_clip_that_kills_its_worker_twice_into_an_error_reco
         clip = json.loads(line)["clip"]
         assert clip == victim or line == expected[clip]
     # The rerun without the crash scores it (and the two bad clips again), skipping the rest.
-    rerun = Driver([str(clips), "--out", str(out), "--workers", "2"], env=local)
+    rerun = Driver([str(clips), "--out", str(out), "--workers", "2"], command=PRODUCT)
     assert rerun.wait() == 1
     assert rerun.lines[-1].startswith("importance_cli.ray: 1 scored, 2 failed, 23 skipped"), rerun.lines
+    assert sorted(out.read_text().splitlines()) == batch_lines
+
+
+def test_a_local_run_listens_on_the_loopback_only_and_sigterm_leaves_whole_lines(
+    cluster: Cluster, clips: Path, batch_lines: list[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "ray.jsonl"
+    driver = Driver([str(clips), "--out", str(out), "--workers", "2"], command=PRODUCT)
+    workers = driver.pids()
+    wait_for_lines(out, 3, driver)
+    # A worker stopped: the run cannot end on its own before the SIGTERM, however fast it goes.
+    os.kill(workers[0], signal.SIGSTOP)
+    tree = {pid: start_time(pid) for pid in {driver.process.pid} | descendants([driver.process.pid])}
+    try:
+        # The instance (GCS, raylet, agents) and both workers, all up now: every listening
+        # socket of the run's processes on the loopback.
+        sockets = listening(set(tree))
+        driver.process.send_signal(signal.SIGTERM)
+        code = driver.wait(timeout=120)
+    finally:
+        # Whatever of the run is left (nothing, when its shutdown worked), by the PIDs it had.
+        for pid, start in tree.items():
+            if start is not None and start_time(pid) == start:
+                os.kill(pid, signal.SIGKILL)
+        driver.process.wait(timeout=10)
+    log = "\n".join(driver.lines)
+    assert set(workers) <= set(sockets), (workers, sockets)
+    outside = {pid: a for pid, addresses in sockets.items() for a in addresses if not loopback(a)}
+    assert not outside, (outside, sockets)
+    # SIGTERM: batch's exit code, whole lines only, and a rerun (on the cluster) that finishes.
+    assert code == 143, log
+    assert driver.lines[-1].endswith("(interrupted)"), log
+    done = records(out)
+    assert 3 <= len(done) < 26
+    rerun = Driver([str(clips), "--out", str(out), "--workers", "2", "--address", cluster.address])
+    assert rerun.wait() == 1, "\n".join(rerun.lines)
+    assert f"{len([r for r in done if 'error' not in r])} skipped" in rerun.lines[-1]
     assert sorted(out.read_text().splitlines()) == batch_lines

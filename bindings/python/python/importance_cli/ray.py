@@ -17,13 +17,14 @@ error record (stage `worker`) instead. Nothing is written twice: only the driver
 clip's line is written once, when its result arrives. Ctrl-C (or SIGTERM) stops with whole lines
 only (exit 130 or 143); the next run resumes.
 
-Without `--address` a local Ray instance is started (and stopped at the end); docs/many-machines.md
-describes a cluster run.
+Without `--address` a local Ray instance is started (and stopped at the end), listening on
+127.0.0.1 only; docs/many-machines.md describes a cluster run.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
 import os
@@ -43,6 +44,8 @@ PROG = "importance_cli.ray"
 CRASH_ENV = "IMPORTANCE_CLI_RAY_TEST_CRASH"
 # Variables the workers need to find what the driver finds (on a cluster they do not inherit it).
 PASSED_ENV = ("ORT_DYLIB_PATH", "OPENVINO_LIB_DIR", "IMPORTANCE_CLI_MODELS", "XDG_CACHE_HOME")
+# 0: Ray's single-machine mode (ray_constants.ENABLE_RAY_CLUSTER), whose node address is 127.0.0.1.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
 def say(message: str) -> None:
@@ -143,8 +146,14 @@ class Progress:
         return failed
 
 
-def _import_ray() -> Any:
+def _import_ray(local: bool) -> Any:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if local:
+        # Ray's single-machine mode (its default on macOS and Windows): the node's address is the
+        # loopback, so the local instance's servers (GCS, raylet, agents, workers) listen on
+        # 127.0.0.1 only. On Linux Ray would otherwise take the machine's address and listen on
+        # every interface. Read once, when Ray is imported; the instance's processes inherit it.
+        os.environ[LOCAL_ONLY_ENV] = "0"
     try:
         import ray
     except ImportError as e:  # pragma: no cover - ray is in scripts/requirements.txt
@@ -188,7 +197,8 @@ def run(options: Options) -> int:
         say(str(e))
         return getattr(e, "exit_code", 2)
     names = output.clips()
-    ray = _import_ray()
+    local = options.address is None
+    ray = _import_ray(local)
     summary = Summary()
     stop_code: list[int] = []
 
@@ -197,7 +207,6 @@ def run(options: Options) -> int:
         raise Stopped
 
     previous = signal.signal(signal.SIGTERM, on_term)
-    local = options.address is None
     try:
         env = {k: os.environ[k] for k in PASSED_ENV if k in os.environ}
         init: dict[str, Any] = {
@@ -214,6 +223,18 @@ def run(options: Options) -> int:
                 _temp_dir=options.temp_dir,
             )
         ray.init(**{k: v for k, v in init.items() if v is not None or k == "address"})
+        # ray.init puts its own SIGTERM handlers in place (Python's, and the core worker's fatal
+        # signal handler, which aborts the process): ours again, for exit 143 with whole lines.
+        signal.signal(signal.SIGTERM, on_term)
+        node_ip = ray.util.get_node_ip_address()
+        if local and not ipaddress.ip_address(node_ip).is_loopback:
+            # Ray imported before run() could choose its single-machine mode: refused, not exposed.
+            output.close()
+            say(
+                f"settings: the local Ray instance took the address {node_ip}, not the loopback; "
+                f"set {LOCAL_ONLY_ENV}=0 before Ray is imported"
+            )
+            return 2
         crash_on = [c for c in os.environ.get(CRASH_ENV, "").split(",") if c]
         pool = Pool(ray, options, crash_on)
         actors = [pool.start() for _ in range(options.workers)]
