@@ -17,6 +17,7 @@ import ipaddress
 import json
 import os
 import random
+import shlex
 import shutil
 import signal
 import socket
@@ -56,6 +57,7 @@ SCORE_DATASET = [
 # The product as a user runs it, Ray unpatched: a local run must keep to the loopback by itself.
 PRODUCT = [sys.executable, "-m", "importance_cli.ray", "score-dataset"]
 MODELS = ROOT / "fixtures" / "models"
+RECIPE = ROOT / "docs" / "many-machines.md"
 MODEL_FLAGS = [
     "--importance-model",
     str(MODELS / "importance-tiny.onnx"),
@@ -73,14 +75,37 @@ ENV = {
 }
 
 
+def recipe() -> list[list[str]]:
+    """The `ray` commands of docs/many-machines.md's cluster recipe (its first `sh` block under
+    `## A cluster`), split as the shell splits them, without the program: the token's, the
+    head's, the other nodes'. The tests run these, so that the page cannot drift."""
+    section = RECIPE.read_text().split("\n## A cluster\n", 1)[1]
+    block = section.split("```sh\n", 1)[1].split("```", 1)[0]
+    commands = [shlex.split(line)[1:] for line in block.splitlines() if line.startswith(".venv/bin/ray ")]
+    shape = [(c[0], "--head" in c) for c in commands]
+    assert shape == [("get-auth-token", False), ("start", True), ("start", False)], commands
+    return commands
+
+
+def on_this_machine(command: list[str], values: dict[str, str]) -> list[str]:
+    """A recipe command with the values of `values`' options (`--port=6379` -> a free port,
+    HEAD and NODE -> 127.0.0.1) in place of the page's; every other word as the page has it."""
+    args = []
+    for arg in command:
+        key, eq, _ = arg.partition("=")
+        args.append(f"{key}={values[key]}" if eq and key in values else arg)
+    assert not [a for a in args if "HEAD" in a or "NODE" in a or "6379" in a], args
+    return args
+
+
 @pytest.fixture(scope="module", autouse=True)
 def ray_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    """A home folder of the tests' own, with the cluster's auth token made in it as a user makes
-    it (`ray get-auth-token --generate` writes ~/.ray/auth_token); every Ray process and driver of
-    the tests gets HOME and RAY_AUTH_TOKEN_PATH pointing there."""
+    """A home folder of the tests' own, with the cluster's auth token made in it by the recipe's
+    first command (`ray get-auth-token --generate` writes ~/.ray/auth_token); every Ray process
+    and driver of the tests gets HOME and RAY_AUTH_TOKEN_PATH pointing there."""
     home = tmp_path_factory.mktemp("home")
     made = subprocess.run(
-        [*RAY, "get-auth-token", "--generate"],
+        [*RAY, *recipe()[0]],
         env={**ENV, "HOME": str(home)},
         capture_output=True,
         text=True,
@@ -205,7 +230,7 @@ class Cluster:
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
-    """A head and a second node, one CPU each, on 127.0.0.1."""
+    """A head and a second node, one CPU each, on 127.0.0.1, started with the recipe's commands."""
     base = tmp_path_factory.mktemp("ray")
     # Ray's socket paths must stay short (108 bytes): temp dirs of their own below /tmp.
     temps = [Path(f"/tmp/rt-{os.getpid()}-{i}") for i in range(2)]
@@ -214,16 +239,17 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
     address = f"127.0.0.1:{port}"
     processes: list[subprocess.Popen[bytes]] = []
 
-    def node(i: int, first: list[str]) -> list[str]:
+    values = {"--node-ip-address": "127.0.0.1", "--port": str(port), "--address": address, "--num-cpus": "1"}
+
+    def node(i: int) -> list[str]:
         p = others[7 * i : 7 * i + 7]
         return [
             *RAY,
-            "start",
+            *on_this_machine(recipe()[1 + i], values),
+            # What two nodes on one machine need beside the page's words.
+            *(["--include-dashboard=false"] if i == 0 else []),
             "--block",
-            *first,
-            "--node-ip-address=127.0.0.1",
             f"--temp-dir={temps[i]}",
-            "--num-cpus=1",
             "--object-store-memory=80000000",
             "--disable-usage-stats",
             f"--node-manager-port={p[0]}",
@@ -238,9 +264,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
         ]
 
     try:
-        head = ["--head", f"--port={port}", "--include-dashboard=false"]
         processes.append(
-            subprocess.Popen(node(0, head), env=ENV, stdout=open(base / "head.log", "wb"), stderr=subprocess.STDOUT)
+            subprocess.Popen(node(0), env=ENV, stdout=open(base / "head.log", "wb"), stderr=subprocess.STDOUT)
         )
         # The second node joins once the head's GCS listens.
         deadline = time.monotonic() + 60
@@ -249,7 +274,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
             time.sleep(0.2)
         processes.append(
             subprocess.Popen(
-                node(1, [f"--address={address}"]),
+                node(1),
                 env=ENV,
                 stdout=open(base / "node.log", "wb"),
                 stderr=subprocess.STDOUT,
