@@ -12,8 +12,9 @@
                        [--calibration-video CLIP ...] [--windows-per-video 4]
                        [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
   export.py yolo       --model SRC.onnx [--layout auto|yolox|ultralytics] [--labels FILE] [--score-threshold 0.3]
-                       [--nms-iou 0.45] [--top-k 100] [--licence TEXT] --out FILE   (a YOLOX or Ultralytics ONNX
-                       wrapped into a contract detector: letterbox, decoding and NMS inside the graph)
+                       [--nms-iou 0.45] [--top-k 100] [--cross-class-iou 0.7] [--licence TEXT] --out FILE
+                       (a YOLOX or Ultralytics ONNX wrapped into a contract detector: letterbox, decoding, NMS
+                       and the road classes' cross-class suppression inside the graph)
 
 Each export is verified against PyTorch with ONNX Runtime and fails (exit 1) on a mismatch.
 """
@@ -102,7 +103,8 @@ def cmd_yolo(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     extra = onnx_export.extra_provenance(args.provenance)
     summary = yolo.wrap(Path(args.model), Path(args.out), args.layout, Path(args.labels) if args.labels else None,
-                        args.score_threshold, args.nms_iou, args.top_k, args.licence, extra)  # fmt: skip
+                        args.score_threshold, args.nms_iou, args.top_k, args.licence, extra,
+                        args.cross_class_iou)  # fmt: skip
     size = Path(args.out).stat().st_size
     height, width = summary["input_size"]  # type: ignore[misc]
     print(f"{args.out}: {size / 1e6:.1f} MB, {summary['family']} {height}x{width}, "
@@ -187,6 +189,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="NMS IoU threshold (default %(default)s)")  # fmt: skip
     yo.add_argument("--top-k", type=int, default=yolo.DEFAULT_TOP_K,
                     help="most detections kept (default %(default)s)")  # fmt: skip
+    yo.add_argument("--cross-class-iou", type=float, default=yolo.DEFAULT_CROSS_CLASS_IOU,
+                    help="a road-class box that a better-scoring one of any road class overlaps by more is "
+                         "dropped: one vehicle, found as car and truck (default %(default)s; 0: off)")  # fmt: skip
     yo.add_argument("--licence", help="the source model's licence, recorded in the metadata (e.g. Apache-2.0)")
     yo.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
                     help="extra metadata (repeatable)")  # fmt: skip

@@ -112,7 +112,9 @@ fn the_road_detector_finds_the_hand_labelled_cars() {
         "{labelled} labelled objects at least {MIN_HEIGHT_PX} px tall"
     );
     assert!(recall >= 0.9, "recall {recall:.3} < 0.9");
-    assert!(precision >= 0.8, "precision {precision:.3} < 0.8");
+    // 16/18 = 0.889 (16/19 = 0.842 before the cross-class suppression of #33 item 7 dropped the
+    // truck box on solidWhiteRight's white car in frame 100).
+    assert!(precision >= 0.85, "precision {precision:.3} < 0.85");
 }
 
 #[test]

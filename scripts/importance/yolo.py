@@ -11,7 +11,15 @@ nothing about it:
   class score, every class of every anchor a candidate; Ultralytics' decoded (cx, cy, w, h), each
   anchor a candidate in its best class only;
 - per-class NMS (ONNX NonMaxSuppression: score > threshold, IoU > threshold suppresses), top-K by
-  score, boxes mapped back to input pixels (undo the pad, divide by r) and clipped to the image;
+  score;
+- cross-class suppression among the road classes (the CLI's `keep`: person, bicycle, car,
+  motorcycle, bus, train, truck, traffic light, stop sign): per-class NMS keeps a `car` and a
+  `truck` box on one vehicle (YOLOX scores every class of an anchor's one box), so a second greedy
+  NMS over the top-K's road boxes, classes ignored, drops a road box that a kept better-scoring one
+  overlaps by IoU > 0.7 (--cross-class-iou; same-class pairs are at most the NMS IoU apart already,
+  so in effect a car drops a truck on the same vehicle, or the reverse). Other classes take no part
+  (the CLI drops them anyway). The survivors keep their order;
+- boxes mapped back to input pixels (undo the pad, divide by r) and clipped to the image;
 - labels as torchvision's 91-id COCO category ids.
 
 scripts/export.py yolo is the command line; importance/yolo_reference.py is the independent numpy
@@ -41,7 +49,9 @@ OPSET = onnx_export.OPSET
 DEFAULT_SCORE_THRESHOLD = 0.3
 DEFAULT_NMS_IOU = 0.45
 DEFAULT_TOP_K = 100
-WRAP_VERSION = "1"
+# Cross-class suppression: IoU above which a road box of another class drops the lower-scoring one.
+DEFAULT_CROSS_CLASS_IOU = 0.7
+WRAP_VERSION = "2"
 # A converted opset must compute what the original did (same kernels: differences are rounding).
 CONVERSION_TOLERANCE = 1e-4
 # The wrapped model against the numpy reference (see yolo_reference.py for why these hold).
@@ -295,7 +305,34 @@ def _decode(g: _Graph, source: Source, raw: str) -> tuple[str, str]:
     return boxes, scores
 
 
-def build(source: Source, ids: list[int], score_threshold: float, nms_iou: float, top_k: int) -> onnx.ModelProto:
+def cross_class_group(ids: list[int]) -> list[int]:
+    """The label ids (of `ids`) that cross-class suppression compares: the road classes."""
+    return sorted({i for i in ids if i in detector_model.ROAD_CLASSES})
+
+
+def _cross_class(g: _Graph, boxes: str, scores: str, classes: str, group: list[int], ids: list[int],
+                 iou: float, top_k: int) -> str:  # fmt: skip
+    """Indices (int64, ascending) of the sorted detections that survive the cross-class suppression:
+    every one outside the group, and the group's boxes that a greedy NMS (classes ignored, IoU > `iou`
+    suppresses) over the group keeps. Inputs: boxes [K, 4], scores [K] descending, class indices [K]."""
+    in_group = g.op("Gather", g.const([i in group for i in ids], np.bool_), classes, axis=0)
+    # Boxes outside the group score -1, below the NMS's score threshold of -0.5: they take no part
+    # (whichever way a runtime compares with the threshold; every kept score is >= 0).
+    group_scores = g.op("Where", in_group, scores, g.const([-1.0], np.float32))
+    selected = g.op("NonMaxSuppression", g.op("Unsqueeze", boxes, g.const([0])),
+                    g.op("Unsqueeze", g.op("Unsqueeze", group_scores, g.const([0])), g.const([0])),
+                    g.const([top_k]), g.const([iou], np.float32), g.const([-0.5], np.float32),
+                    center_point_box=0)  # fmt: skip
+    kept_in_group = g.op("Gather", selected, g.const(2), axis=1)
+    outside = g.op("Reshape", g.op("NonZero", g.op("Not", in_group)), g.const([-1]))
+    survivors = g.op("Concat", kept_in_group, outside, axis=0)
+    # Ascending index = descending score: the survivors in the order they had.
+    ordered, _ = g.op("TopK", survivors, g.op("Shape", survivors), axis=0, largest=0, sorted=1, outputs=2)
+    return ordered
+
+
+def build(source: Source, ids: list[int], score_threshold: float, nms_iou: float, top_k: int,
+          cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> onnx.ModelProto:  # fmt: skip
     """The contract detector around `source` (a ModelProto without metadata)."""
     g = _Graph()
     body = onnx.compose.add_prefix(source.model, PREFIX)
@@ -313,11 +350,17 @@ def build(source: Source, ids: list[int], score_threshold: float, nms_iou: float
     k = g.op("Min", g.op("Shape", kept_scores), g.const([top_k]))
     top_scores, order = g.op("TopK", kept_scores, k, axis=0, largest=1, sorted=1, outputs=2)
     picked = g.op("Gather", boxes, g.op("Gather", anchor_of, order, axis=0), axis=0)
+    picked_class = g.op("Gather", class_of, order, axis=0)
+    group = cross_class_group(ids)
+    if cross_class_iou > 0.0 and group:
+        survivors = _cross_class(g, picked, top_scores, picked_class, group, ids, cross_class_iou, top_k)
+        picked, top_scores, picked_class = (g.op("Gather", v, survivors, axis=0)
+                                            for v in (picked, top_scores, picked_class))  # fmt: skip
     offset = g.op("Concat", left, top, left, top, axis=0)
     in_pixels = g.op("Div", g.op("Sub", picked, offset), r)
     limit = g.op("Concat", wf, hf, wf, hf, axis=0)
     clipped = g.op("Max", g.op("Min", in_pixels, limit), g.const([0.0], np.float32))
-    labels = g.op("Gather", g.const(ids), g.op("Gather", class_of, order, axis=0), axis=0)
+    labels = g.op("Gather", g.const(ids), picked_class, axis=0)
     g.nodes += [
         helper.make_node("Identity", [clipped], ["boxes"], name="wrap/boxes"),
         helper.make_node("Identity", [labels], ["labels"], name="wrap/labels"),
@@ -341,21 +384,29 @@ def build(source: Source, ids: list[int], score_threshold: float, nms_iou: float
     return model
 
 
-def check_thresholds(score_threshold: float, nms_iou: float, top_k: int) -> None:
+def check_thresholds(score_threshold: float, nms_iou: float, top_k: int,
+                     cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> None:  # fmt: skip
     if not 0.0 <= score_threshold < 1.0:
         raise ExportError(f"--score-threshold {score_threshold} is not in [0, 1)")
     if not 0.0 < nms_iou <= 1.0:
         raise ExportError(f"--nms-iou {nms_iou} is not in (0, 1]")
     if top_k < 1:
         raise ExportError(f"--top-k {top_k}: must be at least 1")
+    if not 0.0 <= cross_class_iou <= 1.0:
+        raise ExportError(f"--cross-class-iou {cross_class_iou} is not in [0, 1] (0: off)")
 
 
 def metadata(source: Source, labels: dict[str, str], ids: list[int], score_threshold: float, nms_iou: float,
-             top_k: int, licence: str | None) -> dict[str, object]:  # fmt: skip
+             top_k: int, licence: str | None,
+             cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> dict[str, object]:  # fmt: skip
     keep = sorted({i for i in ids if i in detector_model.ROAD_CLASSES})
     if not keep:
         raise ExportError("none of the road classes (person, bicycle, car, motorcycle, bus, train, truck, traffic "
                           "light, stop sign) is among the model's labels: the CLI would keep nothing")  # fmt: skip
+    group = cross_class_group(ids) if cross_class_iou > 0.0 else []
+    optional: dict[str, object] = {}
+    if group:
+        optional["cross_class_nms"] = {"iou": cross_class_iou, "labels": group}
     return {
         "contract": 1,
         "kind": "detector",
@@ -371,6 +422,7 @@ def metadata(source: Source, labels: dict[str, str], ids: list[int], score_thres
         "nms_score_threshold": score_threshold,
         "nms_iou": nms_iou,
         "top_k": top_k,
+        **optional,
         "letterbox": (
             "top-left, pad 114, BGR 0-255" if source.layout == "yolox" else "centred, pad 114, RGB 0-1"
         ),  # fmt: skip
@@ -406,34 +458,34 @@ def run_wrapped(session: ort.InferenceSession, rgb: np.ndarray) -> tuple[np.ndar
 
 def wrap(model_path: Path, out: Path, layout: str = "auto", labels_file: Path | None = None,
          score_threshold: float = DEFAULT_SCORE_THRESHOLD, nms_iou: float = DEFAULT_NMS_IOU,
-         top_k: int = DEFAULT_TOP_K, licence: str | None = None,
-         extra: dict[str, object] | None = None) -> dict[str, object]:  # fmt: skip
+         top_k: int = DEFAULT_TOP_K, licence: str | None = None, extra: dict[str, object] | None = None,
+         cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> dict[str, object]:  # fmt: skip
     """Wrap `model_path` into the contract detector `out` and verify it; returns a summary.
     On ExportError nothing is written."""
-    check_thresholds(score_threshold, nms_iou, top_k)
+    check_thresholds(score_threshold, nms_iou, top_k, cross_class_iou)
     onnx_export.refuse_overwriting(model_path, out)
     if not model_path.is_file():
         raise ExportError(f"--model {model_path}: no such file")
     source = inspect(model_path, layout)
     ids, labels = class_ids(source.classes, labels_file)
-    meta = metadata(source, labels, ids, score_threshold, nms_iou, top_k, licence) | (extra or {})
-    model = build(source, ids, score_threshold, nms_iou, top_k)
+    meta = metadata(source, labels, ids, score_threshold, nms_iou, top_k, licence, cross_class_iou) | (extra or {})
+    model = build(source, ids, score_threshold, nms_iou, top_k, cross_class_iou)
     onnx_export.write_with_metadata(model.SerializeToString(), meta, out)
     try:
-        summary = verify(out, source.path, score_threshold, nms_iou, top_k, ids)
+        summary = verify(out, source.path, score_threshold, nms_iou, top_k, ids, cross_class_iou)
     except ExportError:
         out.unlink(missing_ok=True)
         raise
     return summary | {"family": source.layout, "input_size": [source.height, source.width], "classes": source.classes}
 
 
-def verify(out: Path, original: Path, score_threshold: float, nms_iou: float, top_k: int,
-           ids: list[int]) -> dict[str, object]:  # fmt: skip
+def verify(out: Path, original: Path, score_threshold: float, nms_iou: float, top_k: int, ids: list[int],
+           cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> dict[str, object]:  # fmt: skip
     """The wrapped model against the numpy reference on the original file, on verification_images()."""
     from importance import yolo_reference  # the independent reference; imported late, it is optional to the wrap
 
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    reference = yolo_reference.Reference(original, score_threshold, nms_iou, top_k, ids)
+    reference = yolo_reference.Reference(original, score_threshold, nms_iou, top_k, ids, cross_class_iou)
     compared, worst_box, worst_score = 0, 0.0, 0.0
     for image in verification_images():
         got = run_wrapped(session, image)

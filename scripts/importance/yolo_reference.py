@@ -15,7 +15,11 @@ scores; each anchor is a candidate in its best class only; per-class NMS; boxes 
 
 Both: per-class greedy NMS (a box above the score threshold is kept unless one of its class with a
 higher score overlaps it by IoU > the threshold; IoU without the old "+1" pixel convention), at most
-top_k per class, then the top_k best overall, boxes clipped to the frame.
+top_k per class, then the top_k best overall; then, best first, a detection of a road class (person,
+bicycle, car, motorcycle, bus, train, truck, traffic light, stop sign) is dropped when an already
+kept road detection, of whichever road class, overlaps it by IoU > the cross-class threshold (0.7;
+0 turns it off), on the network-pixel boxes (a car and a truck on one vehicle: this project's
+addition, not the demos'); boxes clipped to the frame.
 
 One deliberate difference from the demos: they resize 8-bit images with OpenCV and round the result
 back to 8 bits. The contract's detector input is float (pixel/255), so the wrapped graph resizes in
@@ -39,6 +43,10 @@ COCO80_TO_91 = [
 ]  # fmt: skip
 
 Detections = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+# torchvision's ids of the road classes: person, bicycle, car, motorcycle, bus, train, truck, traffic light,
+# stop sign (the paper's list).
+ROAD_IDS = frozenset({1, 2, 3, 4, 6, 7, 8, 10, 13})
 
 
 def bilinear(image: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
@@ -88,7 +96,7 @@ class Reference:
     """The family's recipe around the original ONNX file; call it on an RGB uint8 [h, w, 3] frame."""
 
     def __init__(self, path: Path, score_threshold: float = 0.3, nms_iou: float = 0.45, top_k: int = 100,
-                 ids: list[int] | None = None) -> None:  # fmt: skip
+                 ids: list[int] | None = None, cross_class_iou: float = 0.7) -> None:  # fmt: skip
         options = ort.SessionOptions()
         options.log_severity_level = 3
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
@@ -96,6 +104,7 @@ class Reference:
         self.input_name = inp.name
         _, _, self.height, self.width = inp.shape
         self.score_threshold, self.nms_iou, self.top_k = score_threshold, nms_iou, top_k
+        self.cross_class_iou = cross_class_iou
         anchors = sum((self.height // s) * (self.width // s) for s in (8, 16, 32))
         probe = self.session.run(None, {inp.name: np.zeros((1, 3, self.height, self.width), np.float32)})[0]
         if probe.shape[1] == anchors:
@@ -148,6 +157,17 @@ class Reference:
             scores[np.arange(len(rows)), best] = classes[np.arange(len(rows)), best]
         return np.concatenate([centre - size / 2, centre + size / 2], axis=1), scores
 
+    def cross_class(self, found: list[tuple[float, int, int]], boxes: np.ndarray) -> list[tuple[float, int, int]]:
+        """`found` (best first) without the road detections that a kept better road detection overlaps."""
+        kept: list[tuple[float, int, int]] = []
+        for score, c, anchor in found:
+            if self.ids[c] in ROAD_IDS:
+                rivals = [a for _, k, a in kept if self.ids[k] in ROAD_IDS]
+                if rivals and iou_one_to_many(boxes[anchor], boxes[rivals]).max() > self.cross_class_iou:
+                    continue
+            kept.append((score, c, anchor))
+        return kept
+
     def __call__(self, rgb: np.ndarray) -> Detections:
         h, w = rgb.shape[:2]
         tensor, r, left, top = self.letterbox(rgb)
@@ -161,6 +181,8 @@ class Reference:
                     found.append((float(scores[candidates[j], c]), c, int(candidates[j])))
         found.sort(key=lambda f: -f[0])
         found = found[: self.top_k]
+        if self.cross_class_iou > 0.0:
+            found = self.cross_class(found, boxes)
         if not found:
             return np.zeros((0, 4), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
         picked = boxes[[f[2] for f in found]]

@@ -16,6 +16,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
+import road_check
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -33,6 +34,7 @@ CLIPS = {
 }
 BINARY = Path(os.environ.get("IMPORTANCE_CLI_BINARY", REPO / "target" / "release" / "importance-cli"))
 IMPORTANCE_MODEL = REPO / "fixtures" / "models" / "importance-tiny.onnx"
+HAND_LABELS = REPO / "fixtures" / "real" / "labels" / "detections.json"
 # The fake Ultralytics model's input: not square, so that both axes of the centred letterbox count.
 FAKE_HEIGHT, FAKE_WIDTH = 96, 128
 
@@ -117,7 +119,7 @@ def decode_frames(clip: str, wanted: Iterable[int]) -> dict[int, np.ndarray]:
 def wrapped_yolox(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("yolox") / "detector.onnx"
     # The arguments of scripts/road_models.sh, which makes models/road/detector.onnx.
-    args = ["--licence", "Apache-2.0", "--provenance", "made_by=scripts/road_models.sh"]
+    args = ["--cross-class-iou", "0.7", "--licence", "Apache-2.0", "--provenance", "made_by=scripts/road_models.sh"]
     assert export.main(["yolo", "--model", str(YOLOX), *args, "--out", str(out)]) == 0
     return out
 
@@ -140,6 +142,7 @@ def test_yolox_wraps_under_the_detector_contract(wrapped_yolox: Path) -> None:
     assert meta["labels"]["3"] == "car" and meta["labels"]["13"] == "stop sign" and len(meta["labels"]) == 80  # type: ignore[index, arg-type]
     assert (meta["score_threshold"], meta["nms_iou"], meta["input_size"]) == (0.3, 0.45, [416, 416])
     assert (meta["source_sha256"], meta["licence"], meta["source_opset"]) == (YOLOX_SHA256, "Apache-2.0", 11)
+    assert (meta["cross_class_nms"], meta["wrap_version"]) == ({"iou": 0.7, "labels": meta["keep"]}, "2")
 
 
 def test_the_two_coco_tables_agree() -> None:
@@ -173,6 +176,45 @@ def test_yolox_finds_the_two_cars_of_the_vehicle_clip(wrapped_yolox: Path, real_
     assert len(cars) == 2, (boxes, labels, scores)
     # Ahead in the lanes to the right: both in the right half, around the horizon line (y ~ 400-510 of 720).
     assert (cars[:, 0] > 640).all() and (cars[:, 1] > 380).all() and (cars[:, 3] < 530).all()
+
+
+def road_doubles(detections: tuple[np.ndarray, np.ndarray, np.ndarray], iou: float = 0.7) -> list[tuple]:
+    """Pairs of road-class detections overlapping by IoU > `iou`, by label."""
+    boxes, labels, _ = detections
+    road = [i for i in range(len(labels)) if labels[i] in yolo_reference.ROAD_IDS]
+    return [(int(labels[i]), int(labels[j])) for n, i in enumerate(road) for j in road[n + 1 :]
+            if road_check.iou(boxes[i], boxes[j]) > iou]  # fmt: skip
+
+
+def test_one_vehicle_scored_as_car_and_truck_gives_one_box(wrapped_yolox: Path, real_frames: list) -> None:
+    """Per-class NMS alone keeps a car and a truck box on the white car of solidWhiteRight's frame 100 (IoU 0.94);
+    the cross-class suppression keeps the better one (the car, 0.72 against 0.43) and leaves no such pair on any
+    of the real frames."""
+    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0)
+    ours = session(wrapped_yolox)
+    labelled = road_check.decode_frame(REPO / "fixtures/real/udacity-lanelines/solidWhiteRight.mp4", 100)
+    assert road_doubles(per_class(labelled)) == [(3, 8)]
+    boxes, labels, scores = yolo.run_wrapped(ours, labelled)
+    assert road_doubles((boxes, labels, scores)) == []
+    near = [i for i in range(len(labels)) if road_check.iou(boxes[i], np.array([154.0, 293.0, 229.0, 342.0])) > 0.7]
+    assert [(int(labels[i]), round(float(scores[i]), 2)) for i in near] == [(3, 0.72)]
+    for clip, index, image in real_frames:
+        assert road_doubles(yolo.run_wrapped(ours, image)) == [], f"{clip} frame {index}"
+
+
+def test_the_cross_class_suppression_raises_precision_on_the_hand_labels(wrapped_yolox: Path) -> None:
+    """scripts/road_check.py --labels (tests/real.rs's rules) on fixtures/real/labels/: precision rises, recall
+    does not fall, against the same detector with per-class NMS only (the reference without the suppression)."""
+    meta = metadata_of(wrapped_yolox)
+    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0)
+    before = road_check.measure(HAND_LABELS, lambda image: (*per_class(image), meta))
+    after = road_check.measure(HAND_LABELS, road_check.onnx_detector(wrapped_yolox))
+    print(f"per-class NMS: recall {before['found']}/{before['labelled']}, precision {before['true']}/"
+          f"{before['detected']}; with the cross-class suppression: recall {after['found']}/{after['labelled']}, "
+          f"precision {after['true']}/{after['detected']}")  # fmt: skip
+    assert after["labelled"] == before["labelled"] >= 15
+    assert after["recall"] >= before["recall"] >= 0.9  # type: ignore[operator]
+    assert after["precision"] > before["precision"]  # type: ignore[operator]
 
 
 def test_ultralytics_layout_wraps_and_matches_the_reference(tmp_path: Path, real_frames: list) -> None:
