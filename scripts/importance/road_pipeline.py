@@ -36,7 +36,7 @@ class Settings:
 
     score_threshold: float = 0.3
     nms_iou: float = 0.45
-    cross_class_iou: float = 0.7  # a road box over another road class's better box by IoU >= this goes
+    cross_class_iou: float = 0.7  # a road box that a better road box of any class overlaps by IoU > this goes
     top_k: int = 100
     proposals: int = 40
     hood_box: tuple[float, float, float, float] = (0.07, 0.91, 0.97, 1.0)
@@ -148,11 +148,11 @@ def nms(boxes: np.ndarray, scores: np.ndarray, threshold: float, limit: int) -> 
 
 
 def nms_across(boxes: np.ndarray, scores: np.ndarray, threshold: float) -> np.ndarray:
-    """Cross-class suppression: a box whose IoU with a better box of any road class is >= threshold
+    """Cross-class suppression: a box whose IoU with a better box of any road class is > threshold
     goes (the same vehicle found as a car and as a truck). Kept indices, in their order."""
     order = np.argsort(-scores, kind="stable")
     kept: list[int] = []
     for i in order:
-        if not kept or (iou(boxes[i], boxes[kept]) < threshold).all():
+        if not kept or (iou(boxes[i], boxes[kept]) <= threshold).all():
             kept.append(int(i))
     return np.asarray(sorted(kept), np.int64)
