@@ -212,18 +212,28 @@ def test_every_exception_kind_carries_the_cli_message(scorer: importance_cli.Sco
     with pytest.raises(importance_cli.ProposalsError, match=r"^proposals: boxes: not an array"):
         scorer.score_frames(np.zeros((16, 32, 32, 3), np.uint8), '{"box": 1}')
 
-    # Usage.
+    # Usage: the CLI's line, `usage: …` ending with where to look. The library's own usage errors
+    # are the CLI's messages to the letter; the bindings' checks of their arguments (the CLI's
+    # flags) point to the same command's help, or to the Python help for what the CLI lacks.
+    code, message = cli_message("stream", "fixtures/clips/textured.mp4", "--start", "5", "--end", "1", *model_flags())
+    with pytest.raises(importance_cli.UsageError) as usage_error:
+        list(scorer.stream("fixtures/clips/textured.mp4", start=5, end=1))
+    assert (str(usage_error.value), usage_error.value.exit_code) == (message, code) == (message, 2)
+    assert message.endswith(" (see importance-cli stream --help)")
     for kwargs, text in [
         ({"backend": "tpu"}, "backend must be one of ort, openvino"),
         ({"models": "moon"}, "models must be one of road, synth"),
         ({"threshold": 1.5}, r"threshold must be in \[0,1\]"),
         ({"threads": 0}, "threads must be at least 1"),
     ]:
-        with pytest.raises(importance_cli.UsageError, match=text) as usage_error:
+        with pytest.raises(importance_cli.UsageError, match=rf"^usage: settings: {text}") as usage_error:
             importance_cli.Scorer(IMPORTANCE, DETECTOR, **kwargs)
+        assert str(usage_error.value).endswith(" (see importance-cli score --help)")
         assert usage_error.value.exit_code == 2
-    with pytest.raises(importance_cli.UsageError, match="uint8"):
-        scorer.score_frames(np.zeros((16, 32, 32, 3), np.float32))
+    for frames in (np.zeros((16, 32, 32, 3), np.float32), np.zeros((16, 32, 32, 4), np.uint8)):
+        with pytest.raises(importance_cli.UsageError, match="^usage: settings: frames must be") as usage_error:
+            scorer.score_frames(frames)
+        assert str(usage_error.value).endswith(" (see help(importance_cli.Scorer.score_frames))")
     with pytest.raises(importance_cli.ClipError, match="only 3 frames, need 16"):
         scorer.score_frames(np.zeros((3, 32, 32, 3), np.uint8))
     # Every kind is an ImportanceError.
@@ -353,4 +363,5 @@ def test_expand_inputs_takes_the_clips_batch_takes(tmp_path: Path) -> None:
     with pytest.raises(importance_cli.UsageError) as missing:
         importance_cli.expand_inputs(["fixtures/none"])
     assert missing.value.exit_code == code == 2
-    assert str(missing.value) in message
+    assert str(missing.value) == message
+    assert message.startswith("usage: input: ") and message.endswith(" (see importance-cli batch --help)")

@@ -436,10 +436,22 @@ def test_refusals_come_before_any_work(cluster: Cluster, clips: Path, tmp_path: 
         theirs.stderr.strip().splitlines()[-1].replace("importance-cli: ", "importance_cli.ray: ")
     ]
     assert blocker.read_text() == "mine\n" and sorted(os.listdir(tmp_path)) == ["results"]
-    # A missing clip given as an INPUT: a usage error, as in batch.
+    # A missing clip given as an INPUT: batch's usage error, pointing to this program's help.
     missing = Driver([str(tmp_path / "none.mp4"), "--out", str(tmp_path / "o.jsonl")])
     assert missing.wait() == 2
-    assert missing.lines == [f"importance_cli.ray: input: {tmp_path / 'none.mp4'}: no such file or directory"]
+    batch = subprocess.run(
+        [str(CLI), "batch", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "o.jsonl")],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert batch.returncode == 2
+    assert missing.lines == [
+        batch.stderr.strip()
+        .replace("importance-cli: ", "importance_cli.ray: ")
+        .replace("(see importance-cli batch --help)", "(see python -m importance_cli.ray score-dataset --help)")
+    ]
     # A broken model: the CLI's message once, exit 4, no output.
     broken = tmp_path / "broken.onnx"
     broken.write_bytes(b"not a model")

@@ -65,16 +65,32 @@ create_exception!(
     "A model or the runtime: missing, not a model of its kind, off the contract, inference failed (exit code 4)."
 );
 
+// Where a usage error points, as the CLI's do: the help of the command whose flags and arguments
+// the call takes, or, for what only the bindings have, the Python help.
+const SCORE_HELP: &str = "importance-cli score --help";
+const STREAM_HELP: &str = "importance-cli stream --help";
+const BATCH_HELP: &str = "importance-cli batch --help";
+const SCORER_HELP: &str = "help(importance_cli.Scorer)";
+const FRAMES_HELP: &str = "help(importance_cli.Scorer.score_frames)";
+
+/// A usage error's message as `importance-cli` prints it after `importance-cli: ` (main.rs's
+/// `one_prefix`): `usage: …` ending with where to look.
+fn usage_line(message: &str, help: &str) -> String {
+    let rest = message.strip_prefix("usage: ").unwrap_or(message);
+    format!("usage: {rest} (see {help})")
+}
+
 /// The exception of a library error: its class by the error's kind, its text the CLI's message
-/// (after `importance-cli: `), `stage` and `exit_code` as attributes.
-fn raise(err: &Error) -> PyErr {
+/// (after `importance-cli: `; a usage error's ending pointing to `help`), `stage` and
+/// `exit_code` as attributes.
+fn raise(err: &Error, help: &str) -> PyErr {
     let message = err.to_string();
     let code = err.exit_code();
     let exception = match (err, code) {
         (Error::Video(_), _) => ClipError::new_err(message),
         (Error::Proposals { .. }, _) => ProposalsError::new_err(message),
         (_, ExitCode::Model) => ModelError::new_err(message),
-        (_, ExitCode::Usage) => UsageError::new_err(message),
+        (_, ExitCode::Usage) => UsageError::new_err(usage_line(&message, help)),
         (_, ExitCode::BadInput) => ClipError::new_err(message),
         _ => ImportanceError::new_err(message),
     };
@@ -91,10 +107,11 @@ fn annotate(exception: PyErr, stage: &str, code: i32) -> PyErr {
     exception
 }
 
-/// A usage error found by the bindings themselves (stage `settings`, exit code 2).
-fn usage(message: impl Into<String>) -> PyErr {
+/// A usage error found by the bindings themselves (stage `settings`, exit code 2), ending as the
+/// CLI's do.
+fn usage(message: impl Into<String>, help: &str) -> PyErr {
     annotate(
-        UsageError::new_err(format!("settings: {}", message.into())),
+        UsageError::new_err(usage_line(&format!("settings: {}", message.into()), help)),
         "settings",
         ExitCode::Usage.code(),
     )
@@ -116,18 +133,19 @@ fn one_of<T: Copy>(what: &str, value: &str, choices: &[(&str, T)]) -> PyResult<T
         .map(|(_, v)| *v)
         .ok_or_else(|| {
             let names: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
-            usage(format!(
-                "{what} must be one of {}, got {value:?}",
-                names.join(", ")
-            ))
+            usage(
+                format!("{what} must be one of {}, got {value:?}", names.join(", ")),
+                SCORE_HELP,
+            )
         })
 }
 
 fn probability(what: &str, p: Option<f64>) -> PyResult<()> {
     match p {
-        Some(p) if !(0.0..=1.0).contains(&p) => {
-            Err(usage(format!("{what} must be in [0,1], got {p}")))
-        }
+        Some(p) if !(0.0..=1.0).contains(&p) => Err(usage(
+            format!("{what} must be in [0,1], got {p}"),
+            SCORE_HELP,
+        )),
         _ => Ok(()),
     }
 }
@@ -175,12 +193,15 @@ fn settings(o: Options) -> PyResult<Settings> {
         ],
     )?;
     if o.threads == Some(0) {
-        return Err(usage("threads must be at least 1"));
+        return Err(usage("threads must be at least 1", SCORE_HELP));
     }
     probability("threshold", o.threshold)?;
     probability("detector_threshold", o.detector_threshold)?;
     if o.proposals.is_some() && o.detector_model.is_some() {
-        return Err(usage("give detector_model or proposals, not both"));
+        return Err(usage(
+            "give detector_model or proposals, not both",
+            SCORE_HELP,
+        ));
     }
     let defaults = locate::default_models();
     Ok(Settings {
@@ -234,6 +255,7 @@ impl PyScorer {
             return Err(usage(
                 "this Scorer is streaming a video: exhaust or close() that stream first, or use \
                  another Scorer",
+                SCORER_HELP,
             ));
         }
         Ok(())
@@ -259,19 +281,26 @@ fn frames_from_array(
     let shape = array.shape();
     let (t, h, w, c) = (shape[0], shape[1], shape[2], shape[3]);
     if c != 3 {
-        return Err(usage(format!(
-            "frames must be T×H×W×3 RGB, got a last axis of {c}"
-        )));
+        return Err(usage(
+            format!("frames must be T×H×W×3 RGB, got a last axis of {c}"),
+            FRAMES_HELP,
+        ));
     }
     if t == 0 || h == 0 || w == 0 {
-        return Err(usage(format!("frames are empty (shape {t}×{h}×{w}×3)")));
+        return Err(usage(
+            format!("frames are empty (shape {t}×{h}×{w}×3)"),
+            FRAMES_HELP,
+        ));
     }
     if !(fps.is_finite() && fps > 0.0) {
-        return Err(usage(format!("fps must be a positive number, got {fps}")));
+        return Err(usage(
+            format!("fps must be a positive number, got {fps}"),
+            FRAMES_HELP,
+        ));
     }
     let (width, height) = match (u32::try_from(w), u32::try_from(h)) {
         (Ok(w), Ok(h)) => (w, h),
-        _ => return Err(usage("frames are too large")),
+        _ => return Err(usage("frames are too large", FRAMES_HELP)),
     };
     // A C-contiguous array is copied frame by frame; any other layout goes through ndarray.
     let view = array.as_array();
@@ -377,7 +406,7 @@ impl PyScorer {
         })?;
         let scorer = py
             .detach(|| LibScorer::new(&settings))
-            .map_err(|e| raise(&e))?;
+            .map_err(|e| raise(&e, SCORE_HELP))?;
         let preparer = scorer.preparer();
         let models_json =
             serde_json::to_string(&scorer.models_info()).map_err(|e| internal("json", e))?;
@@ -441,7 +470,7 @@ impl PyScorer {
             let mut scorer = lock(&inner)?;
             to_json(&scorer.score(&path, target)?)
         })
-        .map_err(|e| raise(&e))
+        .map_err(|e| raise(&e, SCORE_HELP))
     }
 
     /// The line `importance-cli batch` writes for the clip `path` (its record plus `source`, or
@@ -474,7 +503,7 @@ impl PyScorer {
             };
             line.map_err(|e| Error::Internal(format!("json: {e}")))
         })
-        .map_err(|e| raise(&e))
+        .map_err(|e| raise(&e, BATCH_HELP))
     }
 
     /// Score a window given as a T×H×W×3 uint8 RGB array (no file): `boxes` (the proposals
@@ -514,7 +543,7 @@ impl PyScorer {
             let prepared = preparer.prepare_window(&clip, window)?;
             to_json(&scorer.score_prepared_with(prepared, given)?)
         })
-        .map_err(|e| raise(&e))
+        .map_err(|e| raise(&e, FRAMES_HELP))
     }
 
     /// `importance-cli stream CLIP [--stride S] [--start A] [--end B]`: an iterator of JSON lines.
@@ -535,6 +564,7 @@ impl PyScorer {
             return Err(usage(
                 "this Scorer is streaming a video already: exhaust or close() that stream first, \
                  or use another Scorer",
+                SCORER_HELP,
             ));
         }
         let inner = Arc::clone(&self.inner);
@@ -642,7 +672,7 @@ impl PyStream {
         // The thread has ended or is ending: wait for it, so the scorer is free on return.
         py.detach(|| self.stop());
         match item {
-            Ok(Err(e)) => Err(raise(&e)),
+            Ok(Err(e)) => Err(raise(&e, STREAM_HELP)),
             _ => Ok(None),
         }
     }
@@ -664,13 +694,13 @@ fn expand_inputs(py: Python<'_>, inputs: Vec<PathBuf>) -> PyResult<Vec<String>> 
 
 fn batch_error(e: &BatchError) -> PyErr {
     match e {
-        BatchError::Scorer(e) => raise(e),
+        BatchError::Scorer(e) => raise(e, BATCH_HELP),
         _ => {
             let code = e.exit_code().code();
             let message = e.to_string();
             let stage = message.split(':').next().unwrap_or("batch").to_string();
             let exception = if code == ExitCode::Usage.code() {
-                UsageError::new_err(message)
+                UsageError::new_err(usage_line(&message, BATCH_HELP))
             } else {
                 ImportanceError::new_err(message)
             };
@@ -742,8 +772,8 @@ impl BatchOutput {
     /// as batch does), repair the file and open it; returns the indices (into `clips()`) of the
     /// clips left to score.
     fn plan(&self, py: Python<'_>, models_json: &str, threshold: f64) -> PyResult<Vec<usize>> {
-        let models: serde_json::Value =
-            serde_json::from_str(models_json).map_err(|e| usage(format!("models_json: {e}")))?;
+        let models: serde_json::Value = serde_json::from_str(models_json)
+            .map_err(|e| usage(format!("models_json: {e}"), BATCH_HELP))?;
         let made_with = MadeWith::new(models, threshold);
         let mut state = self.state()?;
         let clips = state.clips.clone();
@@ -780,8 +810,10 @@ impl BatchOutput {
         let OutputState { clips, sink, .. } = &mut *state;
         let clip = clips
             .get(index)
-            .ok_or_else(|| usage(format!("no clip {index}")))?;
-        let sink = sink.as_mut().ok_or_else(|| usage("write before plan"))?;
+            .ok_or_else(|| usage(format!("no clip {index}"), BATCH_HELP))?;
+        let sink = sink
+            .as_mut()
+            .ok_or_else(|| usage("write before plan", BATCH_HELP))?;
         py.detach(|| sink.write(clip, line))
             .map_err(|e| batch_error(&e))
     }

@@ -56,7 +56,8 @@ def _path(p: StrPath | None) -> str | None:
 
 
 def _usage(message: str) -> UsageError:
-    error = UsageError(f"settings: {message}")
+    """A bad argument of `score_frames`, ending as the CLI's usage errors do (the bindings' own)."""
+    error = UsageError(f"usage: settings: {message} (see help(importance_cli.Scorer.score_frames))")
     error.stage = "settings"
     error.exit_code = 2
     return error

@@ -28,6 +28,7 @@ import ipaddress
 import json
 import logging
 import os
+import re
 import signal
 import sys
 import time
@@ -40,6 +41,8 @@ import importance_cli
 from importance_cli import _native
 
 PROG = "importance_cli.ray"
+# Where a usage error points, as the CLI's `(see importance-cli batch --help)` does.
+HELP = f"python -m {PROG} score-dataset --help"
 # Test hook: clip names (comma-separated) whose scoring kills the worker (SIGKILL).
 CRASH_ENV = "IMPORTANCE_CLI_RAY_TEST_CRASH"
 # Variables the workers need to find what the driver finds (on a cluster they do not inherit it).
@@ -50,6 +53,18 @@ LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 def say(message: str) -> None:
     print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
+def usage(message: str) -> str:
+    """A usage error's line as the CLI's (`usage: …`), ending with this program's help in place of
+    the one the library's message names."""
+    rest = re.sub(r" \(see [^()]*\)$", "", message.removeprefix("usage: "))
+    return f"usage: {rest} (see {HELP})"
+
+
+def refusal(error: importance_cli.ImportanceError) -> str:
+    """The one line for an error before any work: a usage error's ending this program's help."""
+    return usage(str(error)) if isinstance(error, importance_cli.UsageError) else str(error)
 
 
 class Stopped(Exception):
@@ -157,7 +172,9 @@ def _import_ray(local: bool) -> Any:
     try:
         import ray
     except ImportError as e:  # pragma: no cover - ray is in scripts/requirements.txt
-        raise importance_cli.UsageError(f"settings: Ray is not installed ({e}); pip install ray") from e
+        error = importance_cli.UsageError(usage(f"settings: Ray is not installed ({e}); pip install ray"))
+        error.stage, error.exit_code = "settings", 2
+        raise error from e
     return ray
 
 
@@ -184,7 +201,7 @@ class Pool:
 
 
 def refuse(info: dict[str, Any]) -> int:
-    say(info["error"])
+    say(usage(info["error"]) if info.get("kind") == "UsageError" else info["error"])
     return int(info.get("exit_code", 1))
 
 
@@ -194,11 +211,16 @@ def run(options: Options) -> int:
     try:
         output = _native.BatchOutput(options.inputs, options.out)
     except importance_cli.ImportanceError as e:
-        say(str(e))
+        say(refusal(e))
         return getattr(e, "exit_code", 2)
     names = output.clips()
     local = options.address is None
-    ray = _import_ray(local)
+    try:
+        ray = _import_ray(local)
+    except importance_cli.UsageError as e:
+        output.close()
+        say(str(e))
+        return 2
     summary = Summary()
     stop_code: list[int] = []
 
@@ -231,8 +253,10 @@ def run(options: Options) -> int:
             # Ray imported before run() could choose its single-machine mode: refused, not exposed.
             output.close()
             say(
-                f"settings: the local Ray instance took the address {node_ip}, not the loopback; "
-                f"set {LOCAL_ONLY_ENV}=0 before Ray is imported"
+                usage(
+                    f"settings: the local Ray instance took the address {node_ip}, not the loopback; "
+                    f"set {LOCAL_ONLY_ENV}=0 before Ray is imported"
+                )
             )
             return 2
         crash_on = [c for c in os.environ.get(CRASH_ENV, "").split(",") if c]
@@ -255,7 +279,7 @@ def run(options: Options) -> int:
             todo = output.plan(first["models_json"], first["threshold"])
         except importance_cli.ImportanceError as e:
             output.close()
-            say(str(e))
+            say(refusal(e))
             return getattr(e, "exit_code", 2)
         summary.skipped = output.skipped
         summary = dispatch(ray, pool, actors, output, names, todo, options, summary, stop_code)
@@ -394,7 +418,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.workers < 1:
-        say("usage: --workers must be at least 1")
+        say(usage("--workers must be at least 1"))
         return 2
     scorer = {
         "importance_model": args.importance_model,
