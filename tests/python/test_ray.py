@@ -8,8 +8,9 @@ machine). Every Ray process of the tests runs with a HOME of the tests' own and 
 they make there (`ray get-auth-token --generate`; Ray 2.61 refuses to start a cluster without
 one), so nothing in the home folder counts.
 
-Cost on 2 cores: 50 to 75 s when quiet (the cluster's start, six runs of a few seconds each, and
-three runs on a local Ray instance, whose start is about 7 s)."""
+Cost on 2 cores: 40 to 60 s when quiet before the loopback and SIGTERM test, which adds about a
+quarter (the cluster's start, six runs of a few seconds each, and three runs on a local Ray
+instance, whose start is about 7 s); 373 s at a load of 20 to 24."""
 
 from __future__ import annotations
 
