@@ -456,11 +456,15 @@ def build_detector(args: argparse.Namespace) -> tuple[torch.nn.Module, dict[str,
     else:
         model = detector_model.build_torchvision(args.arch, args.weights, args.min_size or 800)
         named = args.weights in ("coco", "random")
+        min_size, max_size = args.min_size or 800, int(model.transform.max_size)  # type: ignore[arg-type]
         provenance = {
             "arch": args.arch,
             "weights": args.weights if named else Path(args.weights).name,
             "trained": args.weights != "random",
-            "min_size": args.min_size or 800,
+            "min_size": min_size,
+            # The size GeneralizedRCNNTransform resizes a frame to (scale = min(min_size / short side,
+            # max_size / long side)): a frame the CLI scales there first is resized at scale 1 inside.
+            "working_size": {"shortest": min_size, "longest": max_size},
         }
     if args.rpn_proposals is not None:
         proposals = check_proposal_count(args.rpn_proposals)

@@ -22,6 +22,14 @@ nothing about it:
 - boxes mapped back to input pixels (undo the pad, divide by r) and clipped to the image;
 - labels as torchvision's 91-id COCO category ids.
 
+A square network input (H = W, YOLOX-Nano's 416) also gives the metadata `working_size:
+{"longest": H}`: for a frame of h x w, r = H / max(h, w), and a frame already scaled to
+round(w*r) x round(h*r) (long side exactly H) letterboxes with r' = 1 and the integer sizes of the
+graph unchanged whenever int(short*r) = round(short*r) (every 16:9, 4:3 and 16:10 frame), so the
+resize inside is an identity (half-pixel bilinear at scale 1 returns its input) and the boxes come
+back in the scaled frame's pixels, for the CLI to multiply by (w / w', h / h'). Only the CLI's own
+resize then differs from the graph's: see docs/architecture.md for what that costs in pixels.
+
 scripts/export.py yolo is the command line; importance/yolo_reference.py is the independent numpy
 reference the wrap is verified against.
 """
@@ -407,6 +415,8 @@ def metadata(source: Source, labels: dict[str, str], ids: list[int], score_thres
     optional: dict[str, object] = {}
     if group:
         optional["cross_class_nms"] = {"iou": cross_class_iou, "labels": group}
+    if source.height == source.width:  # see the module's docstring
+        optional["working_size"] = {"longest": source.height}
     return {
         "contract": 1,
         "kind": "detector",

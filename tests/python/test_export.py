@@ -239,14 +239,16 @@ def test_detector_provenance_for_each_kind_of_weights(tmp_path) -> None:
     }  # fmt: skip
     # torchvision's: min size 800 unless given; a state_dict is named by its file name.
     model, provenance = onnx_export.build_detector(detector_args(arch="maskrcnn_resnet50_fpn"))
-    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "random", "trained": False, "min_size": 800}
+    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "random", "trained": False, "min_size": 800,
+                          "working_size": {"shortest": 800, "longest": 1333}}  # fmt: skip
     assert tuple(model.transform.min_size) == (800,)
     full = torchvision.models.detection.maskrcnn_resnet50_fpn(weights=None, weights_backbone=None)
     torch.save(full.state_dict(), state)
     model, provenance = onnx_export.build_detector(
         detector_args(arch="maskrcnn_resnet50_fpn", weights=str(state), min_size=320)
     )
-    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "detector.pt", "trained": True, "min_size": 320}
+    assert provenance == {"arch": "maskrcnn_resnet50_fpn", "weights": "detector.pt", "trained": True, "min_size": 320,
+                          "working_size": {"shortest": 320, "longest": 1333}}  # fmt: skip
     assert tuple(model.transform.min_size) == (320,)
 
 

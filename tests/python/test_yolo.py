@@ -143,6 +143,7 @@ def test_yolox_wraps_under_the_detector_contract(wrapped_yolox: Path) -> None:
     assert (meta["score_threshold"], meta["nms_iou"], meta["input_size"]) == (0.3, 0.45, [416, 416])
     assert (meta["source_sha256"], meta["licence"], meta["source_opset"]) == (YOLOX_SHA256, "Apache-2.0", 11)
     assert (meta["cross_class_nms"], meta["wrap_version"]) == ({"iou": 0.7, "labels": meta["keep"]}, "2")
+    assert meta["working_size"] == {"longest": 416}
 
 
 def test_the_two_coco_tables_agree() -> None:
@@ -217,12 +218,37 @@ def test_the_cross_class_suppression_raises_precision_on_the_hand_labels(wrapped
     assert after["precision"] > before["precision"]  # type: ignore[operator]
 
 
+def test_a_frame_scaled_to_the_working_size_gives_the_full_frames_boxes(wrapped_yolox: Path, real_frames: list) -> None:
+    """The metadata's working_size as the CLI uses it: the frame scaled to round(w*s) x round(h*s), s = 416 /
+    max(h, w), with the graph's own resize (half-pixel bilinear, in float), fed, and the boxes multiplied by
+    (w / w', h / h'): the full frame's detections, boxes within 0.05 px (the letterbox inside is an identity).
+    The CLI's own resize decides the rest (docs/architecture.md: swscale's filters move boxes by up to 12 px)."""
+    ours = session(wrapped_yolox)
+    longest = metadata_of(wrapped_yolox)["working_size"]["longest"]  # type: ignore[index]
+    assert longest == 416
+    worst = 0.0
+    for clip, index, frame in real_frames:
+        h, w = frame.shape[:2]
+        scale = longest / max(h, w)
+        small_w, small_h = round(w * scale), round(h * scale)
+        small = yolo_reference.bilinear(frame.astype(np.float64), small_h, small_w) / 255.0
+        boxes, labels, scores = ours.run(["boxes", "labels", "scores"],
+                                         {"image": small.astype(np.float32).transpose(2, 0, 1).copy()})  # fmt: skip
+        mapped = boxes * np.array([w / small_w, h / small_h] * 2, np.float32)
+        problem, matched, box_diff, _ = yolo.compare((mapped, labels, scores), yolo.run_wrapped(ours, frame), 0.3, 100)
+        assert problem is None and matched == len(labels) >= 1, f"{clip} frame {index}: {problem}"
+        worst = max(worst, box_diff)
+    assert worst <= 0.05, worst
+    print(f"{len(real_frames)} frames at the working size: boxes within {worst:.3g} px of the full frame's")
+
+
 def test_ultralytics_layout_wraps_and_matches_the_reference(tmp_path: Path, real_frames: list) -> None:
     source = save(FakeUltralytics(), tmp_path / "yolov8-fake.onnx")
     out = tmp_path / "detector.onnx"
     assert export.main(["yolo", "--model", str(source), "--out", str(out)]) == 0
     meta = metadata_of(out)
     assert (meta["family"], meta["input_size"], meta["classes"]) == ("ultralytics", [FAKE_HEIGHT, FAKE_WIDTH], 80)
+    assert "working_size" not in meta  # not square: no one longest side gives r = 1 for every frame
     ours, theirs = session(out), yolo_reference.Reference(source, 0.3, 0.45, 100)
     assert theirs.family == "ultralytics"
     images = [f for _, _, f in real_frames[::4]] + yolo.verification_images(seed=11)
