@@ -7,6 +7,8 @@
                        --weights coco|random|PATH [--min-size 800] [--seed S] --out FILE
                        [--rpn-proposals N]
   export.py proposals  --model DETECTOR.onnx --rpn-proposals N --out FILE   (fewer RPN proposals, no checkpoint)
+  export.py motion     --checkpoint RUN/model.s0.pt [RUN/model.s1.pt ...] [--importance-threshold P] --out FILE
+                       (the motion-aware road model, inputs boxes and tracks; several seeds as one graph)
   export.py fixtures   [--out-dir fixtures/models]   (the committed tiny models, from fixed seeds)
   export.py quantize   --model FLOAT.onnx --clips SYNTH_DIR [--calibration-clips 32] [--check-clips 16]
                        [--calibration-video CLIP ...] [--windows-per-video 4]
@@ -28,7 +30,7 @@ from pathlib import Path
 
 from importance import detector as detector_model
 from importance import model as importance_model
-from importance import onnx_export, quantize, yolo
+from importance import onnx_export, quantize, toi_motion, yolo
 from importance.onnx_export import ExportError
 
 RPN_PROPOSALS_HELP = ("region proposals the RPN keeps after NMS at test time; the box head runs on each, so fewer is "
@@ -135,6 +137,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                      help="extra metadata, e.g. data='synth.py --count 600 --seed 1000' (repeatable)")  # fmt: skip
     imp.add_argument("--out", required=True)
     imp.set_defaults(func=cmd_importance)
+
+    mot = sub.add_parser("motion", help="export the motion-aware road importance model (boxes and tracks)")
+    mot.add_argument("--checkpoint", nargs="+", required=True, metavar="PATH",
+                     help="train.py toi-motion checkpoints (DRIVE.sSEED.pt or model.sSEED.pt); several are "
+                          "averaged into one graph")  # fmt: skip
+    mot.add_argument("--importance-threshold", type=float, metavar="P", help="the CLI's default --threshold")
+    mot.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
+                     help="extra metadata (repeatable)")  # fmt: skip
+    mot.add_argument("--out", required=True)
+    mot.set_defaults(func=toi_motion.export_command)
 
     det = sub.add_parser("detector", help="export a box-only Mask R-CNN detector")
     det.add_argument("--arch", choices=[*detector_model.ARCHS, *detector_model.SYNTHETIC_ARCHS],

@@ -17,10 +17,17 @@ training details"), with k-fold cross-validation.
                  [--baseline lr|gb] [--no-augment] [--threads 1] [--seed 0]
   train.py toi-boxes --resume RUN_DIR [--fold K]
   train.py toi-table RUN_DIR... [--out table.md]
+  train.py toi-motion --annotations fixtures/toi --out-dir DIR [--method net|lr|gb|static-road]
+                 [--features static motion|raw] [--head mlp|linear|mlp+linear] [--steps 10] [--epochs 20]
+                 [--seeds 0 1 2] [--drives D ...] [--all-drives]       (leave one drive out)
+  train.py toi-motion --resume RUN_DIR
+  train.py toi-motion-table RUN_DIR... [--out table.md]
 
 `toi-boxes` trains the boxes-only model (--boxes-only is implied) on TOI's annotation files, folds by
 drive, or with --baseline a scikit-learn baseline on the same per-box features; `toi-table` gives
 their pooled and per-fold AP/F1/accuracy beside TOI's published rows (importance/toi_boxes.py).
+`toi-motion` trains the motion-aware model (the boxes and their tracks' past boxes) or a baseline
+leaving one drive out; `toi-motion-table` scores every run by one metric code (importance/toi_motion.py).
 
 Data set (JSON lines, one clip per line; `train.py dataset` makes one from synth.py's labels, the
 proposals being the true boxes jittered and some dropped, or, with --predictions, the boxes that
@@ -100,7 +107,7 @@ from pathlib import Path
 import torch
 
 from importance import model as importance_model
-from importance import toi_boxes, training
+from importance import toi_boxes, toi_motion, training
 from importance.console import log
 from importance.dataset import dataset_from_predictions, group_folds, group_of, make_dataset, pack_dataset, read_dataset
 
@@ -306,6 +313,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     table.add_argument("runs", nargs="+", help="toi-boxes output folders (each with fold*.summary.json)")
     table.add_argument("--out", help="also write the table (markdown) here")
     table.set_defaults(func=toi_boxes.table_command)
+    motion = sub.add_parser("toi-motion", help="the motion-aware boxes-only model (or a baseline), leave one drive out")
+    toi_motion.add_arguments(motion)
+    motion.set_defaults(func=toi_motion.main)
+    motion_table = sub.add_parser("toi-motion-table", help="the leave-one-drive-out table of toi-motion runs")
+    motion_table.add_argument("runs", nargs="+", help="toi-motion output folders")
+    motion_table.add_argument("--out", help="also write the table (markdown) here")
+    motion_table.set_defaults(func=toi_motion.table_command)
     return parser.parse_args(argv)
 
 

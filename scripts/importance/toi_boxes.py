@@ -191,6 +191,42 @@ def normalised(boxes_px: np.ndarray) -> np.ndarray:
     return boxes_px / np.asarray([FRAME_WIDTH, FRAME_HEIGHT, FRAME_WIDTH, FRAME_HEIGHT], np.float64)
 
 
+def camera_view(boxes: np.ndarray, u: np.ndarray, aug: Augment) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised boxes [..., 4] seen through the new camera of the uniforms `u` (4: aspect, zoom,
+    horizon) and whether each keeps at least half its width and height inside the new frame."""
+    aspect = aug.aspect[0] + (aug.aspect[1] - aug.aspect[0]) * u[1]
+    zoom = float(np.exp(np.log(aug.zoom[0]) + (np.log(aug.zoom[1]) - np.log(aug.zoom[0])) * u[2]))
+    horizon = aug.horizon[0] + (aug.horizon[1] - aug.horizon[0]) * u[3]
+    vertical = zoom * aspect / KITTI_ASPECT
+    before, boxes = boxes, boxes.copy()
+    boxes[..., [0, 2]] = 0.5 + (boxes[..., [0, 2]] - 0.5) * zoom
+    boxes[..., [1, 3]] = horizon + (boxes[..., [1, 3]] - KITTI_HORIZON) * vertical
+    boxes = boxes.clip(0.0, 1.0)
+    kept_w = (boxes[..., 2] - boxes[..., 0]) / np.maximum((before[..., 2] - before[..., 0]) * zoom, 1e-9)
+    kept_h = (boxes[..., 3] - boxes[..., 1]) / np.maximum((before[..., 3] - before[..., 1]) * vertical, 1e-9)
+    return boxes, (kept_w >= 0.5) & (kept_h >= 0.5)
+
+
+def flipped(boxes: np.ndarray) -> np.ndarray:
+    """Normalised boxes [..., 4] mirrored left to right."""
+    return np.stack([1.0 - boxes[..., 2], boxes[..., 1], 1.0 - boxes[..., 0], boxes[..., 3]], axis=-1)
+
+
+def jittered(boxes: np.ndarray, noise: np.ndarray, jitter: float) -> np.ndarray:
+    """Normalised boxes [..., 4] with each corner moved by `noise` (standard normal, the boxes'
+    shape) times `jitter` of the box's size, corners reordered and clipped to the frame."""
+    wh = boxes[..., 2:] - boxes[..., :2]
+    boxes = boxes + noise * jitter * np.concatenate([wh, wh], axis=-1)
+    boxes = np.concatenate([np.minimum(boxes[..., :2], boxes[..., 2:]), np.maximum(boxes[..., :2], boxes[..., 2:])],
+                           axis=-1)  # fmt: skip
+    return boxes.clip(0.0, 1.0)
+
+
+def miss_rate(boxes: np.ndarray, aug: Augment) -> np.ndarray:
+    """The probability that a detector misses each box [..., 4]: more for boxes under SMALL high."""
+    return np.where((boxes[..., 3] - boxes[..., 1]) < SMALL, aug.drop_small, aug.drop)
+
+
 def augment(boxes: np.ndarray, labels: np.ndarray, rng: np.random.Generator, aug: Augment
             ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Normalised boxes [K, 4] and labels as another camera and a detector would give them.
@@ -200,34 +236,24 @@ def augment(boxes: np.ndarray, labels: np.ndarray, rng: np.random.Generator, aug
     frame, of height A / 3.31 (a 16:9 frame, A = 1.78, makes boxes 0.54 as high in normalised
     units), with KITTI's horizon moved to a new height; boxes cut by the new frame's edges are
     clipped, and those left with under half their width or height are gone. Then a horizontal
-    flip, corner jitter, and misses (more often for small boxes). The rng draws the same numbers
-    whatever the outcome, so a run is reproducible from the rng's state.
+    flip, corner jitter, and misses (more often for small boxes). A missed unimportant box is
+    gone; a missed important box is kept, with its own (augmented) coordinates, as a positive
+    (the paper's missing-detection rule: the important boxes no proposal covers are added to the
+    slots), so misses only ever remove unimportant boxes. The rng draws the same numbers whatever
+    the outcome, so a run is reproducible from the rng's state.
     """
-    boxes = boxes.copy()
     u = rng.random(4)
     if u[0] < aug.camera:
-        aspect = aug.aspect[0] + (aug.aspect[1] - aug.aspect[0]) * u[1]
-        zoom = float(np.exp(np.log(aug.zoom[0]) + (np.log(aug.zoom[1]) - np.log(aug.zoom[0])) * u[2]))
-        horizon = aug.horizon[0] + (aug.horizon[1] - aug.horizon[0]) * u[3]
-        vertical = zoom * aspect / KITTI_ASPECT
-        before = boxes.copy()
-        boxes[:, [0, 2]] = 0.5 + (boxes[:, [0, 2]] - 0.5) * zoom
-        boxes[:, [1, 3]] = horizon + (boxes[:, [1, 3]] - KITTI_HORIZON) * vertical
-        boxes = boxes.clip(0.0, 1.0)
-        kept_w = (boxes[:, 2] - boxes[:, 0]) / np.maximum((before[:, 2] - before[:, 0]) * zoom, 1e-9)
-        kept_h = (boxes[:, 3] - boxes[:, 1]) / np.maximum((before[:, 3] - before[:, 1]) * vertical, 1e-9)
-        keep = (kept_w >= 0.5) & (kept_h >= 0.5)
+        boxes, keep = camera_view(boxes, u, aug)
         boxes, labels = boxes[keep], labels[keep]
+    else:
+        boxes = boxes.copy()
     flip, noise, miss = rng.random(), rng.standard_normal((len(boxes), 4)), rng.random(len(boxes))
     if flip < aug.flip:
-        boxes = np.stack([1.0 - boxes[:, 2], boxes[:, 1], 1.0 - boxes[:, 0], boxes[:, 3]], axis=1)
-    wh = boxes[:, 2:] - boxes[:, :2]
-    boxes = boxes + noise * aug.jitter * np.concatenate([wh, wh], axis=1)
-    boxes = np.concatenate([np.minimum(boxes[:, :2], boxes[:, 2:]), np.maximum(boxes[:, :2], boxes[:, 2:])], axis=1)
-    boxes = boxes.clip(0.0, 1.0)
-    small = (boxes[:, 3] - boxes[:, 1]) < SMALL
-    missed = miss < np.where(small, aug.drop_small, aug.drop)
-    # The paper's missing-detection rule: a missed important box goes into a hood slot as a positive.
+        boxes = flipped(boxes)
+    boxes = jittered(boxes, noise, aug.jitter)
+    missed = miss < miss_rate(boxes, aug)
+    # Missed unimportant boxes are gone; missed important ones stay where they are, as positives.
     order = np.concatenate([np.flatnonzero(~missed), np.flatnonzero(missed & labels)])
     return boxes[order], labels[order]
 
@@ -670,8 +696,12 @@ def table(runs: Sequence[Path]) -> str:
 
 
 def table_command(args: argparse.Namespace) -> int:
-    text = table([Path(r) for r in args.runs])
-    if args.out:
-        Path(args.out).write_text(text)
+    return print_table(table([Path(r) for r in args.runs]), args.out)
+
+
+def print_table(text: str, out: str | None) -> int:
+    """A table to stdout and, with `out`, to that file too."""
+    if out:
+        Path(out).write_text(text)
     sys.stdout.write(text)
     return 0
