@@ -17,7 +17,8 @@ pub const METADATA_KEY: &str = "importance-cli";
 
 pub const IMPORTANCE_CONTRACT: &str = "an importance model (contract v1: inputs `clip` float32 \
     [B,3,T,H,W] and `boxes` float32 [B,N,4], or only `boxes` with metadata \"inputs\":[\"boxes\"], \
-    output `scores` float32 [B,N])";
+    optionally `tracks` float32 [B,N,H,5] with \"tracks\" in \"inputs\" and `history_steps`, \
+    `history_step_s`; output `scores` float32 [B,N])";
 pub const DETECTOR_CONTRACT: &str =
     "a detector model (contract v1: input `image` float32 [3,h,w], \
     outputs `boxes` float32 [K,4], `labels` int64 [K], `scores` float32 [K])";
@@ -48,6 +49,9 @@ pub struct ImportanceMeta {
     pub height: usize,
     pub width: usize,
     pub proposals: usize,
+    /// The motion input `tracks` `[B, N, H, 5]` (metadata `"inputs"` lists `"tracks"`): how many
+    /// past rows each slot gets and how far apart; `None` for a model that reads no history.
+    pub tracks: Option<TracksMeta>,
     pub hood_box: [f32; 4],
     /// `trained` from the metadata; `None` when absent.
     pub trained: Option<bool>,
@@ -58,6 +62,18 @@ pub struct ImportanceMeta {
     pub int8: bool,
     /// False when the model had no metadata and the paper defaults were used.
     pub from_metadata: bool,
+}
+
+/// The history an importance model reads through its input `tracks` `[B, N, H, 5]`: row h of
+/// slot n is (x1, y1, x2, y2, valid) of slot n's object at `t_target - (H - h) * step_s`
+/// (docs/architecture.md, "The model contract"; sampled by [`crate::pipeline::history`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TracksMeta {
+    /// H, metadata `history_steps`: rows per slot, the oldest first, the last one step before
+    /// the target frame.
+    pub steps: usize,
+    /// Metadata `history_step_s`: seconds between rows, whatever the video's frame rate.
+    pub step_s: f64,
 }
 
 /// What the CLI needs to know about a detector.
@@ -131,7 +147,8 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
     };
     match kind {
         Some("importance") => {
-            let reads_clip = parse_inputs(obj.get("inputs")).map_err(|r| bad(r, contract))?;
+            let inputs = parse_inputs(obj.get("inputs")).map_err(|r| bad(r, contract))?;
+            let reads_clip = inputs.clip;
             // A clip-free model has no window: its `frames`, `height` and `width` are not read.
             let (frames, height, width) = if reads_clip {
                 (positive("frames")?, positive("height")?, positive("width")?)
@@ -139,6 +156,29 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 (1, 0, 0)
             };
             let proposals = positive("proposals")?;
+            // Like the window keys, the history keys are read only where the input is.
+            let tracks = if inputs.tracks {
+                let step_s = obj
+                    .get("history_step_s")
+                    .ok_or_else(|| bad("missing key `history_step_s`".into(), contract))?;
+                let step_s = step_s
+                    .as_f64()
+                    .filter(|s| s.is_finite() && *s > 0.0)
+                    .ok_or_else(|| {
+                        bad(
+                            format!(
+                                "`history_step_s` must be a number of seconds > 0, got {step_s}"
+                            ),
+                            contract,
+                        )
+                    })?;
+                Some(TracksMeta {
+                    steps: positive("history_steps")?,
+                    step_s,
+                })
+            } else {
+                None
+            };
             let hood = obj
                 .get("hood_box")
                 .ok_or_else(|| bad("missing key `hood_box`".into(), contract))?;
@@ -176,6 +216,7 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
                 height,
                 width,
                 proposals,
+                tracks,
                 hood_box,
                 trained: obj.get("trained").and_then(Value::as_bool),
                 importance_threshold,
@@ -223,10 +264,20 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
     }
 }
 
-/// The importance metadata's optional `inputs`: which of `clip` and `boxes` the model reads
-/// (absent: both, as every model before it). True when it reads the clip.
-fn parse_inputs(v: Option<&Value>) -> std::result::Result<bool, String> {
-    let Some(v) = v else { return Ok(true) };
+/// Which of the optional inputs an importance model reads (`boxes` it always reads).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Inputs {
+    clip: bool,
+    tracks: bool,
+}
+
+/// The importance metadata's optional `inputs`: which of `clip`, `boxes` and `tracks` the model
+/// reads (absent: `clip` and `boxes`, as every model before it).
+fn parse_inputs(v: Option<&Value>) -> std::result::Result<Inputs, String> {
+    let inputs = |clip, tracks| Ok(Inputs { clip, tracks });
+    let Some(v) = v else {
+        return inputs(true, false);
+    };
     let names = v
         .as_array()
         .and_then(|a| a.iter().map(Value::as_str).collect::<Option<Vec<_>>>())
@@ -234,10 +285,13 @@ fn parse_inputs(v: Option<&Value>) -> std::result::Result<bool, String> {
     let mut sorted = names.clone();
     sorted.sort_unstable();
     match sorted.as_slice() {
-        ["boxes", "clip"] => Ok(true),
-        ["boxes"] => Ok(false),
+        ["boxes", "clip"] => inputs(true, false),
+        ["boxes"] => inputs(false, false),
+        ["boxes", "clip", "tracks"] => inputs(true, true),
+        ["boxes", "tracks"] => inputs(false, true),
         _ => Err(format!(
-            "`inputs` must be [\"clip\",\"boxes\"] or [\"boxes\"], got {v}"
+            "`inputs` must be [\"clip\",\"boxes\"] or [\"boxes\"], either with \"tracks\" or \
+             without, got {v}"
         )),
     }
 }
@@ -347,6 +401,15 @@ impl ImportanceMeta {
                     )
                 })
         };
+        // The history's time step is in no shape: such a model needs its metadata.
+        if sig.input("tracks").is_some() {
+            return Err(contract_err(
+                "has an input `tracks` but no `importance-cli` metadata to give its \
+                 `history_steps` and `history_step_s`"
+                    .into(),
+                c,
+            ));
+        }
         // The one input `boxes`: a clip-free model, which needs no T, H or W.
         let reads_clip = !(sig.inputs.len() == 1 && sig.input("boxes").is_some());
         let boxes = |sig| expect_tensor(sig, "boxes", true, Elem::F32, 3, c);
@@ -367,6 +430,7 @@ impl ImportanceMeta {
             height,
             width,
             proposals: fixed(boxes(sig)?.dims[1], "`boxes` N")?,
+            tracks: None,
             hood_box: PAPER_HOOD_BOX,
             trained: None,
             importance_threshold: None,
@@ -391,20 +455,36 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
         None
     };
     let boxes = expect_tensor(sig, "boxes", true, Elem::F32, 3, c)?;
+    let tracks = match meta.tracks {
+        Some(_) => Some(expect_tensor(sig, "tracks", true, Elem::F32, 4, c)?),
+        None => None,
+    };
     let scores = expect_tensor(sig, "scores", false, Elem::F32, 2, c)?;
+    let declared: Vec<&str> = [
+        (meta.reads_clip, "clip"),
+        (true, "boxes"),
+        (tracks.is_some(), "tracks"),
+    ]
+    .into_iter()
+    .filter_map(|(read, name)| read.then_some(name))
+    .collect();
     if let Some(extra) = sig
         .inputs
         .iter()
-        .find(|t| t.name != "boxes" && (t.name != "clip" || !meta.reads_clip))
+        .find(|t| !declared.contains(&t.name.as_str()))
     {
-        let reason = if meta.reads_clip {
-            format!("has an unexpected input `{}`", extra.name)
-        } else {
-            // ONNX Runtime would need it fed; the CLI decodes no clip for such a model.
+        let reason = if ["clip", "tracks"].contains(&extra.name.as_str()) {
+            // ONNX Runtime would need it fed, and the CLI feeds only what the metadata lists.
+            let names: Vec<String> = declared.iter().map(|n| format!("`{n}`")).collect();
+            let quoted: Vec<String> = declared.iter().map(|n| format!("\"{n}\"")).collect();
             format!(
-                "has an input `{}` but its metadata says it reads only `boxes` (\"inputs\":[\"boxes\"])",
-                extra.name
+                "has an input `{}` but its metadata says it reads only {} (\"inputs\":[{}])",
+                extra.name,
+                names.join(", "),
+                quoted.join(",")
             )
+        } else {
+            format!("has an unexpected input `{}`", extra.name)
         };
         return Err(contract_err(reason, c));
     }
@@ -418,6 +498,7 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
     for (name, t) in [
         ("clip", clip),
         ("boxes", Some(boxes)),
+        ("tracks", tracks),
         ("scores", Some(scores)),
     ] {
         let Some(t) = t else { continue };
@@ -453,13 +534,20 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
             }
         }
     }
-    if !dim_agrees(boxes.dims[1], meta.proposals) {
-        return Err(mismatch(
-            "`boxes` dimension 1 (N)",
-            boxes.dims[1],
-            meta.proposals,
-            "proposals",
-        ));
+    for (name, t) in [
+        ("boxes", Some(boxes)),
+        ("tracks", tracks),
+        ("scores", Some(scores)),
+    ] {
+        let Some(t) = t else { continue };
+        if !dim_agrees(t.dims[1], meta.proposals) {
+            return Err(mismatch(
+                &format!("`{name}` dimension 1 (N)"),
+                t.dims[1],
+                meta.proposals,
+                "proposals",
+            ));
+        }
     }
     if !dim_agrees(boxes.dims[2], 4) {
         return Err(contract_err(
@@ -470,13 +558,24 @@ pub fn check_importance(meta: &ImportanceMeta, sig: &Signature) -> Result<(), Mo
             c,
         ));
     }
-    if !dim_agrees(scores.dims[1], meta.proposals) {
-        return Err(mismatch(
-            "`scores` dimension 1 (N)",
-            scores.dims[1],
-            meta.proposals,
-            "proposals",
-        ));
+    if let (Some(t), Some(history)) = (tracks, meta.tracks) {
+        if !dim_agrees(t.dims[2], history.steps) {
+            return Err(mismatch(
+                "`tracks` dimension 2 (H)",
+                t.dims[2],
+                history.steps,
+                "history_steps",
+            ));
+        }
+        if !dim_agrees(t.dims[3], 5) {
+            return Err(contract_err(
+                format!(
+                    "`tracks` has {} values per row, expected 5 (x1, y1, x2, y2, valid)",
+                    t.dims[3]
+                ),
+                c,
+            ));
+        }
     }
     Ok(())
 }
@@ -856,6 +955,210 @@ mod tests {
         // The window keys stay required where the clip is read.
         let err = parse_metadata(&with_key(CLIP_FREE, "inputs", None)).unwrap_err();
         assert!(err.to_string().contains("missing key `frames`"), "{err}");
+    }
+
+    const WITH_TRACKS: &str = r#"{"contract":1,"kind":"importance","inputs":["boxes","tracks"],
+        "proposals":40,"hood_box":[0.07,0.91,0.97,1.0],"history_steps":6,"history_step_s":0.1}"#;
+
+    /// `boxes` [-1,n,4] and `tracks` [-1,n,h,rows], the motion model's inputs.
+    fn tracks_sig(n: i64, h: i64, rows: i64) -> Signature {
+        let mut sig = boxes_only_sig(n);
+        sig.inputs
+            .push(TensorSpec::new("tracks", Elem::F32, &[-1, n, h, rows]));
+        sig
+    }
+
+    #[test]
+    fn a_model_that_reads_tracks_declares_their_steps() {
+        let m = importance(WITH_TRACKS);
+        assert!(!m.reads_clip);
+        assert_eq!(
+            m.tracks,
+            Some(TracksMeta {
+                steps: 6,
+                step_s: 0.1
+            })
+        );
+        assert_eq!((m.frames, m.proposals), (1, 40));
+        check_importance(&m, &tracks_sig(40, 6, 5)).unwrap();
+        check_importance(&m, &tracks_sig(-1, -1, -1)).unwrap();
+        // In either order, and beside the clip.
+        let m = importance(&with_key(
+            WITH_TRACKS,
+            "inputs",
+            Some(r#"["tracks","boxes"]"#),
+        ));
+        assert_eq!(m.tracks.map(|t| t.steps), Some(6));
+        let clip_and_tracks = with_key(
+            &with_key(WITH_TRACKS, "inputs", Some(r#"["clip","boxes","tracks"]"#)),
+            "frames",
+            Some("16"),
+        );
+        let m = importance(&with_key(
+            &with_key(&clip_and_tracks, "height", Some("64")),
+            "width",
+            Some("96"),
+        ));
+        assert!(m.reads_clip && m.tracks.is_some());
+        assert_eq!((m.frames, m.height, m.width), (16, 64, 96));
+        let mut sig = importance_sig(16, 64, 96, 40);
+        sig.inputs
+            .push(TensorSpec::new("tracks", Elem::F32, &[1, 40, 6, 5]));
+        check_importance(&m, &sig).unwrap();
+        // Where `tracks` is not read, the history keys are not read either (like the window
+        // keys of a clip-free model).
+        let m = importance(&with_key(WITH_TRACKS, "inputs", Some(r#"["boxes"]"#)));
+        assert_eq!(m.tracks, None);
+        let m = importance(&with_key(
+            &with_key(WITH_TRACKS, "inputs", Some(r#"["boxes"]"#)),
+            "history_steps",
+            Some("0"),
+        ));
+        assert_eq!(m.tracks, None);
+        assert_eq!(importance(GOOD_IMPORTANCE).tracks, None);
+    }
+
+    #[test]
+    fn the_history_keys_are_required_and_checked_where_tracks_are_read() {
+        for key in ["history_steps", "history_step_s"] {
+            let msg = parse_metadata(&with_key(WITH_TRACKS, key, None))
+                .unwrap_err()
+                .to_string();
+            assert!(msg.contains(&format!("missing key `{key}`")), "{msg}");
+            assert!(msg.ends_with(IMPORTANCE_CONTRACT), "{msg}");
+        }
+        for (key, value, says) in [
+            ("history_steps", "0", "`history_steps` must be an integer"),
+            ("history_steps", "-1", "`history_steps` must be an integer"),
+            ("history_steps", "1.5", "`history_steps` must be an integer"),
+            (
+                "history_steps",
+                "\"6\"",
+                "`history_steps` must be an integer",
+            ),
+            (
+                "history_steps",
+                "100000000",
+                "`history_steps` must be an integer",
+            ),
+            (
+                "history_step_s",
+                "0",
+                "`history_step_s` must be a number of seconds > 0",
+            ),
+            (
+                "history_step_s",
+                "-0.1",
+                "`history_step_s` must be a number of seconds > 0",
+            ),
+            (
+                "history_step_s",
+                "\"0.1\"",
+                "`history_step_s` must be a number of seconds > 0",
+            ),
+            (
+                "history_step_s",
+                "null",
+                "`history_step_s` must be a number of seconds > 0",
+            ),
+        ] {
+            let err = parse_metadata(&with_key(WITH_TRACKS, key, Some(value))).unwrap_err();
+            assert!(
+                matches!(err, ModelError::BadMetadata { .. }),
+                "{key} = {value}"
+            );
+            assert!(err.to_string().contains(says), "{key} = {value}: {err}");
+        }
+        // One step is enough.
+        let m = importance(&with_key(WITH_TRACKS, "history_steps", Some("1")));
+        assert_eq!(m.tracks.map(|t| t.steps), Some(1));
+        for bad in [
+            r#"["tracks"]"#,
+            r#"["clip","tracks"]"#,
+            r#"["boxes","tracks","tracks"]"#,
+        ] {
+            let err = parse_metadata(&with_key(WITH_TRACKS, "inputs", Some(bad))).unwrap_err();
+            assert!(err.to_string().contains("`inputs` must be"), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_tracks_input_is_checked_against_n_and_h() {
+        let m = importance(WITH_TRACKS);
+        for (sig, says) in [
+            (
+                tracks_sig(40, 4, 5),
+                "`tracks` dimension 2 (H) is 4 but the metadata says history_steps = 6",
+            ),
+            (
+                tracks_sig(40, 6, 4),
+                "`tracks` has 4 values per row, expected 5",
+            ),
+            (
+                boxes_only_sig(40),
+                "has no input `tracks` (inputs: `boxes`)",
+            ),
+        ] {
+            let msg = check_importance(&m, &sig).unwrap_err().to_string();
+            assert!(msg.contains(says), "{msg}");
+            assert!(msg.ends_with(IMPORTANCE_CONTRACT), "{msg}");
+        }
+        // N must agree with `proposals` (and `boxes`).
+        let mut sig = tracks_sig(40, 6, 5);
+        sig.inputs[1].dims[1] = 20;
+        let msg = check_importance(&m, &sig).unwrap_err().to_string();
+        assert!(
+            msg.contains("`tracks` dimension 1 (N) is 20 but the metadata says proposals = 40"),
+            "{msg}"
+        );
+        let mut sig = tracks_sig(40, 6, 5);
+        sig.inputs[1].dims = vec![-1, 40, 30];
+        let msg = check_importance(&m, &sig).unwrap_err().to_string();
+        assert!(msg.contains("not rank 4"), "{msg}");
+        let mut sig = tracks_sig(40, 6, 5);
+        sig.inputs[1].elem = Elem::I64;
+        let msg = check_importance(&m, &sig).unwrap_err().to_string();
+        assert!(msg.contains("input `tracks` is I64, not F32"), "{msg}");
+        let mut sig = tracks_sig(40, 6, 5);
+        sig.inputs[1].dims[0] = 2;
+        let msg = check_importance(&m, &sig).unwrap_err().to_string();
+        assert!(msg.contains("`tracks` has a static batch of 2"), "{msg}");
+    }
+
+    #[test]
+    fn a_tracks_input_the_metadata_does_not_list_is_refused() {
+        // It would have to be fed, and the CLI feeds only what the metadata lists.
+        for (json, says) in [
+            (CLIP_FREE, r#"reads only `boxes` ("inputs":["boxes"])"#),
+            (
+                GOOD_IMPORTANCE,
+                r#"reads only `clip`, `boxes` ("inputs":["clip","boxes"])"#,
+            ),
+        ] {
+            let mut sig = if json == CLIP_FREE {
+                boxes_only_sig(40)
+            } else {
+                importance_sig(16, 64, 96, 40)
+            };
+            sig.inputs
+                .push(TensorSpec::new("tracks", Elem::F32, &[1, 40, 6, 5]));
+            let msg = check_importance(&importance(json), &sig)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                msg.contains("has an input `tracks` but its metadata says it")
+                    && msg.contains(says),
+                "{msg}"
+            );
+        }
+        // Without metadata the step cannot be known.
+        let msg = ImportanceMeta::from_shapes(&tracks_sig(40, 6, 5))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("has an input `tracks` but no `importance-cli` metadata"),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -1,26 +1,34 @@
-//! The importance stage: `clip [1,3,T,H,W]` (for a model that reads it) and `boxes [1,N,4]` in,
-//! `scores [1,N]` out.
+//! The importance stage: `clip [1,3,T,H,W]` (for a model that reads it), `boxes [1,N,4]` and
+//! `tracks [1,N,H,5]` (for a model that reads it) in, `scores [1,N]` out.
 
-use ndarray::{Array3, Array5};
+use ndarray::{Array3, Array4, Array5};
 
 use crate::error::{Error, ModelError, Result};
 use crate::model::{ImportanceModel, IMPORTANCE_CONTRACT};
+use crate::pipeline::history::ROW;
 use crate::runtime::session::TensorData;
 
 /// Score every slot (padded ones included); the caller drops the hood slots. `clip` is `None`
-/// exactly when the model reads no clip.
+/// exactly when the model reads no clip, `tracks` exactly when it reads no history.
 pub fn score(
     model: &mut ImportanceModel,
     clip: Option<&Array5<f32>>,
     boxes: &Array3<f32>,
+    tracks: Option<&Array4<f32>>,
 ) -> Result<Vec<f32>> {
     let m = &model.meta;
     let want_clip = m.reads_clip.then_some([1, 3, m.frames, m.height, m.width]);
     let want_boxes = [1, m.proposals, 4];
+    let want_tracks = m.tracks.map(|t| [1, m.proposals, t.steps, ROW]);
     let clip_shape = clip.map(|c| c.shape().to_vec());
-    if clip_shape != want_clip.map(|s| s.to_vec()) || boxes.shape() != want_boxes {
+    let tracks_shape = tracks.map(|t| t.shape().to_vec());
+    if clip_shape != want_clip.map(|s| s.to_vec())
+        || boxes.shape() != want_boxes
+        || tracks_shape != want_tracks.map(|s| s.to_vec())
+    {
         return Err(Error::Internal(format!(
-            "importance inputs are {clip_shape:?} and {:?}, expected {want_clip:?} and {want_boxes:?}",
+            "importance inputs are {clip_shape:?}, {:?} and {tracks_shape:?}, expected \
+             {want_clip:?}, {want_boxes:?} and {want_tracks:?}",
             boxes.shape()
         )));
     }
@@ -37,6 +45,9 @@ pub fn score(
     let mut inputs = vec![("boxes", boxes.view().into_dyn())];
     if let Some(clip) = clip {
         inputs.insert(0, ("clip", clip.view().into_dyn()));
+    }
+    if let Some(tracks) = tracks {
+        inputs.push(("tracks", tracks.view().into_dyn()));
     }
     let outputs = model.session.run(&inputs, &["scores"]).map_err(fail)?;
     let scores = outputs

@@ -8,11 +8,14 @@
 //! - [`proposals`]: the boxes the importance model sees: filter, sort, normalise, pad with the
 //!   hood box; or read from a `--proposals` file.
 //! - [`preprocess`]: the window resized, scaled and packed as `[1, 3, T, H, W]`.
-//! - [`importance`]: the importance model's stage, the packed clip and boxes in, one score per
-//!   box out.
+//! - [`history`]: each slot's past boxes at the model's time step, the `tracks` input of a
+//!   model that reads it.
+//! - [`importance`]: the importance model's stage, the packed clip, boxes and history in, one
+//!   score per box out.
 //! - [`sliding`]: the window slid along a whole video (`stream`).
 
 pub mod detect;
+pub mod history;
 pub mod importance;
 pub mod labels;
 pub mod preprocess;
@@ -20,4 +23,7 @@ pub mod proposals;
 pub mod scorer;
 pub mod sliding;
 
-pub use crate::pipeline::scorer::{BoxSource, Prepared, Preparer, Scorer, SessionTimes, Settings};
+pub use crate::pipeline::history::Observation;
+pub use crate::pipeline::scorer::{
+    BoxSource, Candidates, Histories, Prepared, Preparer, Scorer, SessionTimes, Settings,
+};

@@ -11,10 +11,12 @@ use std::time::Instant;
 use ndarray::Array5;
 
 use crate::error::{Error, Result};
+use crate::model::TracksMeta;
 use crate::model::{
     self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
 };
 use crate::pipeline::detect;
+use crate::pipeline::history::{self, Observation};
 use crate::pipeline::importance;
 use crate::pipeline::labels::Labels;
 use crate::pipeline::preprocess;
@@ -77,6 +79,26 @@ enum Boxes {
         path: PathBuf,
         proposals: Vec<Proposal>,
     },
+}
+
+/// A prepared clip's candidates ([`Scorer::candidates`]), ranked best first, at most N: they
+/// fill the slots 0.. in this order.
+#[derive(Debug, Clone)]
+pub struct Candidates {
+    pub proposals: Vec<Proposal>,
+    /// The record's `models.detector` when the boxes were a caller's own; `None`: the scorer's.
+    detector: Option<DetectorInfo>,
+}
+
+/// The past of each candidate, for a model that reads `tracks` ([`Scorer::score_candidates`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Histories<'a> {
+    /// The video's frame interval in seconds (1 / fps): the sampling rule's half-frame
+    /// tolerance ([`crate::pipeline::history`]).
+    pub frame_interval_s: f64,
+    /// One entry per candidate, in the candidates' order: its track's detector-matched boxes,
+    /// oldest first (the target frame's own may be among them; later ones are not used).
+    pub observations: &'a [&'a [Observation]],
 }
 
 /// Models loaded and checked, ready to score clips.
@@ -304,11 +326,80 @@ impl Scorer {
 
     /// [`Scorer::score_prepared`], with `boxes` (a name for the record's `models.detector`, and
     /// the proposals) in place of this scorer's detector or proposals file when given: a library
-    /// caller's own boxes for one clip, as `--proposals` would give them.
+    /// caller's own boxes for one clip, as `--proposals` would give them. A model that reads
+    /// `tracks` gets no history (all rows invalid); [`Scorer::candidates`] and
+    /// [`Scorer::score_candidates`] are the two halves, with the histories between them.
     pub fn score_prepared_with(
         &mut self,
-        prepared: Prepared,
+        mut prepared: Prepared,
         boxes: Option<(String, Vec<Proposal>)>,
+    ) -> Result<Report> {
+        let candidates = self.candidates(&mut prepared, boxes)?;
+        self.score_candidates(prepared, candidates, None)
+    }
+
+    /// What a model that reads the `tracks` input asks for (its `history_steps` and
+    /// `history_step_s`); `None` for a model that reads no history.
+    pub fn tracks(&self) -> Option<TracksMeta> {
+        self.importance.meta.tracks
+    }
+
+    /// The first half of [`Scorer::score_prepared_with`]: the prepared clip's candidates, from
+    /// `boxes` when given, else from this scorer's detector on the target frame (its time added
+    /// to `prepared`'s timings) or its proposals file; ranked best first, at most N. They fill
+    /// the slots in this order.
+    pub fn candidates(
+        &mut self,
+        prepared: &mut Prepared,
+        boxes: Option<(String, Vec<Proposal>)>,
+    ) -> Result<Candidates> {
+        let started = Instant::now();
+        let n = self.importance.meta.proposals;
+        let timings = &mut prepared.timings;
+        let (detector, proposals) = match (boxes, &mut self.boxes) {
+            (Some((name, given)), _) => (
+                Some(DetectorInfo::Proposals { proposals: name }),
+                proposals::rank(given, n),
+            ),
+            (
+                None,
+                Boxes::Detector {
+                    model,
+                    labels,
+                    threshold,
+                },
+            ) => {
+                let t = Instant::now();
+                let image = detect::image_tensor(&prepared.target)?;
+                timings.preprocess += elapsed_ms(t);
+                let t = Instant::now();
+                let all = detect::detect(model, &image, labels)?;
+                timings.detect = elapsed_ms(t);
+                (
+                    None,
+                    proposals::select(all, &model.meta.keep, *threshold, n),
+                )
+            }
+            (None, Boxes::Proposals { proposals, .. }) => {
+                (None, proposals::rank(proposals.clone(), n))
+            }
+        };
+        timings.total += elapsed_ms(started);
+        Ok(Candidates {
+            proposals,
+            detector,
+        })
+    }
+
+    /// The second half of [`Scorer::score_prepared_with`]: fill the slots with `candidates` (in
+    /// their order) and score them. A model that reads `tracks` gets slot i's history sampled
+    /// from `histories.observations[i]` (docs/architecture.md, "The model contract"); without
+    /// `histories`, every row is invalid (the masked short history of a stream's first frame).
+    pub fn score_candidates(
+        &mut self,
+        prepared: Prepared,
+        candidates: Candidates,
+        histories: Option<Histories<'_>>,
     ) -> Result<Report> {
         let started = Instant::now();
         let meta = self.importance.meta.clone();
@@ -320,36 +411,38 @@ impl Scorer {
             mut timings,
         } = prepared;
         let (width, height) = (last.width, last.height);
-
         let mut models = self.models_info();
-        let candidates = match (boxes, &mut self.boxes) {
-            (Some((name, given)), _) => {
-                models.detector = DetectorInfo::Proposals { proposals: name };
-                proposals::rank(given, meta.proposals)
+        if let Some(detector) = candidates.detector {
+            models.detector = detector;
+        }
+        let candidates = candidates.proposals;
+        if let Some(h) = &histories {
+            if h.observations.len() != candidates.len() {
+                return Err(Error::Internal(format!(
+                    "{} histories for {} candidates",
+                    h.observations.len(),
+                    candidates.len()
+                )));
             }
-            (
-                None,
-                Boxes::Detector {
-                    model,
-                    labels,
-                    threshold,
-                },
-            ) => {
-                let t = Instant::now();
-                let image = detect::image_tensor(&last)?;
-                timings.preprocess += elapsed_ms(t);
-                let t = Instant::now();
-                let all = detect::detect(model, &image, labels)?;
-                timings.detect = elapsed_ms(t);
-                proposals::select(all, &model.meta.keep, *threshold, meta.proposals)
-            }
-            (None, Boxes::Proposals { proposals, .. }) => {
-                proposals::rank(proposals.clone(), meta.proposals)
-            }
-        };
+        }
+        let tracks = meta.tracks.map(|spec| match &histories {
+            Some(h) => history::pack(
+                h.observations,
+                meta.proposals,
+                last.timestamp_s,
+                &spec,
+                h.frame_interval_s,
+            ),
+            None => history::masked(meta.proposals, &spec),
+        });
         let slots = proposals::fill_slots(candidates, meta.proposals, meta.hood_box, width, height);
         let t = Instant::now();
-        let scores = importance::score(&mut self.importance, clip_tensor.as_ref(), &slots.boxes)?;
+        let scores = importance::score(
+            &mut self.importance,
+            clip_tensor.as_ref(),
+            &slots.boxes,
+            tracks.as_ref(),
+        )?;
         timings.importance = elapsed_ms(t);
         drop(clip_tensor);
 
@@ -442,8 +535,21 @@ impl Scorer {
             last.width,
             last.height,
         );
+        // A model that reads `tracks` is timed on a masked history (the cost is the same).
+        let tracks = meta
+            .tracks
+            .map(|spec| history::masked(meta.proposals, &spec));
+        let model = &mut self.importance;
+        let mut score = || {
+            importance::score(
+                model,
+                prepared.tensor.as_ref(),
+                &slots.boxes,
+                tracks.as_ref(),
+            )
+        };
         let t = Instant::now();
-        importance::score(&mut self.importance, prepared.tensor.as_ref(), &slots.boxes)?;
+        score()?;
         times.first_importance_ms = elapsed_ms(t);
         for _ in 0..repeats {
             if let (Some(image), Boxes::Detector { model, labels, .. }) = (&image, &mut self.boxes)
@@ -453,7 +559,7 @@ impl Scorer {
                 times.detect_ms.push(elapsed_ms(t));
             }
             let t = Instant::now();
-            importance::score(&mut self.importance, prepared.tensor.as_ref(), &slots.boxes)?;
+            score()?;
             times.importance_ms.push(elapsed_ms(t));
         }
         Ok(times)
