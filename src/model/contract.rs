@@ -76,6 +76,15 @@ pub struct TracksMeta {
     pub step_s: f64,
 }
 
+impl TracksMeta {
+    /// How far back (seconds before the target frame) an observation can still count: the
+    /// oldest row is `steps` steps back and may interpolate from an observation 2 steps before
+    /// it. A tracker needs to keep no older ones.
+    pub fn reach_s(&self) -> f64 {
+        (self.steps as f64 + 2.0) * self.step_s
+    }
+}
+
 /// What the CLI needs to know about a detector.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DetectorMeta {

@@ -19,6 +19,7 @@
 use ndarray::Array4;
 
 use crate::model::TracksMeta;
+use crate::pipeline::proposals;
 
 /// Values per row: x1, y1, x2, y2, valid.
 pub const ROW: usize = 5;
@@ -34,6 +35,17 @@ pub struct Observation {
     pub timestamp_s: f64,
     /// (x1, y1, x2, y2) normalised by the frame's width and height, as in the `boxes` input.
     pub box_norm: [f32; 4],
+}
+
+impl Observation {
+    /// The observation of a pixel box in a `width` × `height` frame, clamped to the frame and
+    /// normalised as the `boxes` input is ([`proposals::normalise`]).
+    pub fn from_px(timestamp_s: f64, box_px: [f32; 4], width: u32, height: u32) -> Observation {
+        Observation {
+            timestamp_s,
+            box_norm: proposals::normalise(box_px, width, height).1,
+        }
+    }
 }
 
 /// The box at time `tau` by the sampling rule of this module, `None` when it is not known.
@@ -313,11 +325,35 @@ mod tests {
 
     #[test]
     fn observations_after_the_target_are_not_used() {
-        // τ = 0.9 for the last row: bracketed by 0.8 and 1.05 (after the target at 1.0).
-        let track = [obs(0.8, [0.1; 4]), obs(1.05, [0.9; 4])];
+        // τ = 0.9 for the last row lies between 0.88 and 1.04, 0.16 s apart, which would be
+        // interpolated; but 1.04 is after the target (1.0), so the row is the observation at
+        // 0.88, within half a frame (0.05 s) of τ.
+        let track = [obs(0.88, [0.1; 4]), obs(1.04, [0.9; 4])];
+        let interpolated = box_at(&track, 0.9, 0.1, 0.1).unwrap();
+        assert!(close(&interpolated, &[0.2; 4], 1e-6), "{interpolated:?}");
         let rows = sample(&track, 1.0, &META, 0.1);
-        assert_eq!(rows[5], [0.0; ROW], "{rows:?}");
-        assert_eq!(rows[4], [0.1, 0.1, 0.1, 0.1, 1.0]);
+        assert_eq!(rows[5], [0.1, 0.1, 0.1, 0.1, 1.0], "{rows:?}");
+        assert_eq!(rows[4], [0.0; ROW], "{rows:?}");
+    }
+
+    #[test]
+    fn a_pixel_box_is_observed_as_boxes_normalises_it() {
+        let o = Observation::from_px(0.5, [-10.0, 36.0, 320.0, 400.0], 640, 360);
+        assert_eq!(o.timestamp_s, 0.5);
+        assert!(close(&o.box_norm, &[0.0, 0.1, 0.5, 1.0], 1e-6), "{o:?}");
+    }
+
+    #[test]
+    fn the_reach_covers_every_observation_a_row_can_use() {
+        // The oldest row's τ is H steps back; its bracket may start 2 steps before that.
+        assert!((META.reach_s() - 0.8).abs() < 1e-9);
+        // τ = -0.6 between -0.79 (within the reach of 0.8 s) and -0.59, 0.2 s apart.
+        let track = [obs(-0.79, [0.1; 4]), obs(-0.59, [0.3; 4])];
+        let rows = sample(&track, 0.0, &META, 0.1);
+        assert!(
+            close(&rows[0], &[0.29, 0.29, 0.29, 0.29, 1.0], 1e-6),
+            "{rows:?}"
+        );
     }
 
     #[test]
