@@ -34,7 +34,7 @@ const CONTOUR: [u8; 3] = [0, 0, 0];
 const BASE_HEIGHT: f64 = 360.0;
 
 /// Glyph size of the bitmap font, in font pixels.
-const GLYPH: u32 = 8;
+pub(crate) const GLYPH: u32 = 8;
 
 /// A file could not be written (`draw` or `render` stage); exit code 1.
 #[derive(Debug, thiserror::Error)]
@@ -392,6 +392,23 @@ pub fn write_picture(
     written
 }
 
+/// Write `bytes` to `path` whole: to a temporary name beside it ([`temp_path`]), renamed when
+/// complete, so that a failure leaves nothing behind.
+pub(crate) fn write_whole(
+    stage: &'static str,
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(), WriteError> {
+    let temp = temp_path(path);
+    let written = std::fs::write(&temp, bytes)
+        .and_then(|()| std::fs::rename(&temp, path))
+        .map_err(|e| WriteError::new(stage, path, e));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&temp);
+    }
+    written
+}
+
 /// A hidden name beside `path` for writing it in full before renaming: `dir/.NAME.partial-PID.EXT`
 /// (the extension kept, for tools that go by it).
 pub(crate) fn temp_path(path: &Path) -> PathBuf {
@@ -408,11 +425,11 @@ pub(crate) fn temp_path(path: &Path) -> PathBuf {
 
 /// An inclusive pixel rectangle; may reach outside the frame (drawing clips it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Rect {
-    x0: i64,
-    y0: i64,
-    x1: i64,
-    y1: i64,
+pub(crate) struct Rect {
+    pub(crate) x0: i64,
+    pub(crate) y0: i64,
+    pub(crate) x1: i64,
+    pub(crate) y1: i64,
 }
 
 impl Rect {
@@ -449,15 +466,16 @@ impl Rect {
     }
 }
 
-struct Canvas<'a> {
-    width: u32,
-    height: u32,
-    rgb: &'a mut [u8],
+/// An RGB picture being drawn on (also the timeline's, [`crate::report::timeline`]).
+pub(crate) struct Canvas<'a> {
+    pub(crate) width: u32,
+    pub(crate) height: u32,
+    pub(crate) rgb: &'a mut [u8],
 }
 
 impl Canvas<'_> {
     /// Fill the inclusive rectangle, clipped to the frame.
-    fn fill(&mut self, r: Rect, colour: [u8; 3]) {
+    pub(crate) fn fill(&mut self, r: Rect, colour: [u8; 3]) {
         let (w, h) = (i64::from(self.width), i64::from(self.height));
         let (x0, x1) = (r.x0.max(0), r.x1.min(w - 1));
         let (y0, y1) = (r.y0.max(0), r.y1.min(h - 1));
@@ -529,7 +547,7 @@ impl Canvas<'_> {
     }
 
     /// `text` in `ink` with its top-left corner at (x, y), clipped to the picture.
-    fn text(&mut self, x: i64, y: i64, text: &str, ink: [u8; 3], s: i64) {
+    pub(crate) fn text(&mut self, x: i64, y: i64, text: &str, ink: [u8; 3], s: i64) {
         let glyph = i64::from(GLYPH) * s;
         let s = u32::try_from(s).unwrap_or(1);
         for (i, c) in text.chars().enumerate() {

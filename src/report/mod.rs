@@ -4,3 +4,6 @@
 pub mod draw;
 pub mod json;
 pub mod render;
+pub mod review;
+pub mod timeline;
+pub mod tracks;
