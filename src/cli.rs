@@ -12,6 +12,8 @@ use importance_cli::commands::console;
 use importance_cli::commands::eval::{ClipKey, EvalOptions};
 use importance_cli::commands::score::ScoreOptions;
 use importance_cli::commands::stream::{Outputs, StreamCommand};
+use importance_cli::commands::synth_drive::SynthDriveOptions;
+use importance_cli::commands::tracks_out::TrackPaths;
 use importance_cli::commands::version;
 use importance_cli::locate;
 use importance_cli::pipeline::sliding::StreamOptions;
@@ -58,9 +60,73 @@ pub enum Command {
     /// clip's prepared inputs and print the milliseconds as JSON.
     #[command(hide = true)]
     BenchSessions(BenchSessionsArgs),
+    /// Test helper (tests/python/test_review_page.py): stream's per-track outputs for a made-up
+    /// drive of any length, without video or models.
+    #[command(hide = true)]
+    SynthDrive(SynthDriveArgs),
     /// Print a shell completion script (e.g. `importance-cli completions bash >
     /// ~/.local/share/bash-completion/completions/importance-cli`).
     Completions(CompletionsArgs),
+}
+
+/// `synth-drive`: the per-track outputs of a made-up drive.
+#[derive(Debug, Args)]
+pub struct SynthDriveArgs {
+    /// Length of the drive.
+    #[arg(long, default_value_t = 10.0)]
+    pub minutes: f64,
+    /// Objects over the drive, spread evenly.
+    #[arg(long, default_value_t = 400)]
+    pub tracks: u64,
+    /// Frames per second.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Frames between records.
+    #[arg(long, default_value_t = 10)]
+    pub stride: u64,
+    #[command(flatten)]
+    pub outputs: TrackOutputArgs,
+}
+
+impl SynthDriveArgs {
+    pub fn options(&self) -> SynthDriveOptions {
+        SynthDriveOptions {
+            minutes: self.minutes,
+            tracks: self.tracks,
+            fps: self.fps,
+            stride: self.stride,
+            outputs: self.outputs.paths(),
+        }
+    }
+}
+
+/// `--tracks-out`, `--timeline`, `--report` (stream and synth-drive).
+#[derive(Debug, Args)]
+pub struct TrackOutputArgs {
+    /// Also write one entry per track (id, label, first and last frame, peak and when, time at
+    /// or above the threshold, the importance series) as JSON, once the video is done.
+    #[arg(long, value_name = "FILE")]
+    pub tracks_out: Option<PathBuf>,
+
+    /// Also draw the tracks' importance over time, one row per track ordered by peak, the
+    /// threshold marked, as a PNG, once the video is done.
+    #[arg(long, value_name = "OUT.png")]
+    pub timeline: Option<PathBuf>,
+
+    /// Also write a self-contained HTML review page (the timeline, a table of the tracks, the
+    /// key frames of the important ones), once the video is done.
+    #[arg(long, value_name = "OUT.html")]
+    pub report: Option<PathBuf>,
+}
+
+impl TrackOutputArgs {
+    pub fn paths(&self) -> TrackPaths {
+        TrackPaths {
+            tracks_out: self.tracks_out.clone(),
+            timeline: self.timeline.clone(),
+            report: self.report.clone(),
+        }
+    }
 }
 
 #[derive(Debug, Args)]

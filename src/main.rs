@@ -5,7 +5,7 @@ mod cli;
 use std::io;
 use std::process::ExitCode;
 
-use importance_cli::commands::{batch, bench, console, eval, score, stream};
+use importance_cli::commands::{batch, bench, console, eval, score, stream, synth_drive};
 use importance_cli::error::Failure;
 
 use crate::cli::Command;
@@ -20,6 +20,7 @@ fn main() -> ExitCode {
         Command::Batch(args) => finish(batch::execute(&args.command())),
         Command::Stream(args) => finish(stream::execute(&args.command())),
         Command::BenchSessions(args) => finish(bench::execute(&args.options())),
+        Command::SynthDrive(args) => finish(synth_drive::execute(&args.options())),
         Command::Completions(args) => finish(
             console::print_stdout(&String::from_utf8_lossy(&cli::completions(args.shell)))
                 .map(|()| importance_cli::ExitCode::Success),

@@ -11,4 +11,6 @@ pub mod paths;
 pub mod score;
 pub mod signals;
 pub mod stream;
+pub mod synth_drive;
+pub mod tracks_out;
 pub mod version;

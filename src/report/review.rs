@@ -4,14 +4,14 @@
 //!
 //! The page holds the timeline ([`crate::report::timeline`]); a table of the tracks ordered by
 //! peak (id, label, first and last time, peak and when, time at or above the threshold); and,
-//! for the track clicked in the table or on its timeline row, its key frames: the frame at its
+//! for a track clicked in the table or on its timeline row, its key frames: the frame at its
 //! peak and, where the track was seen then, the frames [`KeyFrames::gap_s`] before and after it,
 //! each drawn by [`crate::report::draw::annotate`] on a downscaled copy of the frame (about
 //! [`THUMB_WIDTH`] pixels wide, JPEG) with the track's box outlined by the page.
 //!
 //! Bounds, so that a long drive keeps a small page and a small memory while streaming:
 //! [`KEY_FRAMES_PER_TRACK`] frames for each of at most [`MAX_FRAMED_TRACKS`] tracks, those of
-//! highest peak among the important ones (peak at or above the threshold); a frame shared by
+//! highest peak (the important ones, peak at or above the threshold, first); a frame shared by
 //! several tracks is stored once. While streaming, [`KeyFrames`] holds the downscaled frames of
 //! the last 2 × gap seconds and the key frames of the tracks it keeps, nothing else.
 
@@ -31,7 +31,8 @@ use crate::video::Frame;
 pub const THUMB_WIDTH: u32 = 320;
 /// Key frames of one track: before, at and after its peak.
 pub const KEY_FRAMES_PER_TRACK: usize = 3;
-/// Tracks with key frames: the important ones of highest peak.
+/// Tracks with key frames: those of highest peak (so the important ones first; in a drive where
+/// nothing reached the threshold, still the most important ones).
 pub const MAX_FRAMED_TRACKS: usize = 30;
 /// Key frames' JPEG quality.
 pub const JPEG_QUALITY: u8 = 80;
@@ -70,7 +71,6 @@ struct Framed {
 
 /// The key frames of a stream's most important tracks, fed every scored frame.
 pub struct KeyFrames {
-    threshold: f64,
     gap_s: f64,
     recent: VecDeque<Recent>,
     /// The highest importance so far of every track.
@@ -79,11 +79,10 @@ pub struct KeyFrames {
 }
 
 impl KeyFrames {
-    /// `threshold`: the records'; `interval_s`: the time between target frames (the gap between
-    /// a peak and the frames around it is the larger of it and [`MIN_GAP_S`]).
-    pub fn new(threshold: f64, interval_s: f64) -> KeyFrames {
+    /// `interval_s`: the time between target frames (the gap between a peak and the frames
+    /// around it is the larger of it and [`MIN_GAP_S`]).
+    pub fn new(interval_s: f64) -> KeyFrames {
         KeyFrames {
-            threshold,
             gap_s: if interval_s.is_finite() {
                 interval_s.max(MIN_GAP_S)
             } else {
@@ -140,9 +139,6 @@ impl KeyFrames {
                 continue;
             }
             self.peaks.insert(s.track_id, s.importance);
-            if f64::from(s.importance) < self.threshold {
-                continue;
-            }
             if !self.framed.contains_key(&s.track_id) && self.framed.len() >= MAX_FRAMED_TRACKS {
                 // Make room by the track of lowest peak (of highest id among equals), if it is
                 // below this one.
@@ -310,7 +306,7 @@ fn shrink(frame: &Frame, objects: &[Object]) -> Small {
     let whole = frame.rgb.len() >= row * frame.height as usize;
     let mut rgb = vec![0u8; w as usize * h as usize * 3];
     if whole && frame.width >= k && frame.height >= k {
-        let (k, n) = (k as usize, (k * k) as u32);
+        let (k, n) = (k as usize, k * k);
         let mut sums = vec![0u32; w as usize * 3];
         for y in 0..h as usize {
             sums.iter_mut().for_each(|s| *s = 0);
@@ -470,8 +466,8 @@ const SCRIPT: &str = r##"
       " at " + t.peak_time_s.toFixed(2) + " s, frames " + t.first_frame + "\u2013" + t.last_frame));
     if (!t.frames.length) {
       panel.append(el("p", "hint", t.important
-        ? "No key frames kept for this track: only the " + data.framed + " important tracks of highest peak keep theirs."
-        : "No key frames: its peak is below the threshold " + data.threshold.toFixed(2) + "."));
+        ? "No key frames kept for this track: only the " + data.framed + " tracks of highest peak keep theirs."
+        : "No key frames kept for this track (its peak is below the threshold " + data.threshold.toFixed(2) + "): only the " + data.framed + " tracks of highest peak keep theirs."));
     }
     var shots = el("div", "shots");
     t.frames.forEach(function (f) {
@@ -591,10 +587,10 @@ pub fn html(page: &Page<'_>) -> serde_json::Result<String> {
         ordered.len()
     );
     if ordered.is_empty() {
-        let _ = write!(
+        let _ = writeln!(
             out,
             "<p class=\"empty\" id=\"no-tracks\">No track in this drive: no object was detected \
-             in any of its {} scored frames.</p>\n",
+             in any of its {} scored frames.</p>",
             page.frames_scored
         );
     } else {
@@ -695,7 +691,7 @@ mod tests {
 
     #[test]
     fn key_frames_before_at_and_after_the_peak() {
-        let mut keys = KeyFrames::new(0.5, 0.25);
+        let mut keys = KeyFrames::new(0.25);
         assert_eq!(keys.gap_s(), 0.5);
         let imp = [0.2, 0.4, 0.6, 0.8, 0.7, 0.6, 0.3, 0.2];
         for (i, v) in imp.iter().enumerate() {
@@ -705,19 +701,17 @@ mod tests {
                 &[seen(1, *v), seen(2, 0.1)],
             );
         }
-        assert_eq!(
-            keys.framed_tracks(),
-            1,
-            "track 2 never reaches the threshold"
-        );
         let shots = keys.finish(0.5).unwrap();
+        // Track 2 stays at 0.1: its peak is its first frame, the frame after it 0.5 s later.
+        let two: Vec<(&str, u64)> = shots.tracks[&2].iter().map(|s| (s.role, s.frame)).collect();
+        assert_eq!(two, [("peak", 0), ("after", 2)]);
         let one = &shots.tracks[&1];
         let frames: Vec<(&str, u64)> = one.iter().map(|s| (s.role, s.frame)).collect();
         // Peak at frame 3 (0.75 s): before = the latest at or before 0.25 s, after = the first
         // at or after 1.25 s.
         assert_eq!(frames, [("before", 1), ("peak", 3), ("after", 5)]);
         assert_eq!(one[1].importance, 0.8);
-        assert_eq!(shots.images.len(), 3);
+        assert_eq!(shots.images.len(), 5, "frames 0, 1, 2, 3, 5, each once");
         assert!(shots.images[0].1.starts_with("data:image/jpeg;base64,/9j/"));
         // The mark: the box's quarter of the frame, above the legend strip.
         assert_eq!(one[1].mark[0], 25.0);
@@ -728,7 +722,7 @@ mod tests {
 
     #[test]
     fn key_frames_are_bounded_to_the_tracks_of_highest_peak() {
-        let mut keys = KeyFrames::new(0.5, 1.0);
+        let mut keys = KeyFrames::new(1.0);
         let n = MAX_FRAMED_TRACKS as u64 + 20;
         for id in 0..n {
             let v = 0.5 + (id as f32) / (2.0 * n as f32);
