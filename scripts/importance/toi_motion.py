@@ -375,6 +375,59 @@ class MotionEnsemble(nn.Module):
 _FEATURES: dict[tuple[int, tuple[str, ...], int], tuple[np.ndarray, np.ndarray]] = {}
 
 
+class BoostedTrees(nn.Module):
+    """A fitted scikit-learn HistGradientBoostingClassifier over all_features as a graph: every
+    tree walked `depth` times at once (Gather and Where), the leaves' values summed, a sigmoid.
+    Thresholds are rounded down to float32, so a float32 feature goes the way it goes in
+    scikit-learn (x <= t in float64 exactly when x <= the largest float32 <= t)."""
+
+    def __init__(self, config: MotionConfig, trees: int, size: int, depth: int) -> None:
+        super().__init__()
+        self.config, self.depth = config, depth
+        self.register_buffer("feature", torch.zeros((trees, size), dtype=torch.int64))
+        self.register_buffer("threshold", torch.zeros((trees, size)))
+        self.register_buffer("left", torch.zeros((trees, size), dtype=torch.int64))
+        self.register_buffer("right", torch.zeros((trees, size), dtype=torch.int64))
+        self.register_buffer("value", torch.zeros((trees, size)))
+        self.register_buffer("baseline", torch.zeros(()))
+
+    @staticmethod
+    def of(config: MotionConfig, classifier: object) -> BoostedTrees:
+        nodes = [p[0].nodes for p in classifier._predictors]  # type: ignore[attr-defined]
+        size = max(len(n) for n in nodes)
+        config = MotionConfig(**(asdict(config) | {"head": "trees"}))
+        model = BoostedTrees(config, len(nodes), size, int(max(n["depth"].max() for n in nodes)))
+        offset = torch.arange(len(nodes)).unsqueeze(1) * size  # the flattened node index of each tree's root
+        with torch.no_grad():
+            for t, n in enumerate(nodes):
+                k, leaf, own = len(n), n["is_leaf"].astype(bool), np.arange(len(n))
+                low = n["num_threshold"].astype(np.float32)
+                low = np.where(low.astype(np.float64) > n["num_threshold"], np.nextafter(low, np.float32(-np.inf)), low)
+                model.feature[t, :k] = torch.from_numpy(n["feature_idx"].astype(np.int64))
+                model.threshold[t, :k] = torch.from_numpy(low)
+                model.left[t, :k] = torch.from_numpy(np.where(leaf, own, n["left"]).astype(np.int64)) + offset[t]
+                model.right[t, :k] = torch.from_numpy(np.where(leaf, own, n["right"]).astype(np.int64)) + offset[t]
+                model.value[t, :k] = torch.from_numpy(np.where(leaf, n["value"], 0.0).astype(np.float32))
+            model.baseline.fill_(float(np.ravel(classifier._baseline_prediction)[0]))  # type: ignore[attr-defined]
+        return model.eval()
+
+    def feature_scores(self, features: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+        rows = features.reshape(-1, features.shape[-1])  # [R, F]
+        trees = self.feature.shape[0]
+        node = (torch.arange(trees, device=rows.device) * self.feature.shape[1]).unsqueeze(0).expand(rows.shape[0], -1)
+        feature, threshold = self.feature.reshape(-1), self.threshold.reshape(-1)
+        left, right = self.left.reshape(-1), self.right.reshape(-1)
+        for _ in range(self.depth):
+            value = rows.gather(1, feature[node])
+            node = torch.where(value <= threshold[node], left[node], right[node])
+        raw = self.value.reshape(-1)[node].sum(dim=1) + self.baseline
+        return torch.sigmoid(raw).reshape(features.shape[:-1])
+
+    def forward(self, boxes: torch.Tensor, tracks: torch.Tensor) -> torch.Tensor:
+        real = ~importance_model.padding_mask(boxes)
+        return self.feature_scores(all_features(boxes, tracks, self.config.features), real)
+
+
 def real_features(frames: Sequence[MotionFrame], config: MotionConfig) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """(features [boxes, F] unstandardised, labels, boxes per frame) of the real slots, unaugmented;
     each frame's computed once per feature sets and H (a run's folds share them)."""
@@ -541,13 +594,17 @@ def train_model(config: MotionConfig, recipe: Recipe, frames: Sequence[MotionFra
     return model.eval(), history
 
 
-def save_checkpoint(model: MotionImportanceModel, path: Path) -> None:
-    training.save_atomically({"config": asdict(model.config), "state_dict": model.state_dict()}, path)
+def save_checkpoint(model: MotionImportanceModel | BoostedTrees, path: Path) -> None:
+    saved: dict[str, object] = {"config": asdict(model.config), "state_dict": model.state_dict()}
+    if isinstance(model, BoostedTrees):
+        saved["trees"] = [*model.feature.shape, model.depth]
+    training.save_atomically(saved, path)
 
 
-def load_checkpoint(path: Path) -> MotionImportanceModel:
+def load_checkpoint(path: Path) -> MotionImportanceModel | BoostedTrees:
     saved = torch.load(path, weights_only=True)
-    model = MotionImportanceModel(MotionConfig.of(saved["config"]))
+    config = MotionConfig.of(saved["config"])
+    model = BoostedTrees(config, *saved["trees"]) if "trees" in saved else MotionImportanceModel(config)
     model.load_state_dict(saved["state_dict"])
     return model.eval()
 
@@ -575,9 +632,9 @@ Scorer = Callable[[Sequence[MotionFrame]], toi_boxes.Scored]
 
 
 def baseline_scorer(method: str, config: MotionConfig, train: Sequence[MotionFrame], seed: int
-                    ) -> tuple[Scorer, MotionImportanceModel | None]:  # fmt: skip
-    """The fitted baseline's scorer and, for logistic regression, the same as a torch module
-    (linear_from_sklearn), which exports under the contract."""
+                    ) -> tuple[Scorer, MotionImportanceModel | BoostedTrees]:  # fmt: skip
+    """The fitted baseline's scorer and the same as a torch module (linear_from_sklearn,
+    BoostedTrees), which exports under the contract."""
     x, y, _ = real_features(train, config)
     classifier = fit_baseline(method, x, y, seed)
 
@@ -590,7 +647,7 @@ def baseline_scorer(method: str, config: MotionConfig, train: Sequence[MotionFra
 
     steps = getattr(classifier, "named_steps", None)
     module = (linear_from_sklearn(config, steps["standardscaler"], steps["logisticregression"])
-              if steps is not None else None)  # fmt: skip
+              if steps is not None else BoostedTrees.of(config, classifier))  # fmt: skip
     return score, module
 
 
@@ -635,8 +692,7 @@ def run_fold(args: argparse.Namespace, frames: list[MotionFrame], held_out: str 
         score, threshold = static_road_scorer(train, seed, out_dir / f"{tag}.work")
     else:
         score, module = baseline_scorer(args.method, config, train, seed)
-        if module is not None:
-            save_checkpoint(module, out_dir / f"{tag}.pt")
+        save_checkpoint(module, out_dir / f"{tag}.pt")
     if threshold is None:
         threshold, _ = toi_boxes.best_f1_threshold(score(train))
     summary: dict[str, object] = {
@@ -890,11 +946,13 @@ def export_command(args: argparse.Namespace) -> None:
     model: nn.Module = models[0] if len(models) == 1 else MotionEnsemble(models)
     provenance: dict[str, object] = {"trained": True, "checkpoint": [p.name for p in paths],
                                      "checkpoint_sha256": [onnx_export.sha256_of(p) for p in paths]}  # fmt: skip
-    command, trained_on = onnx_export.training_command(paths[0]), onnx_export.training_data(paths[0])
-    if command:
-        provenance["training_command"] = command
-    if trained_on:
-        provenance["trained_on"] = trained_on
+    try:  # train.py toi-motion's summary beside the checkpoint (DRIVE.sSEED.summary.json)
+        summary = json.loads(paths[0].with_name(paths[0].name.removesuffix(".pt") + ".summary.json").read_text())
+    except (OSError, ValueError):
+        summary = {}
+    for key, summary_key in (("training_command", "command"), ("trained_on", "trained_on")):
+        if summary_key in summary:
+            provenance[key] = summary[summary_key]
     if args.importance_threshold is not None:
         if not 0.0 <= args.importance_threshold <= 1.0:
             raise onnx_export.ExportError(f"--importance-threshold {args.importance_threshold} is not in [0, 1]")

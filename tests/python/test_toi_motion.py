@@ -208,6 +208,31 @@ def test_a_logistic_regression_becomes_the_linear_torch_module_with_the_same_sco
     np.testing.assert_allclose(np.concatenate(scored.scores), expected, atol=1e-5)
 
 
+def test_gradient_boosting_becomes_a_graph_of_its_trees_with_the_same_scores(
+    tmp_path: Path, frames: list[tm.MotionFrame]
+) -> None:
+    config = tm.MotionConfig(steps=6)
+    x, y, _ = tm.real_features(frames[:800], config)
+    classifier = tm.fit_baseline("gb", x, y, seed=0)
+    model = tm.BoostedTrees.of(config, classifier)
+    test = frames[900:1100]
+    features, _, _ = tm.real_features(test, config)
+    expected = classifier.predict_proba(features)[:, 1]  # type: ignore[attr-defined]
+    np.testing.assert_allclose(np.concatenate(tm.score_frames(model, test, config).scores), expected, atol=1e-5)
+    # Saved and loaded as a checkpoint, exported under the contract within 1e-4.
+    tm.save_checkpoint(model, tmp_path / "gb.pt")
+    loaded = tm.load_checkpoint(tmp_path / "gb.pt")
+    assert tm.export_motion(loaded, tmp_path / "gb.onnx", {}) <= onnx_export.IMPORTANCE_TOLERANCE
+    boxes, tracks, _, real = tm.stacked(test, 40, 6)
+    (got,) = ort.InferenceSession(str(tmp_path / "gb.onnx"), providers=["CPUExecutionProvider"]).run(
+        None, {"boxes": boxes.numpy(), "tracks": tracks.numpy()}
+    )
+    # Trees are not continuous: where ONNX Runtime rounds a feature otherwise than PyTorch, a box
+    # right at a split goes the other way (one box of the 1,000 here, by 1e-4).
+    difference = np.abs(got[real.numpy()] - expected)
+    assert np.mean(difference > 1e-4) <= 0.005 and difference.max() <= 0.02
+
+
 # ---------------------------------------------------------------------------------------------
 # Training: resume after a kill; one metric code
 
@@ -249,6 +274,18 @@ def test_a_motion_training_killed_mid_run_resumes_to_the_weights_of_an_uninterru
     assert (whole / "0020.s0.pred.jsonl").read_bytes() == (cut / "0020.s0.pred.jsonl").read_bytes()
     histories = [json.loads((d / "0020.s0.summary.json").read_text())["history"] for d in (whole, cut)]
     assert histories[0] == histories[1] and len(histories[0]) == 30
+    # export.py motion records what the checkpoint was trained on and how.
+    import export
+
+    out = tmp_path / "motion.onnx"
+    assert export.main(["motion", "--checkpoint", str(cut / "0020.s0.pt"), "--importance-threshold", "0.3",
+                        "--out", str(out)]) == 0  # fmt: skip
+    meta = metadata(out)
+    summary = json.loads((cut / "0020.s0.summary.json").read_text())
+    assert meta["trained_on"] == summary["trained_on"] == {"data": "TOI", "drives": ["0013", "0064", "0093"],
+                                                           "validated_on": []}  # fmt: skip
+    assert "toi-motion" in str(meta["training_command"]) and meta["importance_threshold"] == 0.3
+    assert meta["inputs"] == ["boxes", "tracks"] and meta["history_steps"] == 6
 
 
 def drive_figures(run: Path, tag: str) -> tuple[dict[str, float], dict[str, float]]:
