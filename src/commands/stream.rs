@@ -166,6 +166,7 @@ pub fn run(
     outputs: &Outputs,
 ) -> std::result::Result<Summary, StreamError> {
     let mut streamer = StreamScorer::new(scorer, clip, options)?;
+    streamer.pictures(outputs.draw_dir.is_some() || outputs.render.is_some());
     if let Some(dir) = &outputs.draw_dir {
         std::fs::create_dir_all(dir).map_err(|e| WriteError::new("draw", dir, e))?;
     }

@@ -93,6 +93,9 @@ pub struct DetectorMeta {
     /// Label names by id; `None` means the torchvision COCO names.
     pub labels: Option<BTreeMap<i64, String>>,
     pub score_threshold: Option<f32>,
+    /// `working_size`: the size the detector looks at a frame at; a frame it shrinks is fed at
+    /// that size (docs/architecture.md, the detector contract). `None`: fed whole.
+    pub working_size: Option<WorkingSize>,
     pub from_metadata: bool,
 }
 
@@ -103,8 +106,44 @@ impl DetectorMeta {
             keep: PAPER_ROAD_CLASSES.to_vec(),
             labels: None,
             score_threshold: None,
+            working_size: None,
             from_metadata: false,
         }
+    }
+}
+
+/// A detector's `working_size`: the size it looks at a frame at (docs/architecture.md, the
+/// detector contract):
+/// scale = the smallest of `longest / max(w, h)` and `shortest / min(w, h)` over the sides given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorkingSize {
+    pub longest: Option<u32>,
+    pub shortest: Option<u32>,
+}
+
+impl WorkingSize {
+    /// The size a `width × height` picture is scaled to, `(round(w·scale), round(h·scale))`, each
+    /// at least 1; `None` when it would not shrink the frame (scale ≥ 1, or no side given): the
+    /// frame is then fed whole.
+    pub fn scaled_size(&self, width: u32, height: u32) -> Option<(u32, u32)> {
+        if width == 0 || height == 0 {
+            return None;
+        }
+        let (w, h) = (f64::from(width), f64::from(height));
+        let scale = [
+            self.longest.map(|l| f64::from(l) / w.max(h)),
+            self.shortest.map(|s| f64::from(s) / w.min(h)),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(f64::INFINITY, f64::min);
+        if scale >= 1.0 || scale.is_nan() {
+            return None;
+        }
+        let side = |v: f64| ((v * scale).round() as u32).max(1);
+        let size = (side(w), side(h));
+        // Rounding can give back the input size for a scale just below 1.
+        (size != (width, height)).then_some(size)
     }
 }
 
@@ -258,10 +297,13 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
             let score_threshold = optional_probability(obj, "score_threshold")
                 .map_err(|reason| bad(reason, contract))?
                 .map(|p| p as f32);
+            let working_size =
+                parse_working_size(obj.get("working_size")).map_err(|r| bad(r, contract))?;
             Ok(Metadata::Detector(DetectorMeta {
                 keep,
                 labels,
                 score_threshold,
+                working_size,
                 from_metadata: true,
             }))
         }
@@ -271,6 +313,38 @@ pub fn parse_metadata(json: &str) -> Result<Metadata, ModelError> {
             contract,
         )),
     }
+}
+
+/// The detector metadata's optional `working_size`: `{"longest": L}` and/or `{"shortest": S}`,
+/// sides in pixels (1..=MAX_DIM); no other key.
+fn parse_working_size(v: Option<&Value>) -> std::result::Result<Option<WorkingSize>, String> {
+    let Some(v) = v.filter(|v| !v.is_null()) else {
+        return Ok(None);
+    };
+    let expected = || {
+        format!(
+            "`working_size` must be {{\"longest\": L}} and/or {{\"shortest\": S}} with sides in \
+             1..={MAX_DIM} pixels, got {v}"
+        )
+    };
+    let obj = v.as_object().ok_or_else(expected)?;
+    if obj.is_empty() || obj.keys().any(|k| k != "longest" && k != "shortest") {
+        return Err(expected());
+    }
+    let side = |key: &str| -> std::result::Result<Option<u32>, String> {
+        match obj.get(key) {
+            None => Ok(None),
+            Some(n) => n
+                .as_u64()
+                .filter(|&n| n > 0 && n <= MAX_DIM)
+                .map(|n| Some(n as u32))
+                .ok_or_else(expected),
+        }
+    };
+    Ok(Some(WorkingSize {
+        longest: side("longest")?,
+        shortest: side("shortest")?,
+    }))
 }
 
 /// Which of the optional inputs an importance model reads (`boxes` it always reads).
@@ -770,6 +844,80 @@ mod tests {
         }
         let err = parse_metadata(&with_key(GOOD_DETECTOR, "keep", None)).unwrap_err();
         assert!(err.to_string().contains("missing key `keep`"));
+    }
+
+    #[test]
+    fn a_working_size_scales_by_the_tighter_side_and_never_enlarges() {
+        let yolox = WorkingSize {
+            longest: Some(416),
+            shortest: None,
+        };
+        assert_eq!(yolox.scaled_size(1280, 720), Some((416, 234)));
+        assert_eq!(yolox.scaled_size(1920, 1080), Some((416, 234)));
+        assert_eq!(yolox.scaled_size(3840, 2160), Some((416, 234)));
+        assert_eq!(yolox.scaled_size(720, 1280), Some((234, 416)));
+        assert_eq!(yolox.scaled_size(416, 234), None);
+        assert_eq!(yolox.scaled_size(320, 180), None);
+        // torchvision's min_size 800, max_size 1333: a 720p frame is enlarged there, so fed as it is.
+        let rcnn = WorkingSize {
+            longest: Some(1333),
+            shortest: Some(800),
+        };
+        assert_eq!(rcnn.scaled_size(1280, 720), None);
+        assert_eq!(rcnn.scaled_size(1920, 1080), Some((1333, 750)));
+        assert_eq!(rcnn.scaled_size(3840, 1080), Some((1333, 375)));
+        let none = WorkingSize {
+            longest: None,
+            shortest: None,
+        };
+        assert_eq!(none.scaled_size(1920, 1080), None);
+        assert_eq!(yolox.scaled_size(0, 10), None);
+        // A sliver keeps at least one pixel.
+        assert_eq!(yolox.scaled_size(10_000, 2), Some((416, 1)));
+    }
+
+    #[test]
+    fn a_detectors_working_size_is_optional_and_checked() {
+        let Ok(Metadata::Detector(m)) = parse_metadata(GOOD_DETECTOR) else {
+            panic!("expected detector metadata");
+        };
+        assert_eq!(m.working_size, None);
+        let parsed =
+            |value: &str| parse_metadata(&with_key(GOOD_DETECTOR, "working_size", Some(value)));
+        let Ok(Metadata::Detector(m)) = parsed(r#"{"longest":416}"#) else {
+            panic!("expected detector metadata");
+        };
+        assert_eq!(
+            m.working_size,
+            Some(WorkingSize {
+                longest: Some(416),
+                shortest: None
+            })
+        );
+        let Ok(Metadata::Detector(m)) = parsed(r#"{"shortest":800,"longest":1333}"#) else {
+            panic!("expected detector metadata");
+        };
+        assert_eq!(
+            m.working_size,
+            Some(WorkingSize {
+                longest: Some(1333),
+                shortest: Some(800)
+            })
+        );
+        for bad in [
+            "{}",
+            "416",
+            r#"{"longest":0}"#,
+            r#"{"longest":416.5}"#,
+            r#"{"longest":-1}"#,
+            r#"{"longest":100000}"#,
+            r#"{"width":416}"#,
+            r#"{"longest":416,"height":1}"#,
+        ] {
+            let err = parsed(bad).unwrap_err().to_string();
+            assert!(err.contains("`working_size` must be"), "{bad}: {err}");
+            assert!(err.contains(DETECTOR_CONTRACT), "{bad}: {err}");
+        }
     }
 
     #[test]

@@ -12,9 +12,9 @@ use sha2::{Digest, Sha256};
 
 pub use crate::model::contract::{
     check_detector, check_importance, parse_metadata, DetectorMeta, ImportanceMeta, Metadata,
-    TracksMeta, CONTRACT_VERSION, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
-    DETECTOR_CONTRACT, IMPORTANCE_CONTRACT, MAX_DIM, METADATA_KEY, PAPER_HOOD_BOX,
-    PAPER_ROAD_CLASSES,
+    TracksMeta, WorkingSize, CONTRACT_VERSION, DEFAULT_DETECTOR_THRESHOLD,
+    DEFAULT_IMPORTANCE_THRESHOLD, DETECTOR_CONTRACT, IMPORTANCE_CONTRACT, MAX_DIM, METADATA_KEY,
+    PAPER_HOOD_BOX, PAPER_ROAD_CLASSES,
 };
 pub use crate::model::onnx_meta::onnx_metadata;
 

@@ -4,13 +4,59 @@
 use ndarray::Array3;
 
 use crate::error::{Error, ModelError, Result};
+use crate::model::WorkingSize;
 use crate::model::{DetectorModel, DETECTOR_CONTRACT};
 use crate::pipeline::labels::Labels;
+use crate::pipeline::preprocess;
 use crate::pipeline::proposals::Proposal;
 use crate::runtime::session::Tensor;
 use crate::video::Frame;
 
-/// The detector's input: `[3, h, w]`, RGB, value = pixel / 255, full resolution.
+/// What the detector is fed for one frame.
+#[derive(Debug, Clone)]
+pub struct DetectorInput {
+    /// `[3, h', w']`, RGB, value = pixel / 255.
+    pub image: Array3<f32>,
+    /// Frame pixels per input pixel, (w / w', h / h'): (1, 1) for the whole frame.
+    pub scale: [f32; 2],
+}
+
+/// The detector's input for `frame`: at the detector's working size (its metadata's
+/// `working_size`) when that shrinks the frame, resized here as the detector's graph would
+/// resize it; else the whole frame.
+pub fn input(frame: &Frame, working_size: Option<WorkingSize>) -> Result<DetectorInput> {
+    match working_size.and_then(|ws| ws.scaled_size(frame.width, frame.height)) {
+        None => Ok(DetectorInput {
+            image: image_tensor(frame)?,
+            scale: [1.0, 1.0],
+        }),
+        Some((w, h)) => Ok(DetectorInput {
+            image: preprocess::resize_image(frame, h as usize, w as usize)?,
+            scale: [
+                frame.width as f32 / w as f32,
+                frame.height as f32 / h as f32,
+            ],
+        }),
+    }
+}
+
+/// Boxes in the input's pixels to the frame's.
+pub fn to_frame_pixels(mut proposals: Vec<Proposal>, scale: [f32; 2]) -> Vec<Proposal> {
+    if scale != [1.0, 1.0] {
+        for p in &mut proposals {
+            let b = &mut p.box_px;
+            (b[0], b[1], b[2], b[3]) = (
+                b[0] * scale[0],
+                b[1] * scale[1],
+                b[2] * scale[0],
+                b[3] * scale[1],
+            );
+        }
+    }
+    proposals
+}
+
+/// The detector's input: `[3, h, w]`, RGB, value = pixel / 255, at the frame's size.
 pub fn image_tensor(frame: &Frame) -> Result<Array3<f32>> {
     let (w, h) = (frame.width as usize, frame.height as usize);
     if frame.rgb.len() != w * h * 3 {
@@ -20,23 +66,20 @@ pub fn image_tensor(frame: &Frame) -> Result<Array3<f32>> {
             frame.rgb.len()
         )));
     }
-    let mut image = Array3::<f32>::zeros((3, h, w));
-    let data = image
-        .as_slice_mut()
-        .ok_or_else(|| Error::Internal("a fresh tensor is not contiguous".into()))?;
-    // One pass over the pixels, writing the three planes.
-    let (r, gb) = data.split_at_mut(w * h);
-    let (g, b) = gb.split_at_mut(w * h);
-    for (px, (r, (g, b))) in frame
-        .rgb
-        .chunks_exact(3)
-        .zip(r.iter_mut().zip(g.iter_mut().zip(b)))
-    {
-        *r = f32::from(px[0]) / 255.0;
-        *g = f32::from(px[1]) / 255.0;
-        *b = f32::from(px[2]) / 255.0;
-    }
-    Ok(image)
+    preprocess::image(h, w, |data| {
+        // One pass over the pixels, writing the three planes.
+        let (r, gb) = data.split_at_mut(w * h);
+        let (g, b) = gb.split_at_mut(w * h);
+        for (px, (r, (g, b))) in frame
+            .rgb
+            .chunks_exact(3)
+            .zip(r.iter_mut().zip(g.iter_mut().zip(b)))
+        {
+            *r = f32::from(px[0]) / 255.0;
+            *g = f32::from(px[1]) / 255.0;
+            *b = f32::from(px[2]) / 255.0;
+        }
+    })
 }
 
 /// Run the detector on the target frame's [`image_tensor`]: every detection, in the detector's
@@ -133,5 +176,58 @@ mod tests {
             ..frame
         };
         assert!(image_tensor(&bad).is_err());
+    }
+
+    fn gradient(width: u32, height: u32) -> Frame {
+        Frame {
+            index: 3,
+            timestamp_s: 0.1,
+            width,
+            height,
+            rgb: (0..width * height * 3).map(|i| (i % 251) as u8).collect(),
+        }
+    }
+
+    #[test]
+    fn a_detector_without_a_working_size_is_fed_the_whole_frame() {
+        let frame = gradient(64, 36);
+        let whole = input(&frame, None).unwrap();
+        assert_eq!(whole.image.shape(), &[3, 36, 64]);
+        assert_eq!(whole.scale, [1.0, 1.0]);
+        assert_eq!(whole.image, image_tensor(&frame).unwrap());
+        // A working size the frame already fits in: whole too.
+        let large = WorkingSize {
+            longest: Some(64),
+            shortest: None,
+        };
+        assert_eq!(input(&frame, Some(large)).unwrap().image, whole.image);
+    }
+
+    #[test]
+    fn a_working_size_shrinks_the_input_and_boxes_map_back() {
+        let frame = gradient(64, 36);
+        let ws = WorkingSize {
+            longest: Some(32),
+            shortest: None,
+        };
+        let small = input(&frame, Some(ws)).unwrap();
+        assert_eq!(small.image.shape(), &[3, 18, 32]);
+        assert_eq!(small.scale, [2.0, 2.0]);
+        assert_eq!(
+            small.image,
+            preprocess::resize_image(&frame, 18, 32).unwrap()
+        );
+        let p = Proposal {
+            box_px: [1.0, 2.0, 10.0, 17.5],
+            label_id: 3,
+            label: "car".into(),
+            score: 0.9,
+        };
+        let mapped = to_frame_pixels(vec![p.clone()], [2.0, 3.0]);
+        assert_eq!(mapped[0].box_px, [2.0, 6.0, 20.0, 52.5]);
+        assert_eq!(
+            to_frame_pixels(vec![p.clone()], [1.0, 1.0])[0].box_px,
+            p.box_px
+        );
     }
 }

@@ -5,10 +5,10 @@
 //! Triangle filter antialiases when it shrinks, and the contract is plain half-pixel-centre
 //! bilinear, as torch's `interpolate(mode="bilinear", align_corners=False)` computes it.
 
-use ndarray::Array5;
+use ndarray::{Array3, Array5};
 
 use crate::error::{Error, Result};
-use crate::video::Window;
+use crate::video::{Frame, Window};
 
 /// The two source samples and weights behind one output coordinate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,10 +128,42 @@ pub fn pack_clip(window: &Window, h: usize, w: usize) -> Result<Array5<f32>> {
         // Planes of [1, 3, T, h, w]: channel c of frame t starts at (c·T + t)·h·w.
         for c in 0..3 {
             let at = (c * t_len + t) * plane;
-            resizer.columns(c, &mut data[at..at + plane]);
+            resizer.columns(c, &mut data[at..at + plane], scale_unit);
         }
     }
     Ok(clip)
+}
+
+/// One RGB frame resized to `h × w` with the same bilinear as [`pack_clip`], as `[3, h, w]` with
+/// value = pixel / 255: the detector's `image` at its working size. The same arithmetic as the
+/// detectors' own resize inside their graphs (which gets pixel / 255 at the frame's size), up to
+/// where the division by 255 falls.
+pub fn resize_image(frame: &Frame, h: usize, w: usize) -> Result<Array3<f32>> {
+    let (fw, fh) = (frame.width as usize, frame.height as usize);
+    if fw == 0 || fh == 0 || w == 0 || h == 0 || frame.rgb.len() != fw * fh * 3 {
+        return Err(Error::Internal(format!(
+            "frame {} is {fw}×{fh} with {} bytes, to be resized to {w}×{h}",
+            frame.index,
+            frame.rgb.len()
+        )));
+    }
+    let mut resizer = Resizer::new(fw, fh, w, h);
+    resizer.rows(&frame.rgb);
+    image(h, w, |data| {
+        for (c, plane) in data.chunks_exact_mut(h * w).enumerate() {
+            resizer.columns(c, plane, |v| v / 255.0);
+        }
+    })
+}
+
+/// A `[3, h, w]` tensor whose planes `fill` writes (given them as one slice, R then G then B).
+pub fn image(h: usize, w: usize, fill: impl FnOnce(&mut [f32])) -> Result<Array3<f32>> {
+    let mut image = Array3::<f32>::zeros((3, h, w));
+    let data = image
+        .as_slice_mut()
+        .ok_or_else(|| Error::Internal("a fresh tensor is not contiguous".into()))?;
+    fill(data);
+    Ok(image)
 }
 
 /// Taps and scratch rows of an RGB resize, kept while the frame size stays the same.
@@ -189,15 +221,15 @@ impl Resizer {
         }
     }
 
-    /// Vertical pass and scaling of channel `c` into an `out_h × out_w` plane.
-    fn columns(&self, c: usize, plane: &mut [f32]) {
+    /// Vertical pass and scaling (`scale`) of channel `c` into an `out_h × out_w` plane.
+    fn columns(&self, c: usize, plane: &mut [f32], scale: impl Fn(f32) -> f32) {
         let w = self.out_w;
         let rows = &self.rows[c];
         for (t, out) in self.yt.iter().zip(plane.chunks_exact_mut(w)) {
             let r0 = &rows[t.i0 * w..(t.i0 + 1) * w];
             let r1 = &rows[t.i1 * w..(t.i1 + 1) * w];
             for ((d, a), b) in out.iter_mut().zip(r0).zip(r1) {
-                *d = scale_unit(t.w0 * a + t.w1 * b);
+                *d = scale(t.w0 * a + t.w1 * b);
             }
         }
     }
@@ -206,7 +238,6 @@ impl Resizer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::video::Frame;
 
     fn gray(values: &[u8]) -> Vec<u8> {
         values.to_vec()
@@ -321,6 +352,35 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_detector_image_is_the_same_resize_over_255() {
+        let frame = Frame {
+            index: 0,
+            timestamp_s: 0.0,
+            width: 37,
+            height: 23,
+            rgb: (0..37 * 23 * 3)
+                .map(|i| ((i * 2654435761u64 as usize) >> 7) as u8)
+                .collect(),
+        };
+        let image = resize_image(&frame, 9, 20).unwrap();
+        assert_eq!(image.shape(), &[3, 9, 20]);
+        let resized = resize_bilinear(&frame.rgb, 37, 23, 3, 20, 9);
+        for y in 0..9 {
+            for x in 0..20 {
+                for c in 0..3 {
+                    let want = resized[(y * 20 + x) * 3 + c] / 255.0;
+                    assert_eq!(image[[c, y, x]].to_bits(), want.to_bits(), "c{c} ({x},{y})");
+                }
+            }
+        }
+        let short = Frame {
+            rgb: vec![0; 5],
+            ..frame
+        };
+        assert!(resize_image(&short, 9, 20).is_err());
     }
 
     #[test]

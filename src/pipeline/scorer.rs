@@ -370,10 +370,11 @@ impl Scorer {
                 },
             ) => {
                 let t = Instant::now();
-                let image = detect::image_tensor(&prepared.target)?;
+                let input = detect::input(&prepared.target, model.meta.working_size)?;
                 timings.preprocess += elapsed_ms(t);
                 let t = Instant::now();
-                let all = detect::detect(model, &image, labels)?;
+                let all = detect::detect(model, &input.image, labels)?;
+                let all = detect::to_frame_pixels(all, input.scale);
                 timings.detect = elapsed_ms(t);
                 (
                     None,
@@ -517,9 +518,11 @@ impl Scorer {
                 threshold,
             } => {
                 times.detector_from_cache = model.file.from_cache;
-                let image = detect::image_tensor(last)?;
+                let input = detect::input(last, model.meta.working_size)?;
+                let image = input.image;
                 let t = Instant::now();
                 let all = detect::detect(model, &image, labels)?;
+                let all = detect::to_frame_pixels(all, input.scale);
                 times.first_detect_ms = Some(elapsed_ms(t));
                 let kept = proposals::select(all, &model.meta.keep, *threshold, meta.proposals);
                 (Some(image), kept)
@@ -583,7 +586,7 @@ pub struct Preparer {
 pub struct Prepared {
     /// The clip's path as given.
     pub clip: String,
-    /// The target frame (the window's last), full resolution, for the detector.
+    /// The target frame (the window's last), full resolution, for the detector and for drawing.
     pub target: Frame,
     pub window: WindowInfo,
     /// `[1, 3, T, H, W]`, values in [-1, 1]; `None` for a model that reads no clip.

@@ -2,19 +2,23 @@
 //! frames k = T−1 + j·S (j = 0, 1, 2, …: the first full window, then every S-th frame) whose
 //! timestamps lie in `[start, end]`.
 //!
-//! Every frame is decoded once, in order ([`video::open_stream`]); only the frames of a window
-//! are converted to RGB, and only the last T of them are kept, so memory does not depend on the
-//! length of the video. A window is packed with [`Preparer::prepare_window`] and scored with
-//! [`Scorer::score_prepared`], so each record is what `score --frame K` gives for the same K.
-
-use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+//! Every frame is decoded once, in order ([`video::open_stream`]), on a thread of its own a few
+//! frames ahead of the models ([`FrameStream::ahead`], [`AHEAD`] frames); only the frames of a
+//! window are converted to RGB, and only the last T of them are kept, so memory does not depend
+//! on the length of the video. A window is packed with [`Preparer::prepare_window`] and
+//! scored with [`Scorer::score_prepared`], so each record is what `score --frame K` gives for the
+//! same K.
 
 use crate::error::{Error, Result, VideoError};
 use crate::pipeline::scorer::{Preparer, Scorer};
-use crate::report::json::{elapsed_ms, Report};
-use crate::video::{self, Frame, FrameStream, Window};
+use crate::report::json::Report;
+use crate::video::{self, Frame, FrameStream, FramesAhead, Window};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+/// Frames decoded ahead of the models: enough to keep the decoder busy while a window is
+/// scored, few enough that memory stays that of a few frames.
+pub const AHEAD: usize = 2;
 
 /// Timestamps within this many seconds of `--start`/`--end` count as inside the range (a
 /// frame's time is `pts × time_base`, which is rarely exact in binary floating point).
@@ -119,7 +123,8 @@ pub fn default_stride(fps: f64) -> u64 {
     }
 }
 
-/// One scored window: the report and its target frame (full resolution, for drawing).
+/// One scored window: the report and its target frame (full resolution, for drawing; without
+/// pixels, `rgb` empty, when [`StreamScorer::pictures`] was turned off).
 #[derive(Debug, Clone)]
 pub struct Scored {
     pub report: Report,
@@ -131,8 +136,12 @@ pub struct StreamScorer<'s> {
     scorer: &'s mut Scorer,
     preparer: Preparer,
     clip: PathBuf,
-    stream: FrameStream,
+    frames: Frames,
+    fps: f64,
+    frames_hint: Option<u64>,
     schedule: Schedule,
+    /// The target frames are wanted at full resolution with their records.
+    pictures: bool,
     /// The last frames converted, contiguous, at most T.
     ring: VecDeque<Frame>,
     emitted: u64,
@@ -150,13 +159,17 @@ impl<'s> StreamScorer<'s> {
     ) -> Result<StreamScorer<'s>> {
         let preparer = scorer.preparer();
         let stream = video::open_stream(clip)?;
-        let schedule = Schedule::new(preparer.frames(), stream.fps(), options)?;
+        let (fps, frames_hint) = (stream.fps(), stream.frames_hint());
+        let schedule = Schedule::new(preparer.frames(), fps, options)?;
         Ok(StreamScorer {
             scorer,
             preparer,
             clip: clip.to_path_buf(),
-            stream,
+            frames: Frames::Opened(stream),
+            fps,
+            frames_hint,
             schedule,
+            pictures: true,
             ring: VecDeque::with_capacity(preparer.frames()),
             emitted: 0,
             last: None,
@@ -168,27 +181,37 @@ impl<'s> StreamScorer<'s> {
         &self.schedule
     }
 
+    /// Whether each [`Scored`] carries its target frame's pixels (the default), for pictures;
+    /// without, they are not copied.
+    pub fn pictures(&mut self, keep: bool) {
+        self.pictures = keep;
+    }
+
     /// The input's frame rate.
     pub fn fps(&self) -> f64 {
-        self.stream.fps()
+        self.fps
     }
 
     /// The rate of the scored frames: input rate / stride (what `--render` plays them at).
     pub fn target_fps(&self) -> f64 {
-        self.stream.fps() / self.schedule.stride as f64
+        self.fps / self.schedule.stride as f64
     }
 
     /// Frames read so far.
     pub fn position(&self) -> u64 {
-        self.stream.position()
+        match &self.frames {
+            Frames::Opened(stream) => stream.position(),
+            Frames::Started => 0,
+            Frames::Ahead(ahead) => ahead.position(),
+        }
     }
 
     /// About how many frames will be read (the container's count, cut at `--end`), for a
     /// progress display; `None` if the container does not say.
     pub fn frames_expected(&self) -> Option<u64> {
-        let hint = self.stream.frames_hint()?;
+        let hint = self.frames_hint?;
         if self.schedule.end_s.is_finite() {
-            let until = (self.schedule.end_s.max(0.0) * self.stream.fps()).floor() as u64 + 2;
+            let until = (self.schedule.end_s.max(0.0) * self.fps).floor() as u64 + 2;
             Some(hint.min(until))
         } else {
             Some(hint)
@@ -206,37 +229,48 @@ impl<'s> StreamScorer<'s> {
         if self.done {
             return Ok(None);
         }
-        // Everything until the window is complete is decoding (its `timings_ms.decode`).
-        let started = Instant::now();
+        // Decoding every frame until the window is complete (done on the decode thread, beside
+        // the models) is its `timings_ms.decode`.
+        let mut decode_ms = 0.0;
         loop {
-            let index = self.stream.position();
-            if !self.schedule.needs(index) {
-                self.ring.clear();
-                match self.stream.skip_frame()? {
-                    Some(p) => {
-                        self.last = Some((p.index, p.timestamp_s));
-                        if self.schedule.past_end(p.timestamp_s) {
-                            return self.end();
-                        }
-                        continue;
-                    }
-                    None => return self.end(),
-                }
-            }
-            let Some(frame) = self.stream.next_frame()? else {
+            let Some(decoded) = self.ahead()?.next_decoded()? else {
                 return self.end();
             };
-            self.last = Some((frame.index, frame.timestamp_s));
-            if self.schedule.past_end(frame.timestamp_s) {
+            decode_ms += decoded.work_ms;
+            let (index, timestamp_s) = (decoded.position.index, decoded.position.timestamp_s);
+            self.last = Some((index, timestamp_s));
+            if self.schedule.past_end(timestamp_s) {
                 return self.end();
             }
-            let target = self.schedule.is_target(frame.index, frame.timestamp_s);
+            let Some(frame) = decoded.frame else {
+                self.ring.clear();
+                continue;
+            };
+            let target = self.schedule.is_target(index, timestamp_s);
             if self.ring.len() as u64 == self.schedule.frames {
                 self.ring.pop_front();
             }
             self.ring.push_back(frame);
             if target {
-                return self.score_ring(elapsed_ms(started)).map(Some);
+                return self.score_ring(decode_ms).map(Some);
+            }
+        }
+    }
+
+    /// The decode thread, started at the first frame: it converts the frames of the windows.
+    fn ahead(&mut self) -> Result<&mut FramesAhead> {
+        if let Frames::Opened(_) = self.frames {
+            let schedule = self.schedule;
+            let opened = std::mem::replace(&mut self.frames, Frames::Started);
+            if let Frames::Opened(stream) = opened {
+                let needs = move |index| schedule.needs(index);
+                self.frames = Frames::Ahead(stream.ahead(AHEAD, needs));
+            }
+        }
+        match &mut self.frames {
+            Frames::Ahead(ahead) => Ok(ahead),
+            Frames::Opened(_) | Frames::Started => {
+                Err(Error::Internal("the decode thread did not start".into()))
             }
         }
     }
@@ -253,15 +287,25 @@ impl<'s> StreamScorer<'s> {
                 self.schedule.frames
             )));
         }
+        // Frames that a later window needs too are copied; the others are handed over.
+        let frames = if self.schedule.stride < self.schedule.frames {
+            self.ring.iter().cloned().collect()
+        } else {
+            self.ring.drain(..).collect()
+        };
         let window = Window {
-            frames: self.ring.iter().cloned().collect(),
+            frames,
             first_index,
             padded: false,
         };
         let prepared = self
             .preparer
             .prepare_decoded(&self.clip, window, decode_ms)?;
-        let frame = prepared.target.clone();
+        let frame = if self.pictures {
+            prepared.target.clone()
+        } else {
+            prepared.target.without_pixels()
+        };
         let report = self.scorer.score_prepared(prepared)?;
         self.emitted += 1;
         Ok(Scored { report, frame })
@@ -270,11 +314,15 @@ impl<'s> StreamScorer<'s> {
     fn end(&mut self) -> Result<Option<Scored>> {
         self.done = true;
         self.ring.clear();
+        // Nothing more is read: the decode thread stops.
+        if let Frames::Ahead(ahead) = &mut self.frames {
+            ahead.stop();
+        }
         if self.emitted > 0 {
             return Ok(None);
         }
         let (last_index, last_s) = self.last.unwrap_or((0, 0.0));
-        let read = self.stream.position();
+        let read = self.position();
         let past_end = self.schedule.past_end(last_s);
         if read < self.schedule.frames && !past_end {
             return Err(VideoError::TooShortForStream {
@@ -292,6 +340,14 @@ impl<'s> StreamScorer<'s> {
         }
         .into())
     }
+}
+
+/// The clip's frames: opened, then read by the decode thread from the first frame on.
+enum Frames {
+    Opened(FrameStream),
+    /// Only while the thread is being started.
+    Started,
+    Ahead(FramesAhead),
 }
 
 #[cfg(test)]

@@ -32,11 +32,13 @@ pub struct Report {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Timings {
     /// Demuxing, decoding and converting the window's frames to RGB (in `stream`: every frame
-    /// read since the previous record, skipped ones included).
+    /// read since the previous record, skipped ones included, on the decode thread beside the
+    /// models).
     pub decode: f64,
     /// The detector's ONNX Runtime session.
     pub detect: f64,
-    /// Resizing and packing the clip tensor, and the detector's input image.
+    /// Resizing and packing the clip tensor, and the detector's input image (resized to its
+    /// working size where it has one).
     pub preprocess: f64,
     /// The importance model's ONNX Runtime session.
     pub importance: f64,

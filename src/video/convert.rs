@@ -27,7 +27,7 @@ pub(super) struct Pending {
 pub(super) struct Converter {
     scaler: Option<(ScalerKey, Scaler)>,
     /// The size of the first frame converted: every later one must have it too.
-    size: Option<(u32, u32)>,
+    pub(super) size: Option<(u32, u32)>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -40,6 +40,14 @@ pub(super) struct ScalerKey {
 }
 
 impl Converter {
+    /// A converter that expects frames of `size` (that of an earlier converter's frames).
+    pub(super) fn expecting(size: Option<(u32, u32)>) -> Converter {
+        Converter {
+            size,
+            ..Converter::default()
+        }
+    }
+
     pub(super) fn convert(&mut self, pending: &Pending, path: &Path) -> Result<Frame, VideoError> {
         let yuv = &pending.yuv;
         let key = ScalerKey {

@@ -18,6 +18,19 @@ pub struct Frame {
     pub rgb: Vec<u8>,
 }
 
+impl Frame {
+    /// The same frame's index, time and size, without its pixels (`rgb` empty).
+    pub fn without_pixels(&self) -> Frame {
+        Frame {
+            index: self.index,
+            timestamp_s: self.timestamp_s,
+            width: self.width,
+            height: self.height,
+            rgb: Vec::new(),
+        }
+    }
+}
+
 /// Which frame the window ends at.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Target {

@@ -69,7 +69,7 @@ pub use crate::video::frame::{
     decode_index_pattern, DecodeTrace, Frame, Target, Window, FRAME_DIR_FPS,
 };
 pub use crate::video::frame_dir::{count_videos, natural_cmp, VIDEO_EXTENSIONS};
-pub use crate::video::stream::{open_stream, FrameStream, Position};
+pub use crate::video::stream::{open_stream, Decoded, FrameStream, FramesAhead, Position};
 
 use crate::video::decode::read_video_file;
 use crate::video::frame_dir::read_frame_dir;

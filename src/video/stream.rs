@@ -1,6 +1,10 @@
-//! Every frame of a clip once, in order, for `stream`.
+//! Every frame of a clip once, in order, for `stream`: one by one on the caller's thread
+//! ([`FrameStream`]), or decoded ahead on a thread of its own ([`FramesAhead`]).
 
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::thread::JoinHandle;
+use std::time::Instant;
 
 use crate::error::VideoError;
 use crate::video::convert::Converter;
@@ -59,19 +63,13 @@ impl FrameStream {
     /// Frames per second: the stream's average (else nominal) rate, 30 where it reports none;
     /// [`FRAME_DIR_FPS`] for a frame directory.
     pub fn fps(&self) -> f64 {
-        match &self.source {
-            Source::Video(video) => video.fps,
-            Source::Dir { .. } => FRAME_DIR_FPS,
-        }
+        source_fps(&self.source)
     }
 
     /// How many frames the clip probably has (the container's word; exact for a frame
     /// directory). For progress displays only.
     pub fn frames_hint(&self) -> Option<u64> {
-        match &self.source {
-            Source::Video(video) => video.frames_hint,
-            Source::Dir { images, .. } => Some(images.len() as u64),
-        }
+        source_hint(&self.source)
     }
 
     /// Frames handed out (or skipped) so far: the index of the next frame.
@@ -100,6 +98,82 @@ impl FrameStream {
         }
     }
 
+    /// The next frame, converted to RGB when `convert(index)` says so (else only stepped over,
+    /// as by [`FrameStream::skip_frame`]); `None` after the last. What [`FramesAhead`] runs on its
+    /// thread.
+    pub fn next_decoded(
+        &mut self,
+        convert: &mut dyn FnMut(u64) -> bool,
+    ) -> Result<Option<Decoded>, VideoError> {
+        let started = Instant::now();
+        let index = self.position();
+        let (position, frame) = if convert(index) {
+            match self.next_frame()? {
+                Some(frame) => (
+                    Position {
+                        index: frame.index,
+                        timestamp_s: frame.timestamp_s,
+                    },
+                    Some(frame),
+                ),
+                None => return Ok(None),
+            }
+        } else {
+            match self.skip_frame()? {
+                Some(position) => (position, None),
+                None => return Ok(None),
+            }
+        };
+        Ok(Some(Decoded {
+            position,
+            frame,
+            work_ms: started.elapsed().as_secs_f64() * 1e3,
+        }))
+    }
+
+    /// Decode ahead on a thread of its own, at most `depth` frames (at least 1) before the
+    /// caller; `convert(index)` says which frames to convert to RGB (the others are only
+    /// stepped over). Memory stays that of `depth` frames.
+    pub fn ahead<F>(self, depth: usize, mut convert: F) -> FramesAhead
+    where
+        F: FnMut(u64) -> bool + Send + 'static,
+    {
+        let FrameStream {
+            path,
+            source,
+            converter,
+        } = self;
+        let size = converter.size;
+        let (fps, frames_hint) = (source_fps(&source), source_hint(&source));
+        let (sender, receiver) = sync_channel(depth.max(1));
+        let thread_path = path.clone();
+        let thread = std::thread::spawn(move || {
+            // libswscale's contexts are not Send: the thread makes its own.
+            let mut stream = FrameStream {
+                path: thread_path,
+                source,
+                converter: Converter::expecting(size),
+            };
+            loop {
+                let item = stream.next_decoded(&mut convert);
+                let last = !matches!(item, Ok(Some(_)));
+                // A closed channel: the caller stopped reading.
+                if sender.send(item).is_err() || last {
+                    return;
+                }
+            }
+        });
+        FramesAhead {
+            path,
+            fps,
+            frames_hint,
+            receiver: Some(receiver),
+            thread: Some(thread),
+            read: 0,
+            ended: false,
+        }
+    }
+
     /// Step over the next frame without converting it to RGB (a video frame is still decoded:
     /// later frames depend on it); `None` after the last.
     pub fn skip_frame(&mut self) -> Result<Option<Position>, VideoError> {
@@ -120,5 +194,109 @@ impl FrameStream {
                 }))
             }
         }
+    }
+}
+
+fn source_fps(source: &Source) -> f64 {
+    match source {
+        Source::Video(video) => video.fps,
+        Source::Dir { .. } => FRAME_DIR_FPS,
+    }
+}
+
+fn source_hint(source: &Source) -> Option<u64> {
+    match source {
+        Source::Video(video) => video.frames_hint,
+        Source::Dir { images, .. } => Some(images.len() as u64),
+    }
+}
+
+/// One frame as [`FrameStream::next_decoded`] gave it.
+#[derive(Debug, Clone)]
+pub struct Decoded {
+    pub position: Position,
+    /// RGB, when it was to be converted.
+    pub frame: Option<Frame>,
+    /// Decoding (and converting) it took this long, on whichever thread did it.
+    pub work_ms: f64,
+}
+
+/// A [`FrameStream`] decoding on its own thread, a bounded queue ahead of the caller
+/// ([`FrameStream::ahead`]): the same frames, in the same order, and the same error at the same
+/// place. Dropping it stops the thread (after at most the frame it is decoding).
+pub struct FramesAhead {
+    path: PathBuf,
+    fps: f64,
+    frames_hint: Option<u64>,
+    receiver: Option<Receiver<Result<Option<Decoded>, VideoError>>>,
+    thread: Option<JoinHandle<()>>,
+    read: u64,
+    /// The end, or an error, has been handed out: nothing follows.
+    ended: bool,
+}
+
+impl FramesAhead {
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// As [`FrameStream::fps`].
+    pub fn fps(&self) -> f64 {
+        self.fps
+    }
+
+    /// As [`FrameStream::frames_hint`].
+    pub fn frames_hint(&self) -> Option<u64> {
+        self.frames_hint
+    }
+
+    /// Frames handed to the caller so far: the index of the next frame.
+    pub fn position(&self) -> u64 {
+        self.read
+    }
+
+    /// The next frame; `None` after the last. After an error, `None`.
+    pub fn next_decoded(&mut self) -> Result<Option<Decoded>, VideoError> {
+        if self.ended {
+            return Ok(None);
+        }
+        let received = self.receiver.as_ref().map(Receiver::recv);
+        match received {
+            Some(Ok(Ok(Some(decoded)))) => {
+                self.read += 1;
+                Ok(Some(decoded))
+            }
+            Some(Ok(Ok(None))) => {
+                self.stop();
+                Ok(None)
+            }
+            Some(Ok(Err(e))) => {
+                self.stop();
+                Err(e)
+            }
+            // The thread is gone without a last word: it panicked.
+            Some(Err(_)) | None => {
+                self.stop();
+                Err(VideoError::Corrupt {
+                    path: self.path.clone(),
+                    reason: format!("the decoder stopped after {} frames", self.read),
+                })
+            }
+        }
+    }
+
+    /// Close the queue and wait for the thread (it ends at its next frame).
+    pub fn stop(&mut self) {
+        self.ended = true;
+        drop(self.receiver.take());
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for FramesAhead {
+    fn drop(&mut self) {
+        self.stop();
     }
 }
