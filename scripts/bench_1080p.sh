@@ -1,0 +1,127 @@
+#!/usr/bin/env bash
+# `stream --stride 1` with the road models at 720p, 1080p and 4K, two binaries side by side in one
+# run (issue 36): frames/s, the 1080p / 720p per-frame cost, the per-stage milliseconds of
+# `--timings` (medians), peak RSS (GNU time), and peak RSS on a 1-minute against a 10-minute 1080p
+# video (default stride, once a second: every frame is still decoded).
+#
+# The clips are fixtures/real/udacity-vehicle-detection/test_video.mp4 (1280x720, 25 fps, 38
+# frames) played 8 times in a row (304 frames) and scaled with ffmpeg to 1920x1080 and 3840x2160
+# (H.264, yuv420p), made once in a temporary folder. The detector is models/road/detector.onnx
+# with `"working_size": {"longest": 416}` in its metadata (added to a copy when the file has
+# none; a binary that does not know the key ignores it). frames/s = frames / wall-clock seconds of
+# the whole command, model loading included.
+#
+# Usage: scripts/bench_1080p.sh [--old BIN] [--new BIN] [--no-long]
+#   --old BIN   a second binary to run beside it (e.g. one built from an older commit into a
+#               temporary folder); without it only --new runs
+#   --new BIN   default: this checkout's target/release/importance-cli (built here)
+#   --no-long   leave out the 1-minute / 10-minute rows
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+old="" new="" long=1
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --old) old="$2"; shift 2 ;;
+        --new) new="$2"; shift 2 ;;
+        --no-long) long=0; shift ;;
+        *) echo "bench_1080p.sh: unknown argument $1" >&2; exit 2 ;;
+    esac
+done
+if [ -z "$new" ]; then
+    cargo build --release --quiet
+    new=target/release/importance-cli
+fi
+bins=("$new")
+names=("new")
+if [ -n "$old" ]; then
+    bins=("$old" "$new")
+    names=("old" "new")
+fi
+command -v ffmpeg >/dev/null || { echo "bench_1080p.sh: ffmpeg not found" >&2; exit 1; }
+[ -x /usr/bin/time ] || { echo "bench_1080p.sh: GNU time not found (apt-get install time)" >&2; exit 1; }
+if [ -z "${ORT_DYLIB_PATH:-}" ] && [ -f .ort/lib/libonnxruntime.so ]; then
+    export ORT_DYLIB_PATH="$PWD/.ort/lib/libonnxruntime.so"
+fi
+py=.venv/bin/python
+
+tmp="$(mktemp -d)"
+trap 'rm -rf "$tmp"' EXIT
+src=fixtures/real/udacity-vehicle-detection/test_video.mp4
+
+# The road detector with its working size.
+"$py" - "$tmp/detector.onnx" <<'EOF'
+import json, sys
+import onnx
+m = onnx.load("models/road/detector.onnx")
+for p in m.metadata_props:
+    if p.key == "importance-cli":
+        meta = json.loads(p.value)
+        meta.setdefault("working_size", {"longest": 416})
+        p.value = json.dumps(meta)
+onnx.save(m, sys.argv[1])
+EOF
+models=(--importance-model models/road/importance.onnx --detector-model "$tmp/detector.onnx")
+
+copy() { # name scale loops -> path
+    local out="$tmp/$1.mp4"
+    ffmpeg -nostdin -v error -y -stream_loop "$(( $3 - 1 ))" -i "$src" -vf "scale=$2" \
+        -c:v libx264 -preset veryfast -crf 18 -pix_fmt yuv420p "$out"
+    echo "$out"
+}
+echo "making the clips in $tmp" >&2
+c720="$(copy 720p 1280:720 8)"
+c1080="$(copy 1080p 1920:1080 8)"
+c2160="$(copy 2160p 3840:2160 8)"
+
+load() { cut -d' ' -f1-3 /proc/loadavg; }
+
+run() { # bin clip extra... -> "fps rss_mib decode preprocess detect importance records"
+    local bin="$1" clip="$2"; shift 2
+    local log="$tmp/time.log" out="$tmp/out.jsonl"
+    /usr/bin/time -v "$bin" stream "$clip" "${models[@]}" --timings --out "$out" "$@" 2>"$log" >/dev/null
+    "$py" - "$log" "$out" <<'EOF'
+import json, re, statistics, sys
+log = open(sys.argv[1]).read()
+rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", log).group(1)) / 1024
+wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (.*)", log).group(1)
+secs = sum(float(x) * 60**i for i, x in enumerate(reversed(wall.split(":"))))
+records = [json.loads(line) for line in open(sys.argv[2])]
+frames = records[-1]["frame"]["index"] + 1
+t = [r["timings_ms"] for r in records[2:]] or [r["timings_ms"] for r in records]
+med = lambda k: statistics.median(x[k] for x in t)
+print(f"{frames / secs:.1f} {rss:.0f} {med('decode'):.1f} {med('preprocess'):.1f} "
+      f"{med('detect'):.1f} {med('importance'):.1f} {len(records)}")
+EOF
+}
+
+echo "load average before: $(load)"
+declare -A fps
+printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' bin clip frames/s "RSS MiB" decode preprocess detect importance
+for i in "${!bins[@]}"; do
+    for res in 720p 1080p 2160p; do
+        clip="$tmp/$res.mp4"
+        read -r f rss d p det imp _ <<<"$(run "${bins[$i]}" "$clip" --stride 1)"
+        fps["${names[$i]},$res"]="$f"
+        printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' "${names[$i]}" "$res" "$f" "$rss" "$d" "$p" "$det" "$imp"
+    done
+done
+for n in "${names[@]}"; do
+    awk -v a="${fps[$n,720p]}" -v b="${fps[$n,1080p]}" -v n="$n" \
+        'BEGIN { printf "%s: 1080p / 720p cost per frame: %.2f\n", n, a / b }'
+done
+
+if [ "$long" = 1 ]; then
+    # 1 minute = 1500 frames at 25 fps (test_video played 40 times), 10 minutes = 400 times.
+    echo "making the 1- and 10-minute 1080p videos" >&2
+    m1="$(copy 1min 1920:1080 40)"
+    m10="$(copy 10min 1920:1080 400)"
+    printf '%-4s %-7s %9s %9s\n' bin video records "RSS MiB"
+    for i in "${!bins[@]}"; do
+        for v in 1min 10min; do
+            read -r _ rss _ _ _ _ n <<<"$(run "${bins[$i]}" "$tmp/$v.mp4")"
+            printf '%-4s %-7s %9s %9s\n' "${names[$i]}" "$v" "$n" "$rss"
+        done
+    done
+fi
+echo "load average after: $(load) ($(nproc) CPUs)"
