@@ -13,6 +13,7 @@ use importance_cli::commands::eval::{ClipKey, EvalOptions};
 use importance_cli::commands::score::ScoreOptions;
 use importance_cli::commands::stream::{Outputs, StreamCommand};
 use importance_cli::commands::synth_drive::SynthDriveOptions;
+use importance_cli::commands::track::TrackOptions;
 use importance_cli::commands::tracks_out::TrackPaths;
 use importance_cli::commands::version;
 use importance_cli::locate;
@@ -56,6 +57,9 @@ pub enum Command {
     // window is the first T frames): not offered in its help or completions.
     #[command(mut_arg("pad_short", |a| a.hide(true)))]
     Stream(StreamArgs),
+    /// Run the tracker alone on a MOTChallenge detections file (det.txt) and write its tracks
+    /// in MOTChallenge form: no video, no models.
+    Track(TrackArgs),
     /// Benchmark helper (scripts/bench.py): time the two ONNX Runtime sessions alone on one
     /// clip's prepared inputs and print the milliseconds as JSON.
     #[command(hide = true)]
@@ -126,6 +130,43 @@ impl TrackOutputArgs {
             timeline: self.timeline.clone(),
             report: self.report.clone(),
         }
+    }
+}
+
+/// `track`: the tracker on a detections file.
+#[derive(Debug, Args)]
+pub struct TrackArgs {
+    /// MOTChallenge det.txt: frame,id,left,top,width,height,conf[,x,y,z], frames 1-based; the
+    /// id is ignored.
+    pub detections: PathBuf,
+
+    /// Write the tracks here (frame,id,left,top,width,height,conf,-1,-1,-1), whole or not at
+    /// all [default: stdout].
+    #[arg(long, value_name = "FILE")]
+    pub mot_out: Option<PathBuf>,
+
+    /// Frames per second of the detections' frames.
+    #[arg(long, value_name = "F", default_value_t = 30.0, value_parser = frame_rate)]
+    pub fps: f64,
+}
+
+impl TrackArgs {
+    pub fn options(&self) -> TrackOptions {
+        TrackOptions {
+            detections: self.detections.clone(),
+            mot_out: self.mot_out.clone(),
+            fps: self.fps,
+        }
+    }
+}
+
+/// A frame rate: a finite number above 0.
+fn frame_rate(s: &str) -> Result<f64, String> {
+    let f: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if f.is_finite() && f > 0.0 {
+        Ok(f)
+    } else {
+        Err(format!("{s} is not a frame rate (a number above 0)"))
     }
 }
 
@@ -300,6 +341,12 @@ pub struct StreamArgs {
     /// Also write the annotated target frames as an H.264 video, at the input frame rate / S.
     #[arg(long, value_name = "OUT.mp4")]
     pub render: Option<PathBuf>,
+
+    /// Also write the tracks in MOTChallenge form (frame,id,left,top,width,height,conf,-1,-1,-1;
+    /// the target frames only, as the tracker sees them), once the video is done, whole or not at
+    /// all.
+    #[arg(long, value_name = "FILE")]
+    pub mot_out: Option<PathBuf>,
 }
 
 impl StreamArgs {
@@ -320,6 +367,7 @@ impl StreamArgs {
                 jsonl: self.out.clone(),
                 draw_dir: self.draw_dir.clone(),
                 render: self.render.clone(),
+                mot: self.mot_out.clone(),
                 progress: io::stderr().is_terminal(),
                 stop: None,
             },
@@ -378,6 +426,18 @@ pub struct ModelArgs {
     /// an output's `objects` can be fed back (their `detector_score` is read as `score`).
     #[arg(long, value_name = "FILE")]
     pub proposals: Option<PathBuf>,
+
+    /// Use each frame's boxes from this MOTChallenge det.txt instead of running the detector:
+    /// frame,id,left,top,width,height,conf[,x,y,z], frames 1-based (frame.index = frame - 1),
+    /// the id ignored, conf read as detector_score, every line an object labelled `object`; for
+    /// batch, a folder of <clip stem>.txt files.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["proposals", "detector_model"])]
+    pub detections: Option<PathBuf>,
+
+    /// The frame rate of a frame directory (frame k is at k / F seconds) [default: 30]; a video
+    /// file's own rate is always used.
+    #[arg(long, value_name = "F", value_parser = frame_rate)]
+    pub fps: Option<f64>,
 
     /// Importance at or above which an object is `important` [default: the importance model's
     /// metadata `importance_threshold`, else 0.5].
@@ -522,9 +582,10 @@ impl ModelArgs {
                 .importance_model
                 .clone()
                 .unwrap_or_else(|| defaults.importance(set)),
-            boxes: match &self.proposals {
-                Some(path) => BoxSource::Proposals(path.clone()),
-                None => BoxSource::Detector(
+            boxes: match (&self.proposals, &self.detections) {
+                (_, Some(path)) => BoxSource::Detections(path.clone()),
+                (Some(path), None) => BoxSource::Proposals(path.clone()),
+                (None, None) => BoxSource::Detector(
                     self.detector_model
                         .clone()
                         .unwrap_or_else(|| defaults.detector(set)),
@@ -559,6 +620,7 @@ impl ModelArgs {
                 (None, false) => CacheSetting::Default,
             },
             timings: self.timings,
+            fps: self.fps,
         }
     }
 }

@@ -138,6 +138,13 @@ pub enum Error {
     /// The `--proposals` file.
     #[error("proposals: {}: {reason}", path.display())]
     Proposals { path: PathBuf, reason: String },
+    /// A `--detections` file (MOTChallenge `det.txt`); `line` is 1-based.
+    #[error("detections: {}: {reason}", file_line(path, *line))]
+    Detections {
+        path: PathBuf,
+        line: Option<usize>,
+        reason: String,
+    },
     /// An importance or detector model (`stage` is `model`, `detect` or `importance`).
     // The problem is part of this message rather than a `source`, so that printing the error
     // chain does not repeat it.
@@ -177,7 +184,9 @@ pub enum Error {
 impl Error {
     pub fn exit_code(&self) -> ExitCode {
         match self {
-            Error::Video(_) | Error::Proposals { .. } => ExitCode::BadInput,
+            Error::Video(_) | Error::Proposals { .. } | Error::Detections { .. } => {
+                ExitCode::BadInput
+            }
             Error::Model { .. }
             | Error::Runtime { .. }
             | Error::OpenVino { .. }
@@ -194,6 +203,7 @@ impl Error {
         match self {
             Error::Video(_) => "decode",
             Error::Proposals { .. } => "proposals",
+            Error::Detections { .. } => "detections",
             Error::Model { stage, .. } => stage,
             Error::Runtime { .. } => "onnxruntime",
             Error::OpenVino { .. } => "openvino",
@@ -223,11 +233,27 @@ impl Error {
         }
     }
 
+    pub(crate) fn detections(path: &Path, line: Option<usize>, reason: impl Into<String>) -> Self {
+        Error::Detections {
+            path: path.to_path_buf(),
+            line,
+            reason: reason.into(),
+        }
+    }
+
     pub(crate) fn proposals(path: &Path, reason: impl Into<String>) -> Self {
         Error::Proposals {
             path: path.to_path_buf(),
             reason: reason.into(),
         }
+    }
+}
+
+/// `FILE:LINE`, or `FILE` alone.
+fn file_line(path: &Path, line: Option<usize>) -> String {
+    match line {
+        Some(n) => format!("{}:{n}", path.display()),
+        None => path.display().to_string(),
     }
 }
 

@@ -12,6 +12,8 @@ pub const MODEL_LIMIT: u64 = 4 << 30;
 pub const SMALL_FILE_LIMIT: u64 = 16 << 20;
 /// eval's ground-truth, prediction and split files.
 pub const EVAL_LIMIT: u64 = 4 << 30;
+/// Largest `--detections` (MOTChallenge) file read.
+pub const DETECTIONS_LIMIT: u64 = 1 << 30;
 
 /// "16 MiB", "4 GiB".
 pub fn size_text(bytes: u64) -> String {

@@ -5,7 +5,7 @@ mod cli;
 use std::io;
 use std::process::ExitCode;
 
-use importance_cli::commands::{batch, bench, console, eval, score, stream, synth_drive};
+use importance_cli::commands::{batch, bench, console, eval, score, stream, synth_drive, track};
 use importance_cli::error::Failure;
 
 use crate::cli::Command;
@@ -19,6 +19,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => finish(eval::execute(&args.options(), args.plot.as_deref())),
         Command::Batch(args) => finish(batch::execute(&args.command())),
         Command::Stream(args) => finish(stream::execute(&args.command())),
+        Command::Track(args) => finish(track::execute(&args.options())),
         Command::BenchSessions(args) => finish(bench::execute(&args.options())),
         Command::SynthDrive(args) => finish(synth_drive::execute(&args.options())),
         Command::Completions(args) => finish(

@@ -226,7 +226,7 @@ fn broken_clips_become_error_records_and_exit_1() {
     let recs = by_clip(&recs);
     for broken in ["b/empty.mp4", "truncated.mp4"] {
         let r = &recs[&clip(&inp, broken)];
-        assert_eq!(r["schema_version"], 1);
+        assert_eq!(r["schema_version"], 2);
         assert_eq!(r["error"]["stage"], "decode", "{r}");
         let message = r["error"]["message"].as_str().unwrap();
         assert!(message.starts_with(&clip(&inp, broken)), "{message}");

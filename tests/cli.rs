@@ -429,7 +429,7 @@ fn stdout_is_one_compact_json_document() {
     let out = score(fixture(TEXTURED)).run();
     let v = out.success();
     assert_eq!(out.stdout.lines().count(), 1, "compact by default");
-    assert_eq!(v["schema_version"], 1);
+    assert_eq!(v["schema_version"], 2);
     assert_eq!(v["clip"], TEXTURED);
     assert_eq!(v["threshold"], 0.5);
     let keys: Vec<_> = v.as_object().unwrap().keys().cloned().collect();

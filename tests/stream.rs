@@ -104,7 +104,8 @@ fn assert_close(a: &Value, b: &Value, path: &str) {
         (Value::Object(x), Value::Object(y)) => {
             let keys = |o: &serde_json::Map<String, Value>| o.keys().cloned().collect::<Vec<_>>();
             assert_eq!(keys(x), keys(y), "{path}: keys differ");
-            for (k, v) in x {
+            // Stream's tracks persist across targets; `score` tracks its own window.
+            for (k, v) in x.iter().filter(|(k, _)| k.as_str() != "track_id") {
                 assert_close(v, &y[k], &format!("{path}.{k}"));
             }
         }

@@ -75,8 +75,23 @@ fn assert_masked(record: &Value) {
     }
 }
 
+/// A stream's history, filled as its tracks grow: static boxes (the proposals file's, every
+/// frame) have rows as far back as they have been seen, at 30 fps one row per 3 frames.
+fn assert_history_grows(record: &Value) {
+    let k = record["frame"]["index"].as_u64().expect("frame.index");
+    let valid = (k / 3).min(META.steps as u64) as usize;
+    let objects = record["objects"].as_array().expect("objects");
+    assert_eq!(objects.len(), 3, "{record}");
+    for o in objects {
+        let b = box_norm(o);
+        let rows = vec![[b[0], b[1], b[2], b[3], 1.0]; valid];
+        let (got, want) = (num(&o["importance"]), expected(b, &rows));
+        assert!((got - want).abs() <= TOL, "frame {k}: {got} vs {want}: {o}");
+    }
+}
+
 #[test]
-fn without_a_tracker_the_history_is_masked_from_the_first_frame_on() {
+fn the_history_is_masked_from_the_first_frame_on_and_filled_by_the_tracks() {
     let dir = temp_dir();
     let proposals = write(dir.path(), "p.json", PROPOSALS);
     let cli = |cmd: &str, clip: &str| {
@@ -93,7 +108,8 @@ fn without_a_tracker_the_history_is_masked_from_the_first_frame_on() {
     let report = cli("score", TEXTURED).run().success();
     assert_eq!(report["window"]["frames"], 1, "{report}");
     assert_masked(&report);
-    // `stream` scores every frame from the first on, the short history masked.
+    // `stream` scores every frame from the first on, the short history masked, then each
+    // object's track (#34 item 1) fills it.
     let out = cli("stream", SHORT10).args(["--stride", "1"]).run();
     assert_eq!(out.code, Some(0), "{out:?}");
     let records: Vec<Value> = out
@@ -103,7 +119,8 @@ fn without_a_tracker_the_history_is_masked_from_the_first_frame_on() {
         .collect();
     assert_eq!(records.len(), 10, "{}", out.stdout);
     assert_eq!(records[0]["frame"]["index"], 0);
-    records.iter().for_each(assert_masked);
+    assert_masked(&records[0]);
+    records.iter().for_each(assert_history_grows);
 }
 
 #[test]
@@ -139,6 +156,7 @@ fn scorer(backend: BackendKind) -> (Scorer, tempfile::TempDir) {
         openvino_lib: Some(root().join(".openvino/lib")),
         cache: CacheSetting::Off,
         timings: false,
+        fps: None,
     };
     (Scorer::new(&settings).expect("the scorer"), dir)
 }

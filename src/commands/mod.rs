@@ -12,5 +12,6 @@ pub mod score;
 pub mod signals;
 pub mod stream;
 pub mod synth_drive;
+pub mod track;
 pub mod tracks_out;
 pub mod version;

@@ -11,7 +11,9 @@ use crate::report::draw::{self, WriteError};
 /// What a command reads: the clip, the models, the proposals file.
 pub fn inputs<'a>(settings: &'a Settings, clip: &'a Path) -> Vec<&'a Path> {
     let boxes = match &settings.boxes {
-        BoxSource::Detector(path) | BoxSource::Proposals(path) => path.as_path(),
+        BoxSource::Detector(path) | BoxSource::Proposals(path) | BoxSource::Detections(path) => {
+            path.as_path()
+        }
     };
     vec![clip, settings.importance_model.as_path(), boxes]
 }

@@ -17,6 +17,7 @@ use crate::pipeline::sliding::{StreamOptions, StreamScorer};
 use crate::pipeline::{Scorer, Settings};
 use crate::report::draw::{self, WriteError};
 use crate::report::json;
+use crate::report::mot::MotTracks;
 use crate::report::render::Renderer;
 
 /// What `stream` was asked to do; the binary fills it from its flags.
@@ -62,7 +63,11 @@ pub fn execute(command: &StreamCommand) -> Result<ExitCode, StreamError> {
 fn check_outputs(command: &StreamCommand) -> Result<(), StreamError> {
     let inputs = paths::inputs(&command.settings, &command.clip);
     let outputs = &command.outputs;
-    for (path, flag) in [(&outputs.jsonl, "--out"), (&outputs.render, "--render")] {
+    for (path, flag) in [
+        (&outputs.jsonl, "--out"),
+        (&outputs.render, "--render"),
+        (&outputs.mot, "--mot-out"),
+    ] {
         if let Some(path) = path {
             paths::check_not_an_input(path, &inputs, flag)?;
         }
@@ -79,6 +84,9 @@ fn check_outputs(command: &StreamCommand) -> Result<(), StreamError> {
         };
         paths::check_writable_dir(parent).map_err(|e| WriteError::new("render", path, e))?;
     }
+    if let Some(path) = &outputs.mot {
+        paths::check_output_folder(path, "mot")?;
+    }
     Ok(())
 }
 
@@ -91,6 +99,9 @@ pub struct Outputs {
     pub draw_dir: Option<PathBuf>,
     /// The annotated target frames as an H.264 video at the input rate / stride.
     pub render: Option<PathBuf>,
+    /// The tracks in MOTChallenge form ([`crate::report::mot`]), written once the video is done
+    /// (whole or not at all).
+    pub mot: Option<PathBuf>,
     /// A progress bar on stderr (the caller decides; only when stderr is a terminal).
     pub progress: bool,
     /// Once set, stop after the record in hand (see [`Summary::stopped`]).
@@ -173,6 +184,7 @@ pub fn run(
     let mut lines = Lines::open(outputs.jsonl.as_deref())?;
     let bar = progress_bar(outputs.progress, streamer.frames_expected());
     let mut renderer: Option<Renderer> = None;
+    let mut mot = outputs.mot.as_ref().map(|_| MotTracks::new());
     let mut last_target = None;
 
     // Ok(true): stopped on request.
@@ -190,6 +202,16 @@ pub fn run(
             let json = json::to_json(&scored.report, false)
                 .map_err(|e| Error::Internal(format!("output: json: {e}")))?;
             bar.suspend(|| lines.write(&json))?;
+            if let Some(tracks) = &mut mot {
+                let report = &scored.report;
+                tracks.push_frame(
+                    report.frame.index,
+                    report
+                        .objects
+                        .iter()
+                        .map(|o| (o.track_id, o.box_px, o.detector_score)),
+                );
+            }
             if outputs.draw_dir.is_none() && outputs.render.is_none() {
                 continue;
             }
@@ -234,6 +256,12 @@ pub fn run(
             video.finish()?;
         }
         _ => {}
+    }
+    if let (Some(path), Some(tracks), false) = (&outputs.mot, &mot, stopped) {
+        tracks.write(path).map_err(|cause| StreamError::Output {
+            path: path.display().to_string(),
+            cause,
+        })?;
     }
     let frames_read = streamer.position();
     let schedule = streamer.schedule();

@@ -138,6 +138,7 @@ fn object(k: &SynthTrack, t: f64) -> Object {
         detector_score: 0.9,
         importance,
         important: importance >= 0.5,
+        track_id: k.id,
     }
 }
 

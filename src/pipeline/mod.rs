@@ -13,8 +13,11 @@
 //! - [`importance`]: the importance model's stage, the packed clip, boxes and history in, one
 //!   score per box out.
 //! - [`sliding`]: the window slid along a whole video (`stream`).
+//! - [`track`]: the multi-object tracker (Kalman-filtered boxes, ByteTrack's association).
+//! - [`detections`]: `--detections` files (MOTChallenge `det.txt`) read and checked.
 
 pub mod detect;
+pub mod detections;
 pub mod history;
 pub mod importance;
 pub mod labels;
@@ -22,6 +25,7 @@ pub mod preprocess;
 pub mod proposals;
 pub mod scorer;
 pub mod sliding;
+pub mod track;
 
 pub use crate::pipeline::history::Observation;
 pub use crate::pipeline::scorer::{

@@ -16,11 +16,13 @@ use crate::model::{
     self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
 };
 use crate::pipeline::detect;
+use crate::pipeline::detections::FrameDetections;
 use crate::pipeline::history::{self, Observation};
 use crate::pipeline::importance;
 use crate::pipeline::labels::Labels;
 use crate::pipeline::preprocess;
 use crate::pipeline::proposals::{self, Proposal};
+use crate::pipeline::track::{Detection, Tracker, TrackerParams};
 use crate::report::json::{
     elapsed_ms, sort_objects, DetectorInfo, FrameInfo, ImportanceInfo, ModelsInfo, Object, Report,
     Timings, WindowInfo, SCHEMA_VERSION,
@@ -36,6 +38,9 @@ pub enum BoxSource {
     Detector(PathBuf),
     /// Take the boxes from this JSON file (see [`proposals::parse_proposals`]).
     Proposals(PathBuf),
+    /// Take each frame's boxes from this MOTChallenge `det.txt` (see
+    /// [`crate::pipeline::detections`]), or, for a folder, from its `<clip stem>.txt`.
+    Detections(PathBuf),
 }
 
 /// Validated settings (ranges already checked by whoever built them, but checked again in
@@ -67,6 +72,9 @@ pub struct Settings {
     pub cache: CacheSetting,
     /// Put each clip's [`Timings`] into its report.
     pub timings: bool,
+    /// `--fps`: the frame rate of a frame directory (frame k at k / fps seconds); `None`:
+    /// [`video::FRAME_DIR_FPS`]. A video file's own rate is always used.
+    pub fps: Option<f64>,
 }
 
 enum Boxes {
@@ -79,6 +87,11 @@ enum Boxes {
         path: PathBuf,
         proposals: Vec<Proposal>,
     },
+    /// A detections file read once, or a folder of them read clip by clip.
+    Detections {
+        path: PathBuf,
+        file: Option<FrameDetections>,
+    },
 }
 
 /// A prepared clip's candidates ([`Scorer::candidates`]), ranked best first, at most N: they
@@ -88,6 +101,8 @@ pub struct Candidates {
     pub proposals: Vec<Proposal>,
     /// The record's `models.detector` when the boxes were a caller's own; `None`: the scorer's.
     detector: Option<DetectorInfo>,
+    /// Each candidate's track id ([`Scorer::score_tracked`]); `None`: 1, 2, … in slot order.
+    track_ids: Option<Vec<u64>>,
 }
 
 /// The past of each candidate, for a model that reads `tracks` ([`Scorer::score_candidates`]).
@@ -108,6 +123,7 @@ pub struct Scorer {
     threshold: f64,
     pad_short: bool,
     timings: bool,
+    fps: Option<f64>,
     notes: Vec<String>,
     warnings: Vec<String>,
     // Last, so that it is dropped after the sessions it made (fields drop in order).
@@ -130,6 +146,11 @@ impl Scorer {
         if let Some(p) = settings.detector_threshold {
             probability("detector threshold", f64::from(p))?;
         }
+        if let Some(f) = settings.fps {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(Error::Settings(format!("fps must be above 0, got {f}")));
+            }
+        }
         let opened = runtime::open(&BackendOptions {
             kind: settings.backend,
             precision: settings.precision,
@@ -146,7 +167,7 @@ impl Scorer {
                 BoxSource::Detector(path) => {
                     Some(scope.spawn(|| model::load_detector(runtime, path)))
                 }
-                BoxSource::Proposals(_) => None,
+                BoxSource::Proposals(_) | BoxSource::Detections(_) => None,
             };
             let importance = model::load_importance(runtime, &settings.importance_model);
             let detector = detector.map(|handle| {
@@ -225,6 +246,20 @@ impl Scorer {
             (BoxSource::Detector(_), None) => {
                 return Err(Error::Internal("the detector was not loaded".into()))
             }
+            (BoxSource::Detections(path), _) => {
+                if settings.detector_threshold.is_some() {
+                    notes.push("--detector-threshold has no effect with --detections".into());
+                }
+                let file = if path.is_dir() {
+                    None
+                } else {
+                    Some(FrameDetections::read(path)?)
+                };
+                Boxes::Detections {
+                    path: path.clone(),
+                    file,
+                }
+            }
             (BoxSource::Proposals(path), _) => {
                 if settings.detector_threshold.is_some() {
                     notes.push("--detector-threshold has no effect with --proposals".into());
@@ -254,6 +289,7 @@ impl Scorer {
             threshold,
             pad_short: settings.pad_short,
             timings: settings.timings,
+            fps: settings.fps,
             notes,
             warnings,
             _backend: opened,
@@ -280,6 +316,7 @@ impl Scorer {
             height: self.importance.meta.height,
             width: self.importance.meta.width,
             pad_short: self.pad_short,
+            fps: self.fps,
         }
     }
 
@@ -310,6 +347,9 @@ impl Scorer {
                 Boxes::Proposals { path, .. } => DetectorInfo::Proposals {
                     proposals: path_string(path),
                 },
+                Boxes::Detections { path, .. } => DetectorInfo::Detections {
+                    detections: path_string(path),
+                },
             },
         }
     }
@@ -319,9 +359,117 @@ impl Scorer {
         self.threshold
     }
 
-    /// Run the models on a prepared clip.
+    /// Run the models on a prepared clip, its objects tracked over the window's frames: with a
+    /// detections file, its boxes of every frame of the window; with the detector or a proposals
+    /// file, the target frame's alone (ids 1, 2, … in slot order; see docs/architecture.md, "The
+    /// tracker").
     pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
-        self.score_prepared_with(prepared, None)
+        let mut tracker = self.tracker();
+        // The window's own frame interval where it has two frames, else 30 fps's.
+        let interval = match prepared.earlier.as_slice() {
+            [.., (_, t)] if prepared.target.timestamp_s > *t => prepared.target.timestamp_s - t,
+            _ => 1.0 / video::FRAME_DIR_FPS,
+        };
+        if let Boxes::Detections { .. } = self.boxes {
+            let clip = PathBuf::from(&prepared.clip);
+            let file = self.detections_for(&clip)?.into_owned();
+            file.check_length(frame_count(&clip, &prepared)?, &clip)?;
+            let n = self.importance.meta.proposals;
+            let (width, height) = (prepared.target.width, prepared.target.height);
+            for &(index, timestamp_s) in &prepared.earlier {
+                let seen = track_input(&proposals::rank(file.frame(index), n), width, height);
+                tracker.update(timestamp_s, &seen);
+            }
+            return self.score_tracked(prepared, &mut tracker, Some(&file), interval);
+        }
+        self.score_tracked(prepared, &mut tracker, None, interval)
+    }
+
+    /// A tracker for one clip or stream, keeping each track's boxes for as long as the model's
+    /// history reaches back (at least [`TrackerParams::default`]'s).
+    pub fn tracker(&self) -> Tracker {
+        let mut params = TrackerParams::default();
+        if let Some(spec) = self.importance.meta.tracks {
+            let reach = spec.steps as f64 * spec.step_s + 1.0;
+            params.keep_s = params.keep_s.max(reach);
+        }
+        Tracker::new(params)
+    }
+
+    /// Score `prepared` with its objects tracked by `tracker`, which has seen the earlier
+    /// frames of the same clip or stream (`stream`'s tracks persist across targets): every
+    /// candidate gets its track's id, and a model that reads `tracks` its track's past boxes
+    /// (`frame_interval_s`: the video's, 1 / fps). With `--detections`, `file` is the clip's
+    /// detections ([`Scorer::detections_for`], read once by the caller; read here when `None`).
+    pub fn score_tracked(
+        &mut self,
+        mut prepared: Prepared,
+        tracker: &mut Tracker,
+        file: Option<&FrameDetections>,
+        frame_interval_s: f64,
+    ) -> Result<Report> {
+        let n = self.importance.meta.proposals;
+        let mut candidates = match (&self.boxes, file) {
+            (Boxes::Detections { .. }, Some(file)) => Candidates {
+                proposals: proposals::rank(file.frame(prepared.target.index), n),
+                detector: None,
+                track_ids: None,
+            },
+            _ => self.candidates(&mut prepared, None)?,
+        };
+        let (width, height) = (prepared.target.width, prepared.target.height);
+        let seen = track_input(&candidates.proposals, width, height);
+        let ids = tracker.update(prepared.target.timestamp_s, &seen);
+        // Each candidate's past as the history sampler takes it: detector-matched boxes,
+        // normalised like `boxes`.
+        let past: Vec<Vec<Observation>> = match self.importance.meta.tracks {
+            Some(_) => ids
+                .iter()
+                .map(|&id| {
+                    tracker
+                        .observations(id)
+                        .iter()
+                        .map(|o| Observation {
+                            timestamp_s: o.timestamp_s,
+                            box_norm: proposals::normalise(o.box_px, width, height).1,
+                        })
+                        .collect()
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        let observations: Vec<&[Observation]> = past.iter().map(Vec::as_slice).collect();
+        let histories = self.importance.meta.tracks.map(|_| Histories {
+            frame_interval_s,
+            observations: &observations,
+        });
+        candidates.track_ids = Some(ids);
+        self.score_candidates(prepared, candidates, histories)
+    }
+
+    /// Whether the boxes come from `--detections`.
+    pub fn reads_detections(&self) -> bool {
+        matches!(self.boxes, Boxes::Detections { .. })
+    }
+
+    /// The detections file of `clip`: the one file, or `<stem>.txt` of the folder.
+    pub fn detections_for(&self, clip: &Path) -> Result<std::borrow::Cow<'_, FrameDetections>> {
+        match &self.boxes {
+            Boxes::Detections {
+                file: Some(file), ..
+            } => Ok(std::borrow::Cow::Borrowed(file)),
+            Boxes::Detections { path, file: None } => {
+                let stem = clip.file_stem().ok_or_else(|| {
+                    Error::detections(path, None, format!("{}: no file stem", clip.display()))
+                })?;
+                let mut name = stem.to_os_string();
+                name.push(".txt");
+                Ok(std::borrow::Cow::Owned(FrameDetections::read(
+                    &path.join(name),
+                )?))
+            }
+            _ => Err(Error::Internal("no detections file".into())),
+        }
     }
 
     /// [`Scorer::score_prepared`], with `boxes` (a name for the record's `models.detector`, and
@@ -384,11 +532,17 @@ impl Scorer {
             (None, Boxes::Proposals { proposals, .. }) => {
                 (None, proposals::rank(proposals.clone(), n))
             }
+            (None, Boxes::Detections { .. }) => {
+                let clip = PathBuf::from(&prepared.clip);
+                let frame = self.detections_for(&clip)?.frame(prepared.target.index);
+                (None, proposals::rank(frame, n))
+            }
         };
         timings.total += elapsed_ms(started);
         Ok(Candidates {
             proposals,
             detector,
+            track_ids: None,
         })
     }
 
@@ -410,13 +564,24 @@ impl Scorer {
             window: window_info,
             tensor: clip_tensor,
             mut timings,
+            earlier: _,
         } = prepared;
         let (width, height) = (last.width, last.height);
         let mut models = self.models_info();
         if let Some(detector) = candidates.detector {
             models.detector = detector;
         }
+        let track_ids = candidates
+            .track_ids
+            .unwrap_or_else(|| (1..=candidates.proposals.len() as u64).collect());
         let candidates = candidates.proposals;
+        if track_ids.len() != candidates.len() {
+            return Err(Error::Internal(format!(
+                "{} track ids for {} candidates",
+                track_ids.len(),
+                candidates.len()
+            )));
+        }
         if let Some(h) = &histories {
             if h.observations.len() != candidates.len() {
                 return Err(Error::Internal(format!(
@@ -451,7 +616,8 @@ impl Scorer {
             .objects
             .into_iter()
             .zip(scores)
-            .map(|(placed, importance)| Object {
+            .zip(track_ids)
+            .map(|((placed, importance), track_id)| Object {
                 box_px: placed.box_px,
                 box_norm: placed.box_norm,
                 label: placed.proposal.label,
@@ -459,6 +625,7 @@ impl Scorer {
                 detector_score: placed.proposal.score,
                 importance,
                 important: f64::from(importance) >= self.threshold,
+                track_id,
             })
             .collect();
         sort_objects(&mut objects);
@@ -530,6 +697,11 @@ impl Scorer {
             Boxes::Proposals { proposals, .. } => {
                 (None, proposals::rank(proposals.clone(), meta.proposals))
             }
+            Boxes::Detections { .. } => {
+                let clip = PathBuf::from(&prepared.clip);
+                let frame = self.detections_for(&clip)?.frame(last.index);
+                (None, proposals::rank(frame, meta.proposals))
+            }
         };
         let slots = proposals::fill_slots(
             candidates,
@@ -571,7 +743,7 @@ impl Scorer {
 
 /// Decodes and preprocesses clips for a [`Scorer`]; cheap to clone and `Send`, so decode workers
 /// can each hold one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Preparer {
     /// False for a clip-free model: only the target frame is decoded, and nothing is packed.
     reads_clip: bool,
@@ -579,6 +751,8 @@ pub struct Preparer {
     height: usize,
     width: usize,
     pad_short: bool,
+    /// A frame directory's rate (`--fps`).
+    fps: Option<f64>,
 }
 
 /// A clip decoded and packed for the importance model: everything that needs no session.
@@ -593,6 +767,9 @@ pub struct Prepared {
     pub tensor: Option<Array5<f32>>,
     /// Decoding and packing so far (`total`: their wall time); the scorer adds the rest.
     pub timings: Timings,
+    /// The window's frames before the target: (index, timestamp in seconds), oldest first
+    /// (for tracking over the window with a detections file).
+    pub earlier: Vec<(u64, f64)>,
 }
 
 impl Preparer {
@@ -604,6 +781,11 @@ impl Preparer {
     /// Whether the model reads the window's frames (false: only the target frame is needed).
     pub fn reads_clip(&self) -> bool {
         self.reads_clip
+    }
+
+    /// `--fps`, a frame directory's rate, when given.
+    pub fn frame_dir_fps(&self) -> Option<f64> {
+        self.fps
     }
 
     /// Decode the window of `clip` ending at `target` and pack it.
@@ -624,6 +806,11 @@ impl Preparer {
     /// Pack an already decoded window (e.g. from a streaming decoder) of `clip`.
     pub fn prepare_window(&self, clip: &Path, mut window: Window) -> Result<Prepared> {
         let started = Instant::now();
+        if let Some(fps) = self.fps.filter(|_| clip.is_dir()) {
+            for frame in &mut window.frames {
+                frame.timestamp_s = frame.index as f64 / fps;
+            }
+        }
         if window.frames.len() != self.frames {
             return Err(Error::Internal(format!(
                 "the decoder returned {} frames, expected {}",
@@ -645,6 +832,13 @@ impl Preparer {
             .frames
             .pop()
             .ok_or_else(|| Error::Internal("the decoder returned an empty window".into()))?;
+        // A padded window repeats its first frame: those copies are not frames of their own.
+        let mut earlier: Vec<(u64, f64)> = window
+            .frames
+            .iter()
+            .map(|f| (f.index, f.timestamp_s))
+            .collect();
+        earlier.dedup_by_key(|f| f.0);
         let preprocess = elapsed_ms(started);
         Ok(Prepared {
             clip: path_string(clip),
@@ -656,8 +850,28 @@ impl Preparer {
                 total: preprocess,
                 ..Timings::default()
             },
+            earlier,
         })
     }
+}
+
+/// The tracker's view of ranked candidates: their boxes clamped to the frame, as reported.
+fn track_input(candidates: &[Proposal], width: u32, height: u32) -> Vec<Detection> {
+    candidates
+        .iter()
+        .map(|p| Detection {
+            box_px: proposals::normalise(p.box_px, width, height).0,
+            score: p.score,
+        })
+        .collect()
+}
+
+/// How many frames `clip` has, for checking a detections file against it: the container's
+/// count (exact for a frame folder), and at least the target's index + 1.
+fn frame_count(clip: &Path, prepared: &Prepared) -> Result<u64> {
+    let seen = prepared.target.index + 1;
+    let hint = video::open_stream(clip)?.frames_hint();
+    Ok(hint.map_or(seen, |h| h.max(seen)))
 }
 
 fn path_string(p: &Path) -> String {

@@ -6,11 +6,13 @@
 //! frames ahead of the models ([`FrameStream::ahead`], [`AHEAD`] frames); only the frames of a
 //! window are converted to RGB, and only the last T of them are kept, so memory does not depend
 //! on the length of the video. A window is packed with [`Preparer::prepare_window`] and
-//! scored with [`Scorer::score_prepared`], so each record is what `score --frame K` gives for the
-//! same K.
+//! scored with [`Scorer::score_tracked`] with one tracker for the whole video, so each record is
+//! what `score --frame K` gives for the same K but for its track ids.
 
 use crate::error::{Error, Result, VideoError};
+use crate::pipeline::detections::FrameDetections;
 use crate::pipeline::scorer::{Preparer, Scorer};
+use crate::pipeline::track::Tracker;
 use crate::report::json::Report;
 use crate::video::{self, Frame, FrameStream, FramesAhead, Window};
 use std::collections::VecDeque;
@@ -148,6 +150,12 @@ pub struct StreamScorer<'s> {
     /// The last frame read: index and timestamp.
     last: Option<(u64, f64)>,
     done: bool,
+    /// The tracks, persisting across targets: the tracker sees the target frames only.
+    tracker: Tracker,
+    /// `--fps` of a frame directory: frame k is at k / fps seconds.
+    dir_fps: Option<f64>,
+    /// `--detections`: the clip's boxes, read once.
+    detections: Option<FrameDetections>,
 }
 
 impl<'s> StreamScorer<'s> {
@@ -159,8 +167,20 @@ impl<'s> StreamScorer<'s> {
     ) -> Result<StreamScorer<'s>> {
         let preparer = scorer.preparer();
         let stream = video::open_stream(clip)?;
-        let (fps, frames_hint) = (stream.fps(), stream.frames_hint());
+        let dir_fps = preparer.frame_dir_fps().filter(|_| clip.is_dir());
+        let (fps, frames_hint) = (dir_fps.unwrap_or(stream.fps()), stream.frames_hint());
         let schedule = Schedule::new(preparer.frames(), fps, options)?;
+        let detections = if scorer.reads_detections() {
+            let file = scorer.detections_for(clip)?.into_owned();
+            // Before any record where the container says how long it is; else at the end.
+            if let Some(frames) = frames_hint {
+                file.check_length(frames, clip)?;
+            }
+            Some(file)
+        } else {
+            None
+        };
+        let tracker = scorer.tracker();
         Ok(StreamScorer {
             scorer,
             preparer,
@@ -174,6 +194,9 @@ impl<'s> StreamScorer<'s> {
             emitted: 0,
             last: None,
             done: false,
+            tracker,
+            dir_fps,
+            detections,
         })
     }
 
@@ -237,15 +260,19 @@ impl<'s> StreamScorer<'s> {
                 return self.end();
             };
             decode_ms += decoded.work_ms;
-            let (index, timestamp_s) = (decoded.position.index, decoded.position.timestamp_s);
+            let index = decoded.position.index;
+            let timestamp_s = self
+                .dir_fps
+                .map_or(decoded.position.timestamp_s, |fps| index as f64 / fps);
             self.last = Some((index, timestamp_s));
             if self.schedule.past_end(timestamp_s) {
                 return self.end();
             }
-            let Some(frame) = decoded.frame else {
+            let Some(mut frame) = decoded.frame else {
                 self.ring.clear();
                 continue;
             };
+            frame.timestamp_s = timestamp_s;
             let target = self.schedule.is_target(index, timestamp_s);
             if self.ring.len() as u64 == self.schedule.frames {
                 self.ring.pop_front();
@@ -306,7 +333,13 @@ impl<'s> StreamScorer<'s> {
         } else {
             prepared.target.without_pixels()
         };
-        let report = self.scorer.score_prepared(prepared)?;
+        let interval = 1.0 / self.fps;
+        let report = self.scorer.score_tracked(
+            prepared,
+            &mut self.tracker,
+            self.detections.as_ref(),
+            interval,
+        )?;
         self.emitted += 1;
         Ok(Scored { report, frame })
     }
@@ -317,6 +350,11 @@ impl<'s> StreamScorer<'s> {
         // Nothing more is read: the decode thread stops.
         if let Frames::Ahead(ahead) = &mut self.frames {
             ahead.stop();
+        }
+        // The whole video was read (not stopped at --end): its detections must fit it.
+        let read_all = !self.last.is_some_and(|(_, t)| self.schedule.past_end(t));
+        if let (Some(file), true) = (&self.detections, read_all) {
+            file.check_length(self.position(), &self.clip)?;
         }
         if self.emitted > 0 {
             return Ok(None);

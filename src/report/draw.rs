@@ -687,6 +687,7 @@ mod tests {
             detector_score: 0.9,
             importance,
             important: importance >= 0.5,
+            track_id: 1,
         }
     }
 

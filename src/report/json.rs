@@ -1,11 +1,13 @@
-//! The JSON result, schema v1 (docs/cli.md, "Output"). Field order here is the order on the wire.
+//! The JSON result, schema v2 (docs/cli.md, "Output"). Field order here is the order on the wire.
+//!
+//! Version 2 (issue 34) added every object's `track_id`.
 
 use serde::Serialize;
 
 use crate::error::Error;
 use crate::runtime::session::{BackendKind, Precision};
 
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// One scored clip.
 #[derive(Debug, Clone, Serialize)]
@@ -97,6 +99,8 @@ pub enum DetectorInfo {
     },
     /// `{"proposals": "<path of the --proposals file>"}`
     Proposals { proposals: String },
+    /// `{"detections": "<path of the --detections file or folder>"}`
+    Detections { detections: String },
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -110,6 +114,8 @@ pub struct Object {
     pub detector_score: f32,
     pub importance: f32,
     pub important: bool,
+    /// The object's track (1, 2, …, per clip or stream; see docs/architecture.md, "The tracker").
+    pub track_id: u64,
 }
 
 /// Sort objects by importance, highest first; ties keep slot order (the sort is stable).
@@ -172,6 +178,7 @@ mod tests {
             detector_score: 0.97,
             importance,
             important: importance >= 0.5,
+            track_id: 7,
         }
     }
 
@@ -221,7 +228,7 @@ mod tests {
         assert_eq!(
             json,
             concat!(
-                r#"{"schema_version":1,"clip":"c.mp4","#,
+                r#"{"schema_version":2,"clip":"c.mp4","#,
                 r#""frame":{"index":29,"timestamp_s":0.9666666666666667,"width":640,"height":360},"#,
                 r#""window":{"first_index":14,"frames":16,"padded":false},"#,
                 r#""models":{"importance":{"path":"i.onnx","sha256":"ab","trained":null,"#,
@@ -229,7 +236,8 @@ mod tests {
                 r#""detector":{"path":"d.onnx","sha256":"cd","backend":"openvino","precision":"bf16"}},"#,
                 r#""threshold":0.5,"#,
                 r#""objects":[{"box":[1.0,2.0,3.0,4.0],"box_norm":[0.1,0.2,0.3,0.4],"#,
-                r#""label":"car","label_id":3,"detector_score":0.97,"importance":0.81,"important":true}]}"#,
+                r#""label":"car","label_id":3,"detector_score":0.97,"importance":0.81,"important":true,"#,
+                r#""track_id":7}]}"#,
                 "\n"
             )
         );
@@ -259,7 +267,7 @@ mod tests {
         let json = serde_json::to_string(&ErrorRecord::new("c.mp4", &err)).unwrap();
         assert_eq!(
             json,
-            r#"{"schema_version":1,"clip":"c.mp4","error":{"stage":"decode","message":"c.mp4: no such file or directory"}}"#
+            r#"{"schema_version":2,"clip":"c.mp4","error":{"stage":"decode","message":"c.mp4: no such file or directory"}}"#
         );
     }
 

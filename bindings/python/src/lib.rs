@@ -214,6 +214,7 @@ fn settings(o: Options) -> PyResult<Settings> {
         },
         threshold: o.threshold,
         detector_threshold: o.detector_threshold.map(|p| p as f32),
+        fps: None,
         pad_short: o.pad_short,
         threads: o.threads.map(runtime::capped_threads),
         backend,

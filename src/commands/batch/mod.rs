@@ -46,7 +46,7 @@ pub use crate::commands::batch::run::{merge, run, Observer, Options, Silent, Sum
 use crate::commands::console::{message, tell};
 use crate::commands::signals;
 use crate::error::ExitCode;
-use crate::pipeline::{Scorer, Settings};
+use crate::pipeline::{BoxSource, Scorer, Settings};
 use crate::video::Target;
 
 /// What `batch` was asked to do; the binary fills it from its flags.
@@ -69,6 +69,15 @@ pub struct BatchCommand {
 /// usage or model problem stops with the output untouched; then the run. Returns the batch's
 /// exit code (130 after Ctrl-C, 1 if a clip failed).
 pub fn execute(command: &BatchCommand) -> Result<ExitCode, BatchError> {
+    if let BoxSource::Detections(path) = &command.settings.boxes {
+        if !path.is_dir() {
+            return Err(BatchError::Scorer(crate::error::Error::Settings(format!(
+                "--detections {}: batch takes a folder holding one MOTChallenge file per clip, \
+                 <clip stem>.txt",
+                path.display()
+            ))));
+        }
+    }
     let (mut clips, skipped) = expand_noting_skipped(&command.inputs)?;
     if skipped.total() > 0 && !command.quiet {
         message(&format!(

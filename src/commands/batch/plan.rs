@@ -560,7 +560,7 @@ mod tests {
         } else {
             r#""error":{"stage":"decode","message":"m"}"#.to_string()
         };
-        format!(r#"{{"schema_version":1,"clip":{clip},{rest}}}"#)
+        format!(r#"{{"schema_version":2,"clip":{clip},{rest}}}"#)
     }
 
     #[test]
@@ -599,9 +599,9 @@ mod tests {
     #[test]
     fn an_error_record_says_nothing_of_the_models_even_if_it_names_them() {
         let models = r#""models":{"importance":{"sha256":"ab"}},"threshold":0.5"#;
-        let ok = format!(r#"{{"schema_version":1,"clip":"a.mp4","objects":[],{models}}}"#);
+        let ok = format!(r#"{{"schema_version":2,"clip":"a.mp4","objects":[],{models}}}"#);
         let failed = format!(
-            r#"{{"schema_version":1,"clip":"a.mp4","error":{{"stage":"decode","message":"m"}},{models}}}"#
+            r#"{{"schema_version":2,"clip":"a.mp4","error":{{"stage":"decode","message":"m"}},{models}}}"#
         );
         assert!(parse_record(&ok).unwrap().made_with.is_some());
         let info = parse_record(&failed).unwrap();
@@ -855,7 +855,7 @@ mod tests {
         };
         let line = |sha: &str, threshold: f64| {
             format!(
-                r#"{{"schema_version":1,"clip":"c.mp4","models":{},"threshold":{threshold},"objects":[]}}"#,
+                r#"{{"schema_version":2,"clip":"c.mp4","models":{},"threshold":{threshold},"objects":[]}}"#,
                 models(sha)
             )
         };
@@ -872,7 +872,7 @@ mod tests {
         let name = clips[0].name();
         let record = line("aaaa", 0.5).replace("c.mp4", &name);
         let error = format!(
-            r#"{{"schema_version":1,"clip":"{name}","error":{{"stage":"decode","message":"m"}}}}"#
+            r#"{{"schema_version":2,"clip":"{name}","error":{{"stage":"decode","message":"m"}}}}"#
         );
         fs::write(&out, format!("{error}\n{record}\n")).unwrap();
         let output = Output::Lines(out.clone());

@@ -304,9 +304,15 @@ pub(super) fn read_predictions(
             reason,
         };
         if let Some(version) = &record.schema_version {
-            if version.as_u64() != Some(u64::from(SCHEMA_VERSION)) {
+            // Records of schema 1 and 2 (2 added `track_id`, which eval does not read).
+            let known = [SCHEMA_VERSION, crate::report::json::SCHEMA_VERSION];
+            if !version
+                .as_u64()
+                .is_some_and(|v| known.iter().any(|&k| u64::from(k) == v))
+            {
                 return Err(malformed(format!(
-                    "schema_version {version} is not supported (expected {SCHEMA_VERSION})"
+                    "schema_version {version} is not supported (expected {SCHEMA_VERSION} or {})",
+                    crate::report::json::SCHEMA_VERSION
                 )));
             }
         }

@@ -814,10 +814,10 @@ mod tests {
         let e = eval_err(&files, pred, GT);
         assert!(e.contains("p.jsonl:1: malformed line"), "{e}");
 
-        let pred = r#"{"schema_version":2,"clip":"clips/c0.mp4","objects":[]}"#;
+        let pred = r#"{"schema_version":3,"clip":"clips/c0.mp4","objects":[]}"#;
         let e = eval_err(&files, pred, GT);
         assert!(
-            e.contains("p.jsonl:1: malformed line: schema_version 2"),
+            e.contains("p.jsonl:1: malformed line: schema_version 3"),
             "{e}"
         );
 
