@@ -148,6 +148,11 @@ pub struct TrackArgs {
     /// Frames per second of the detections' frames.
     #[arg(long, value_name = "F", default_value_t = 30.0, value_parser = frame_rate)]
     pub fps: f64,
+
+    /// The frames' size in pixels (MOTChallenge's seqinfo.ini imWidth x imHeight), so that a
+    /// track that left at the left or right edge ends there [default: no edge rule].
+    #[arg(long, value_name = "WxH", value_parser = frame_size)]
+    pub frame_size: Option<(u32, u32)>,
 }
 
 impl TrackArgs {
@@ -156,8 +161,21 @@ impl TrackArgs {
             detections: self.detections.clone(),
             mot_out: self.mot_out.clone(),
             fps: self.fps,
+            frame_size: self.frame_size,
         }
     }
+}
+
+/// `WxH`, two whole numbers above 0.
+fn frame_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("`{s}` is not a frame size WxH (e.g. 1242x375)");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let w: u32 = w.trim().parse().map_err(|_| bad())?;
+    let h: u32 = h.trim().parse().map_err(|_| bad())?;
+    if w == 0 || h == 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
 }
 
 /// A frame rate: a finite number above 0.

@@ -19,6 +19,9 @@ pub struct TrackOptions {
     pub mot_out: Option<PathBuf>,
     /// The frame rate: frame k (0-based) is at k / fps seconds.
     pub fps: f64,
+    /// The frames' width and height in pixels, for the tracker's edge rule (MOTChallenge's
+    /// seqinfo.ini `imWidth`, `imHeight`); `None`: no edge rule.
+    pub frame_size: Option<(u32, u32)>,
 }
 
 /// Why `track` stopped: its input (exit 3) or its output (1).
@@ -47,8 +50,16 @@ impl Failure for TrackError {
 
 /// Track every frame from the first to the last one the file names (frames without a line are
 /// frames without boxes) at `fps`.
-pub fn track(detections: &FrameDetections, fps: f64, params: TrackerParams) -> MotTracks {
+pub fn track(
+    detections: &FrameDetections,
+    fps: f64,
+    frame_size: Option<(u32, u32)>,
+    params: TrackerParams,
+) -> MotTracks {
     let mut tracker = Tracker::new(params);
+    if let Some((width, height)) = frame_size {
+        tracker.set_frame(width, height);
+    }
     let mut tracks = MotTracks::new();
     let Some(last) = detections.last_frame() else {
         return tracks;
@@ -78,7 +89,12 @@ pub fn execute(options: &TrackOptions) -> Result<ExitCode, TrackError> {
         return Err(Error::Settings(format!("--fps must be above 0, got {}", options.fps)).into());
     }
     let detections = FrameDetections::read(&options.detections)?;
-    let tracks = track(&detections, options.fps, TrackerParams::default());
+    let tracks = track(
+        &detections,
+        options.fps,
+        options.frame_size,
+        TrackerParams::default(),
+    );
     match &options.mot_out {
         Some(path) => tracks.write(path).map_err(|cause| TrackError::Output {
             path: path.display().to_string(),

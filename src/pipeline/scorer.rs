@@ -376,6 +376,7 @@ impl Scorer {
             file.check_length(frame_count(&clip, &prepared)?, &clip)?;
             let n = self.importance.meta.proposals;
             let (width, height) = (prepared.target.width, prepared.target.height);
+            tracker.set_frame(width, height);
             for &(index, timestamp_s) in &prepared.earlier {
                 let seen = track_input(&proposals::rank(file.frame(index), n), width, height);
                 tracker.update(timestamp_s, &seen);
@@ -419,6 +420,7 @@ impl Scorer {
         };
         let (width, height) = (prepared.target.width, prepared.target.height);
         let seen = track_input(&candidates.proposals, width, height);
+        tracker.set_frame(width, height);
         let ids = tracker.update(prepared.target.timestamp_s, &seen);
         // Each candidate's past as the history sampler takes it: detector-matched boxes,
         // normalised like `boxes`.

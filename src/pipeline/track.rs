@@ -7,14 +7,16 @@
 //!   to the time since the last update (seconds, so the same settings serve 10 Hz annotations
 //!   and 30 fps video at any stride);
 //! - stage 1: the high-score detections (score ≥ [`TrackerParams::high_score`]) against every
-//!   live track, confirmed or lost, by IoU with the predicted boxes, assigned optimally
-//!   (Hungarian); stage 2: the low-score detections against the confirmed tracks stage 1 left,
-//!   at a stricter IoU; stage 3: the tentative tracks (born on the previous update) against the
-//!   detections left;
-//! - birth: every detection still unmatched starts a track (tentative, unless it is the first
-//!   update), because every object of a record has an id; death: a tentative track that misses
-//!   an update, and a confirmed track lost for longer than [`TrackerParams::max_lost_s`] (and
-//!   at least [`TrackerParams::max_lost_updates`] updates).
+//!   live track, tracked or lost, by IoU with the predicted boxes, assigned optimally
+//!   (Hungarian); stage 2: the low-score detections against the tracked (not lost) tracks stage
+//!   1 left, at a stricter IoU; stage 3: a track seen once (its velocity still unknown, so a
+//!   fast object has moved off its box) against the detections left, by the distance of the
+//!   centres relative to the box's size, of a similar size;
+//! - birth: every detection still unmatched starts a track, because every object of a record
+//!   has an id; death: a track lost for longer than [`TrackerParams::max_lost_s`] (and at least
+//!   [`TrackerParams::max_lost_updates`] updates), or one that was last seen at the left or right
+//!   edge of the frame and missed [`TrackerParams::edge_updates`] updates (it left the frame: kept,
+//!   it would take over the next object entering there).
 //!
 //! Ids start at 1 and are never reused. Each track keeps its detector-matched boxes
 //! ([`Observation`]s, not the filter's estimates) for the last [`TrackerParams::keep_s`]
@@ -52,6 +54,14 @@ pub struct TrackerParams {
     pub max_lost_updates: u32,
     /// Observations older than this (seconds before the latest update) are forgotten.
     pub keep_s: f64,
+    /// Stage 3 matches a track seen once to a detection whose centre is at most this many box
+    /// sizes (the larger side) away, and whose width and height are within 0.7–1.4 times its.
+    pub young_distance: f64,
+    /// A box within this fraction of the frame's width from its left or right edge is at the
+    /// edge (with [`Tracker::set_frame`]; without a frame size there is no edge rule).
+    pub edge_fraction: f64,
+    /// A track last seen at the edge is deleted after this many missed updates.
+    pub edge_updates: u32,
     /// Process noise of a position, per second, as a fraction² of the box's size.
     pub q_position: f64,
     /// Process noise of a velocity, per second, as a fraction² of the box's size per second².
@@ -69,10 +79,14 @@ impl Default for TrackerParams {
             max_lost_s: 1.0,
             max_lost_updates: 2,
             keep_s: 2.0,
-            // ByteTrack's per-frame noise at 30 fps (position h/20, velocity h/160 per frame,
-            // measurement h/20), expressed per second.
-            q_position: 30.0 / 400.0,
-            q_velocity: 30.0 * (30.0_f64 / 160.0).powi(2),
+            young_distance: 1.5,
+            edge_fraction: 0.02,
+            edge_updates: 2,
+            // Measured on TOI's drives (docs/architecture.md, "The tracker"): 4× ByteTrack's
+            // position noise and 4× its velocity noise per second (position h/20, velocity h/160
+            // per frame at 30 fps); ByteTrack's measurement noise (h/20).
+            q_position: 0.3,
+            q_velocity: 4.0,
             r_measure: 0.05,
         }
     }
@@ -132,10 +146,9 @@ impl Axis {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum State {
-    /// Born on the last update, not yet matched again.
-    Tentative,
-    Confirmed,
-    /// Confirmed, unmatched on the last update(s).
+    /// Matched on the last update.
+    Tracked,
+    /// Unmatched on the last update(s).
     Lost,
 }
 
@@ -147,6 +160,10 @@ struct Track {
     axes: [Axis; 4],
     last_matched_s: f64,
     missed: u32,
+    /// Updates it was matched on (its birth included).
+    seen: u32,
+    /// Its last detected box.
+    last_box: [f32; 4],
     observations: Vec<Observation>,
 }
 
@@ -154,12 +171,12 @@ struct Track {
 const MIN_SCALE: f64 = 1.0;
 
 impl Track {
-    fn new(id: u64, state: State, d: &Detection, t: f64, params: &TrackerParams) -> Track {
+    fn new(id: u64, d: &Detection, t: f64, params: &TrackerParams) -> Track {
         let [cx, cy, w, h] = centre_form(&d.box_px);
         let (sw, sh) = (w.max(MIN_SCALE), h.max(MIN_SCALE));
         Track {
             id,
-            state,
+            state: State::Tracked,
             axes: [
                 Axis::new(cx, sw, params),
                 Axis::new(cy, sh, params),
@@ -168,6 +185,8 @@ impl Track {
             ],
             last_matched_s: t,
             missed: 0,
+            seen: 1,
+            last_box: d.box_px,
             observations: vec![Observation {
                 timestamp_s: t,
                 box_px: d.box_px,
@@ -201,8 +220,10 @@ impl Track {
         for ((axis, z), scale) in self.axes.iter_mut().zip(z).zip(scales) {
             axis.correct(z, scale, params);
         }
-        self.state = State::Confirmed;
+        self.state = State::Tracked;
         self.missed = 0;
+        self.seen += 1;
+        self.last_box = d.box_px;
         self.last_matched_s = t;
         self.observations.push(Observation {
             timestamp_s: t,
@@ -365,6 +386,45 @@ fn record(pairs: Vec<(usize, usize)>, owner: &mut [Option<usize>], matched: &mut
     }
 }
 
+/// Stage 3: tracks seen once against detections, by centre distance in box sizes.
+fn match_young(
+    all: &[Track],
+    tracks: &[usize],
+    detections: &[Detection],
+    dets: &[usize],
+    max_distance: f64,
+) -> Vec<(usize, usize)> {
+    if tracks.is_empty() || dets.is_empty() {
+        return Vec::new();
+    }
+    let cost: Vec<Vec<f64>> = tracks
+        .iter()
+        .map(|&t| {
+            let [cx, cy, w, h] = all[t].axes.map(|a| a.p);
+            let size = w.max(h).max(MIN_SCALE);
+            dets.iter()
+                .map(|&d| {
+                    let [dx, dy, dw, dh] = centre_form(&detections[d].box_px);
+                    let similar = |a: f64, b: f64| (0.7..=1.4).contains(&((b + 1.0) / (a + 1.0)));
+                    if similar(w, dw) && similar(h, dh) {
+                        (dx - cx).hypot(dy - cy) / size
+                    } else {
+                        1e9
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    assign(&cost, dets.len())
+        .into_iter()
+        .enumerate()
+        .filter_map(|(row, col)| {
+            let col = col?;
+            (cost[row][col] <= max_distance).then(|| (tracks[row], dets[col]))
+        })
+        .collect()
+}
+
 /// The tracks of one clip or stream; see the module documentation.
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -372,6 +432,8 @@ pub struct Tracker {
     tracks: Vec<Track>,
     next_id: u64,
     last_s: Option<f64>,
+    /// The frame's width, for the edge rule.
+    width: Option<f64>,
 }
 
 impl Default for Tracker {
@@ -387,7 +449,13 @@ impl Tracker {
             tracks: Vec::new(),
             next_id: 1,
             last_s: None,
+            width: None,
         }
+    }
+
+    /// The frame's size in pixels, for the edge rule (boxes at its left or right edge).
+    pub fn set_frame(&mut self, width: u32, _height: u32) {
+        self.width = (width > 0).then_some(f64::from(width));
     }
 
     pub fn params(&self) -> &TrackerParams {
@@ -398,7 +466,6 @@ impl Tracker {
     /// track id of each, in the same order.
     pub fn update(&mut self, timestamp_s: f64, detections: &[Detection]) -> Vec<u64> {
         let params = self.params;
-        let first = self.last_s.is_none();
         let dt = self
             .last_s
             .map_or(0.0, |last| (timestamp_s - last).max(0.0));
@@ -411,33 +478,36 @@ impl Tracker {
         let (high, low): (Vec<usize>, Vec<usize>) =
             (0..detections.len()).partition(|&d| detections[d].score >= params.high_score);
 
-        // Stage 1: high-score detections, every confirmed or lost track.
-        let pool: Vec<usize> = (0..self.tracks.len())
-            .filter(|&t| self.tracks[t].state != State::Tentative)
-            .collect();
+        // Stage 1: high-score detections, every track.
+        let pool: Vec<usize> = (0..self.tracks.len()).collect();
         let pairs = match_iou(&self.tracks, &pool, detections, &high, params.min_iou);
         record(pairs, &mut owner, &mut matched);
 
-        // Stage 2: low-score detections, the confirmed (not lost) tracks left.
+        // Stage 2: low-score detections, the tracked (not lost) tracks left.
         let left: Vec<usize> = pool
             .iter()
             .copied()
-            .filter(|&t| !matched[t] && self.tracks[t].state == State::Confirmed)
+            .filter(|&t| !matched[t] && self.tracks[t].state == State::Tracked)
             .collect();
         let pairs = match_iou(&self.tracks, &left, detections, &low, params.min_iou_low);
         record(pairs, &mut owner, &mut matched);
 
-        // Stage 3: tentative tracks, the detections left (high first, as ordered).
-        let tentative: Vec<usize> = (0..self.tracks.len())
-            .filter(|&t| self.tracks[t].state == State::Tentative)
-            .collect();
-        let rest: Vec<usize> = high
+        // Stage 3: tracks seen once, the detections left.
+        let young: Vec<usize> = pool
             .iter()
-            .chain(&low)
             .copied()
+            .filter(|&t| !matched[t] && self.tracks[t].seen == 1)
+            .collect();
+        let rest: Vec<usize> = (0..detections.len())
             .filter(|&d| owner[d].is_none())
             .collect();
-        let pairs = match_iou(&self.tracks, &tentative, detections, &rest, params.min_iou);
+        let pairs = match_young(
+            &self.tracks,
+            &young,
+            detections,
+            &rest,
+            params.young_distance,
+        );
         record(pairs, &mut owner, &mut matched);
 
         for (d, t) in owner.iter().enumerate() {
@@ -445,23 +515,23 @@ impl Tracker {
                 self.tracks[t].correct(&detections[d], timestamp_s, &params);
             }
         }
-        // Unmatched tracks: tentative ones die, confirmed ones are lost, long-lost ones die.
+        // Unmatched tracks are lost; long-lost ones die, and so do those that left the frame.
         let mut keep = vec![true; self.tracks.len()];
+        let edge = self.width.map(|w| (w * params.edge_fraction, w));
         for (t, track) in self.tracks.iter_mut().enumerate() {
             if matched[t] {
                 continue;
             }
             track.missed += 1;
-            match track.state {
-                State::Tentative => keep[t] = false,
-                State::Confirmed | State::Lost => {
-                    track.state = State::Lost;
-                    if timestamp_s - track.last_matched_s > params.max_lost_s
-                        && track.missed >= params.max_lost_updates
-                    {
-                        keep[t] = false;
-                    }
-                }
+            track.state = State::Lost;
+            let at_edge = edge.is_some_and(|(margin, width)| {
+                f64::from(track.last_box[0]) <= margin
+                    || f64::from(track.last_box[2]) >= width - margin
+            });
+            let long_lost = timestamp_s - track.last_matched_s > params.max_lost_s
+                && track.missed >= params.max_lost_updates;
+            if long_lost || (at_edge && track.missed >= params.edge_updates) {
+                keep[t] = false;
             }
         }
         let mut ids: Vec<u64> = owner
@@ -475,13 +545,8 @@ impl Tracker {
             if *id == 0 {
                 *id = self.next_id;
                 self.next_id += 1;
-                let state = if first {
-                    State::Confirmed
-                } else {
-                    State::Tentative
-                };
                 self.tracks
-                    .push(Track::new(*id, state, &detections[d], timestamp_s, &params));
+                    .push(Track::new(*id, &detections[d], timestamp_s, &params));
             }
         }
         let horizon = timestamp_s - params.keep_s;
@@ -506,7 +571,7 @@ impl Tracker {
             .map_or(&[], |t| t.observations.as_slice())
     }
 
-    /// Live tracks (tentative, confirmed and lost).
+    /// Live tracks (tracked and lost).
     pub fn live(&self) -> usize {
         self.tracks.len()
     }
@@ -598,8 +663,7 @@ mod tests {
     fn births_deaths_and_observations() {
         let mut tracker = Tracker::default();
         assert_eq!(tracker.update(0.0, &[det(0.0, 0.0, 10.0, 10.0)]), vec![1]);
-        // A newcomer far away is born tentative; it misses the next update and dies, so a
-        // later box at its place is a new track.
+        // A newcomer far away is a track of its own.
         assert_eq!(
             tracker.update(
                 0.1,
@@ -608,11 +672,7 @@ mod tests {
             vec![1, 2]
         );
         assert_eq!(tracker.update(0.2, &[det(0.0, 0.0, 10.0, 10.0)]), vec![1]);
-        assert_eq!(
-            tracker.update(0.3, &[det(500.0, 0.0, 10.0, 10.0)]),
-            vec![3],
-            "a tentative track that missed an update is gone"
-        );
+        assert_eq!(tracker.update(0.3, &[det(500.0, 0.0, 10.0, 10.0)]), vec![2]);
         // Track 1 is lost now; within max_lost_s it is found again where it stood.
         assert_eq!(tracker.update(0.9, &[det(0.0, 0.0, 10.0, 10.0)]), vec![1]);
         assert_eq!(tracker.observations(1).len(), 4);
@@ -623,8 +683,44 @@ mod tests {
         // Lost for more than max_lost_s (and two updates): gone.
         tracker.update(1.5, &[]);
         tracker.update(2.5, &[]);
-        assert_eq!(tracker.update(2.6, &[det(0.0, 0.0, 10.0, 10.0)]), vec![4]);
+        assert_eq!(tracker.update(2.6, &[det(0.0, 0.0, 10.0, 10.0)]), vec![3]);
         assert!(tracker.observations(1).is_empty());
+    }
+
+    #[test]
+    fn a_track_that_left_at_the_edge_is_not_handed_to_the_next_object() {
+        for (frame, expect) in [(None, 1), (Some((1000, 500)), 2)] {
+            let mut tracker = Tracker::default();
+            if let Some((w, h)) = frame {
+                tracker.set_frame(w, h);
+            }
+            // A box at the left edge, then gone for two updates, then another box there.
+            tracker.update(0.0, &[det(0.0, 100.0, 50.0, 80.0)]);
+            tracker.update(0.1, &[]);
+            tracker.update(0.2, &[]);
+            let ids = tracker.update(0.3, &[det(0.0, 100.0, 50.0, 80.0)]);
+            assert_eq!(ids, vec![expect], "frame {frame:?}");
+        }
+    }
+
+    #[test]
+    fn a_fast_object_seen_once_is_followed_by_its_centre() {
+        let mut tracker = Tracker::default();
+        tracker.update(0.0, &[det(100.0, 100.0, 20.0, 50.0)]);
+        // Moved by its own width: IoU 0, but one box size away and the same size.
+        assert_eq!(
+            tracker.update(0.1, &[det(120.0, 100.0, 20.0, 50.0)]),
+            vec![1]
+        );
+        // Its velocity known now, the IoU stages follow it.
+        assert_eq!(
+            tracker.update(0.2, &[det(140.0, 100.0, 20.0, 50.0)]),
+            vec![1]
+        );
+        // A box of another size at the same distance is another object.
+        let mut other = Tracker::default();
+        other.update(0.0, &[det(100.0, 100.0, 20.0, 50.0)]);
+        assert_eq!(other.update(0.1, &[det(120.0, 100.0, 40.0, 50.0)]), vec![2]);
     }
 
     #[test]
@@ -644,7 +740,9 @@ mod tests {
     #[test]
     fn low_score_detections_only_extend_tracks_at_a_stricter_overlap() {
         let mut tracker = Tracker::default();
+        // Seen twice, so that only the IoU stages apply to it.
         tracker.update(0.0, &[det(0.0, 0.0, 100.0, 100.0)]);
+        tracker.update(0.05, &[det(0.0, 0.0, 100.0, 100.0)]);
         // IoU 0.33 with the track: enough for a high-score detection, not for a low one.
         let shifted = Detection {
             score: 0.3,
