@@ -7,7 +7,7 @@ and the model contract).
 
 Decodes the clip with the ffmpeg CLI (same swscale conversion as the Rust decoder), takes the T
 frames ending at the target, runs both ONNX models with onnxruntime and prints the JSON that
-`importance-cli score` prints with its default backend (schema v1; `backend` "ort", `precision`
+`importance-cli score` prints with its default backend (schema 2; `backend` "ort", `precision`
 "fp32"). As in the CLI, `--threshold` defaults to the importance model's metadata
 `importance_threshold`, else 0.5, and `--detector-threshold` to the detector's `score_threshold`,
 else 0.5. Written for clarity, not speed.

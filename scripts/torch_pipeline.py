@@ -12,7 +12,7 @@ models are rebuilt from the ONNX files' metadata the way scripts/export.py built
 (`--random-init SEED`, or the `--checkpoint` it was exported from), so both files and this
 script compute one function; `--check` runs torch and ONNX Runtime on one clip's inputs and says
 how far apart they are. Prints one JSON line per clip: `importance-cli score`'s object (schema
-v1), plus `timings_ms` (milliseconds per stage, as the CLI's `--timings`) with --timings.
+2), plus `timings_ms` (milliseconds per stage, as the CLI's `--timings`) with --timings.
 Written for the benchmark (scripts/bench.py), not as a supported interface.
 """
 

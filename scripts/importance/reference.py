@@ -178,10 +178,12 @@ def score(args: argparse.Namespace) -> dict[str, object]:
         value = float(scores[0, slot])
         records.append({"box": obj["box"], "box_norm": obj["box_norm"], "label": obj["label"],
                         "label_id": obj["label_id"], "detector_score": obj["detector_score"],
-                        "importance": value, "important": value >= important_at})  # fmt: skip
+                        "importance": value, "important": value >= important_at,
+                        # One frame scored alone: each detection starts its own track, ids in slot order.
+                        "track_id": slot + 1})  # fmt: skip
     records.sort(key=lambda r: -float(r["importance"]))  # type: ignore[arg-type]
     return {
-        "schema_version": 1,
+        "schema_version": 2,
         "clip": args.clip,
         "frame": {"index": target.index, "timestamp_s": target.timestamp_s, "width": frame_w, "height": frame_h},
         "window": {"first_index": window[0].index, "frames": frames, "padded": padded},

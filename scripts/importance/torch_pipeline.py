@@ -151,10 +151,12 @@ class Pipeline:
         records = []
         for slot, obj in enumerate(objects):
             value = float(scores[0, slot])
-            records.append({**obj, "importance": value, "important": value >= self.args.threshold})
+            records.append(
+                {**obj, "importance": value, "important": value >= self.args.threshold, "track_id": slot + 1}
+            )
         records.sort(key=lambda r: -float(r["importance"]))  # type: ignore[arg-type]
         result: dict[str, object] = {
-            "schema_version": 1,
+            "schema_version": 2,
             "clip": str(clip),
             "frame": {"index": target.index, "timestamp_s": target.timestamp_s, "width": frame_w, "height": frame_h},
             "window": {"first_index": window[0].index, "frames": len(window), "padded": padded},
