@@ -118,7 +118,7 @@ pub struct TrackOutputArgs {
     pub timeline: Option<PathBuf>,
 
     /// Also write a self-contained HTML review page (the timeline, a table of the tracks, the
-    /// key frames of the important ones), once the video is done.
+    /// key frames of the tracks of highest peak), once the video is done.
     #[arg(long, value_name = "OUT.html")]
     pub report: Option<PathBuf>,
 }
@@ -360,6 +360,9 @@ pub struct StreamArgs {
     #[arg(long, value_name = "OUT.mp4")]
     pub render: Option<PathBuf>,
 
+    #[command(flatten)]
+    pub tracks: TrackOutputArgs,
+
     /// Also write the tracks in MOTChallenge form (frame,id,left,top,width,height,conf,-1,-1,-1;
     /// the target frames only, as the tracker sees them), once the video is done, whole or not at
     /// all.
@@ -385,6 +388,7 @@ impl StreamArgs {
                 jsonl: self.out.clone(),
                 draw_dir: self.draw_dir.clone(),
                 render: self.render.clone(),
+                tracks: self.tracks.paths(),
                 mot: self.mot_out.clone(),
                 progress: io::stderr().is_terminal(),
                 stop: None,

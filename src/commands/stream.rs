@@ -11,6 +11,7 @@ use std::sync::Arc;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 use crate::commands::console::{message, tell};
+use crate::commands::tracks_out::{self, CheckError, TrackOutputs, TrackPaths};
 use crate::commands::{paths, signals};
 use crate::error::{Error, ExitCode, Failure};
 use crate::pipeline::sliding::{StreamOptions, StreamScorer};
@@ -87,6 +88,7 @@ fn check_outputs(command: &StreamCommand) -> Result<(), StreamError> {
     if let Some(path) = &outputs.mot {
         paths::check_output_folder(path, "mot")?;
     }
+    outputs.tracks.check(&inputs)?;
     Ok(())
 }
 
@@ -102,6 +104,9 @@ pub struct Outputs {
     /// The tracks in MOTChallenge form ([`crate::report::mot`]), written once the video is done
     /// (whole or not at all).
     pub mot: Option<PathBuf>,
+    /// The per-track outputs (`--tracks-out`, `--timeline`, `--report`; [`tracks_out`]),
+    /// written once the video is done, whole or not at all; not written when stopped.
+    pub tracks: TrackPaths,
     /// A progress bar on stderr (the caller decides; only when stderr is a terminal).
     pub progress: bool,
     /// Once set, stop after the record in hand (see [`Summary::stopped`]).
@@ -158,6 +163,15 @@ impl From<Error> for StreamError {
     }
 }
 
+impl From<CheckError> for StreamError {
+    fn from(e: CheckError) -> Self {
+        match e {
+            CheckError::Input(e) => StreamError::Score(e),
+            CheckError::Write(e) => StreamError::Write(e),
+        }
+    }
+}
+
 impl From<WriteError> for StreamError {
     fn from(e: WriteError) -> Self {
         StreamError::Write(e)
@@ -177,7 +191,9 @@ pub fn run(
     outputs: &Outputs,
 ) -> std::result::Result<Summary, StreamError> {
     let mut streamer = StreamScorer::new(scorer, clip, options)?;
-    streamer.pictures(outputs.draw_dir.is_some() || outputs.render.is_some());
+    streamer.pictures(
+        outputs.draw_dir.is_some() || outputs.render.is_some() || outputs.tracks.report.is_some(),
+    );
     if let Some(dir) = &outputs.draw_dir {
         std::fs::create_dir_all(dir).map_err(|e| WriteError::new("draw", dir, e))?;
     }
@@ -185,6 +201,8 @@ pub fn run(
     let bar = progress_bar(outputs.progress, streamer.frames_expected());
     let mut renderer: Option<Renderer> = None;
     let mut mot = outputs.mot.as_ref().map(|_| MotTracks::new());
+    let mut per_track = TrackOutputs::new(&outputs.tracks, 1.0 / streamer.target_fps());
+    let mut threshold = None;
     let mut last_target = None;
 
     // Ok(true): stopped on request.
@@ -202,6 +220,11 @@ pub fn run(
             let json = json::to_json(&scored.report, false)
                 .map_err(|e| Error::Internal(format!("output: json: {e}")))?;
             bar.suspend(|| lines.write(&json))?;
+            threshold = Some(scored.report.threshold);
+            if let Some(summaries) = &mut per_track {
+                let report = &scored.report;
+                summaries.push(report, &scored.frame, &tracks_out::seen(&report.objects));
+            }
             if let Some(tracks) = &mut mot {
                 let report = &scored.report;
                 tracks.push_frame(
@@ -212,25 +235,24 @@ pub fn run(
                         .map(|o| (o.track_id, o.box_px, o.detector_score)),
                 );
             }
-            if outputs.draw_dir.is_none() && outputs.render.is_none() {
-                continue;
-            }
-            let report = &scored.report;
-            let picture = draw::annotate(&scored.frame, &report.objects, report.threshold);
-            if let Some(dir) = &outputs.draw_dir {
-                draw::write_png(&picture, &dir.join(format!("{:06}.png", picture.index)))?;
-            }
-            if let Some(path) = &outputs.render {
-                let video = match &mut renderer {
-                    Some(video) => video,
-                    slot => slot.insert(Renderer::create(
-                        path,
-                        picture.width,
-                        picture.height,
-                        streamer.target_fps(),
-                    )?),
-                };
-                video.push(&picture)?;
+            if outputs.draw_dir.is_some() || outputs.render.is_some() {
+                let report = &scored.report;
+                let picture = draw::annotate(&scored.frame, &report.objects, report.threshold);
+                if let Some(dir) = &outputs.draw_dir {
+                    draw::write_png(&picture, &dir.join(format!("{:06}.png", picture.index)))?;
+                }
+                if let Some(path) = &outputs.render {
+                    let video = match &mut renderer {
+                        Some(video) => video,
+                        slot => slot.insert(Renderer::create(
+                            path,
+                            picture.width,
+                            picture.height,
+                            streamer.target_fps(),
+                        )?),
+                    };
+                    video.push(&picture)?;
+                }
             }
             if stop_asked() {
                 return Ok(true);
@@ -262,6 +284,9 @@ pub fn run(
             path: path.display().to_string(),
             cause,
         })?;
+    }
+    if let (Some(summaries), Some(threshold), false) = (per_track, threshold, stopped) {
+        summaries.finish(&clip.display().to_string(), threshold)?;
     }
     let frames_read = streamer.position();
     let schedule = streamer.schedule();

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::commands::paths;
 use crate::error::Error;
 use crate::report::draw::{self, WriteError};
-use crate::report::json::Report;
+use crate::report::json::{Object, Report};
 use crate::report::review::{self, KeyFrames, Page};
 use crate::report::timeline;
 use crate::report::tracks::{Seen, Tracks};
@@ -60,6 +60,19 @@ impl TrackPaths {
         }
         Ok(())
     }
+}
+
+/// A record's objects as the summaries see them.
+pub fn seen(objects: &[Object]) -> Vec<Seen<'_>> {
+    objects
+        .iter()
+        .map(|o| Seen {
+            track_id: o.track_id,
+            label: &o.label,
+            importance: o.importance,
+            box_norm: o.box_norm,
+        })
+        .collect()
 }
 
 /// Why [`TrackPaths::check`] refused.

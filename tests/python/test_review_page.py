@@ -2,8 +2,11 @@
 package, driven by Selenium through Debian's `chromium-driver` (both installed by
 scripts/setup.sh; nothing is downloaded).
 
-- The page of a real clip (`stream --stride 1 --report` on the Udacity test video) joins this
-  file when `stream`'s per-track flags are wired, with issue 34's `track_id` (pending).
+- The page of a real clip (the Udacity test video, `stream --stride 1`, the road models): no
+  console error, nothing fetched from the network, the timeline drawn (its image loaded, natural
+  size as the page says), a click on a track in the table shows its key frames (loaded
+  images, the track's box marked), a click on a timeline row selects that row's track; a
+  screenshot is saved to the test's tmp folder.
 - A 10-minute drive with 400 tracks (`synth-drive`, the hidden helper that builds the same page
   from a made-up drive without video or models): the page stays under PAGE_LIMIT bytes, loads,
   and its load time is printed (not asserted: timings go in docs/stream.md).
@@ -12,6 +15,8 @@ scripts/setup.sh; nothing is downloaded).
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import os
 import re
@@ -21,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target" / "release" / "importance-cli"
@@ -98,6 +104,64 @@ def images_loaded(driver: webdriver.Chrome, css: str) -> list[list[int]]:
         ".map(i => [i.complete ? 1 : 0, i.naturalWidth, i.naturalHeight]);",
         css,
     )
+
+
+def test_the_review_page_of_a_real_clip(browser: webdriver.Chrome, tmp_path: Path) -> None:
+    page, tracks_json = tmp_path / "report.html", tmp_path / "tracks.json"
+    done = run("stream", str(CLIP), "--models", "road", "--stride", "1", "--out", str(tmp_path / "r.jsonl"),
+               "--report", str(page), "--tracks-out", str(tracks_json))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    data = page_data(page)
+    tracks = data["tracks"]
+    framed = [t for t in tracks if t["frames"]]
+    assert tracks and framed, "the real clip has tracks, and ones with key frames"
+    # The key frames are the video's pictures (not a blank canvas): the frame above the strip varies.
+    for uri in data["images"].values():
+        picture = Image.open(io.BytesIO(base64.b64decode(uri.split(",", 1)[1]))).convert("L")
+        frame = picture.crop((0, 0, picture.width, picture.height - 26))
+        dark = sum(frame.histogram()[:8]) / (frame.width * frame.height)
+        assert dark < 0.5, f"a key frame without the video's picture ({dark:.0%} black)"
+    assert [t["id"] for t in tracks] == data["layout"]["rows"], "the table is in the timeline's order"
+
+    nav = open_page(browser, page)
+    print(f"real clip page: {page.stat().st_size} bytes, load {nav['load']:.0f} ms")
+    assert [u for u in fetched_urls(browser) if not u.startswith("data:")] == []
+    # The timeline is drawn: loaded, at the size the page gives it.
+    [[complete, width, height]] = images_loaded(browser, "img#timeline")
+    assert complete and (width, height) == (data["layout"]["width"], data["layout"]["height"])
+    assert browser.find_element(By.ID, "frames").is_displayed() is False
+    rows = browser.find_elements(By.CSS_SELECTOR, "tr.track")
+    assert len(rows) == len(tracks)
+
+    # A click on the first track with key frames shows them.
+    target = framed[0]
+    browser.find_element(By.CSS_SELECTOR, f'tr.track[data-track="{target["id"]}"]').click()
+    WebDriverWait(browser, 30).until(lambda d: d.find_elements(By.CSS_SELECTOR, "#frames .key-frame img"))
+    WebDriverWait(browser, 30).until(lambda d: all(c for c, _, _ in images_loaded(d, "#frames .key-frame img")))
+    shots = images_loaded(browser, "#frames .key-frame img")
+    assert len(shots) == len(target["frames"]) and all(w > 0 and h > 0 for _, w, h in shots)
+    assert browser.find_element(By.ID, "frames").is_displayed()
+    assert f"Track {target['id']} " in browser.find_element(By.CSS_SELECTOR, "#frames h2").text
+    marks = browser.find_elements(By.CSS_SELECTOR, "#frames .key-frame .mark")
+    assert len(marks) == len(shots) and all(m.size["width"] > 0 and m.size["height"] > 0 for m in marks)
+    selected = browser.find_elements(By.CSS_SELECTOR, "tr.track.selected")
+    assert [r.get_attribute("data-track") for r in selected] == [str(target["id"])]
+    browser.save_screenshot(str(tmp_path / "report.png"))
+
+    # A click on the timeline's last row selects that row's track.
+    timeline = browser.find_element(By.ID, "timeline")
+    layout = data["layout"]
+    row = len(layout["rows"]) - 1
+    scale = timeline.size["height"] / layout["height"]
+    y = (layout["top"] + (row + 0.5) * layout["row_height"]) * scale - timeline.size["height"] / 2
+    webdriver.ActionChains(browser).move_to_element_with_offset(timeline, 0, int(y)).click().perform()
+    selected = browser.find_elements(By.CSS_SELECTOR, "tr.track.selected")
+    assert [r.get_attribute("data-track") for r in selected] == [str(layout["rows"][row])]
+    assert console_errors(browser) == []
+
+    # tracks.json summarises the same tracks.
+    summary = json.loads(tracks_json.read_text())
+    assert sorted(t["track_id"] for t in summary["tracks"]) == sorted(t["id"] for t in tracks)
 
 
 def test_a_ten_minute_drive_keeps_a_small_page(browser: webdriver.Chrome, tmp_path: Path) -> None:
