@@ -123,7 +123,21 @@ fn stream_scores_every_frame_of_a_short_clip_with_a_clip_free_model() {
         .run()
         .success();
     let line4: Value = serde_json::from_str(out.stdout.lines().nth(4).unwrap()).unwrap();
-    assert_eq!(line4["objects"], at_4["objects"]);
+    // Stream's tracks persist from target to target; `score` tracks its own frame, so the ids may differ.
+    assert_eq!(
+        without_track_ids(&line4["objects"]),
+        without_track_ids(&at_4["objects"])
+    );
+}
+
+fn without_track_ids(objects: &Value) -> Value {
+    let mut objects = objects.clone();
+    for object in objects.as_array_mut().into_iter().flatten() {
+        if let Some(fields) = object.as_object_mut() {
+            fields.remove("track_id");
+        }
+    }
+    objects
 }
 
 #[test]
