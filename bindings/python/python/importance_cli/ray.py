@@ -119,6 +119,7 @@ class Options:
 # The record schema of importance-cli batch (report::json::SCHEMA_VERSION; 2 added `track_id`).
 SCHEMA_VERSION = 2
 
+
 def worker_error_line(name: str, crashes: int) -> str:
     """Batch's error record for a clip that killed its worker `crashes` times."""
     record = {
@@ -135,7 +136,11 @@ def worker_error_line(name: str, crashes: int) -> str:
 
 def task_error_line(name: str, error: BaseException) -> str:
     cause = str(error).strip().splitlines()[-1] if str(error).strip() else type(error).__name__
-    record = {"schema_version": SCHEMA_VERSION, "clip": name, "error": {"stage": "internal", "message": f"{name}: {cause}"}}
+    record = {
+        "schema_version": SCHEMA_VERSION,
+        "clip": name,
+        "error": {"stage": "internal", "message": f"{name}: {cause}"},
+    }
     return json.dumps(record, ensure_ascii=False, separators=(",", ":"))
 
 
