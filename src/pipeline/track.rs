@@ -369,12 +369,23 @@ fn match_iou(
                 .collect()
         })
         .collect();
-    assign(&cost, dets.len())
+    assigned(&cost, tracks, dets, 1.0 - min_iou)
+}
+
+/// The optimal assignment of `cost` (rows `tracks`, columns `dets`), keeping the pairs that cost at
+/// most `limit`, as (track, detection) indices.
+fn assigned(
+    cost: &[Vec<f64>],
+    tracks: &[usize],
+    dets: &[usize],
+    limit: f64,
+) -> Vec<(usize, usize)> {
+    assign(cost, dets.len())
         .into_iter()
         .enumerate()
         .filter_map(|(row, col)| {
             let col = col?;
-            (cost[row][col] <= 1.0 - min_iou).then(|| (tracks[row], dets[col]))
+            (cost[row][col] <= limit).then(|| (tracks[row], dets[col]))
         })
         .collect()
 }
@@ -415,14 +426,7 @@ fn match_young(
                 .collect()
         })
         .collect();
-    assign(&cost, dets.len())
-        .into_iter()
-        .enumerate()
-        .filter_map(|(row, col)| {
-            let col = col?;
-            (cost[row][col] <= max_distance).then(|| (tracks[row], dets[col]))
-        })
-        .collect()
+    assigned(&cost, tracks, dets, max_distance)
 }
 
 /// The tracks of one clip or stream; see the module documentation.
