@@ -7,8 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # chromium and chromium-driver: the review page's browser test (tests/python/test_review_page.py).
+# binutils: readelf, for tests/install.rs (which FFmpeg libraries the binary links).
 APT_PACKAGES=(pkg-config clang libclang-dev libavcodec-dev libavformat-dev libavutil-dev libswscale-dev
-  libswresample-dev libavdevice-dev libavfilter-dev ffmpeg python3-venv time chromium chromium-driver)
+  libswresample-dev libavdevice-dev libavfilter-dev ffmpeg python3-venv time binutils chromium chromium-driver)
 
 say() { printf 'setup: %s\n' "$*" >&2; }
 

@@ -286,3 +286,28 @@ fn completions_for_bash_zsh_and_fish() {
     }
     Cli::new().args(["completions", "tcsh"]).run().usage_error();
 }
+
+/// The binary links only the FFmpeg libraries it uses. libavdevice (capture devices, which a CLI
+/// that reads files never opens) would pull in about 200 more shared libraries whose symbols the
+/// loader binds at every start: 0.1 s per run, more than `batch` spends on a short clip.
+#[test]
+fn the_binary_does_not_link_ffmpeg_device_or_filter_libraries() {
+    let out = Command::new("readelf")
+        .arg("--dynamic")
+        .arg(env!("CARGO_BIN_EXE_importance-cli"))
+        .output()
+        .expect("cannot run readelf (binutils)");
+    assert!(out.status.success(), "readelf failed");
+    let dynamic = String::from_utf8_lossy(&out.stdout);
+    let needed: Vec<&str> = dynamic.lines().filter(|l| l.contains("(NEEDED)")).collect();
+    assert!(
+        needed.iter().any(|l| l.contains("libavcodec")),
+        "no libavcodec among {needed:?}"
+    );
+    for unwanted in ["libavdevice", "libavfilter"] {
+        assert!(
+            !needed.iter().any(|l| l.contains(unwanted)),
+            "{unwanted} is linked: {needed:?}"
+        );
+    }
+}

@@ -26,9 +26,11 @@ const FALLBACK_FPS: f64 = 30.0;
 pub(crate) fn init_ffmpeg() {
     static INIT: Once = Once::new();
     INIT.call_once(|| {
-        // Nothing in ffmpeg-next's init can fail on FFmpeg 5+; an error would surface again when
-        // the file is opened.
-        let _ = ffmpeg::init();
+        // What ffmpeg-next's `init()` does on FFmpeg 5+, less registering libavdevice's capture
+        // devices: the CLI reads files, and calling it would link libavdevice, which pulls in
+        // ~200 more shared libraries (SDL, PulseAudio, X11, …) whose symbol binding costs every
+        // start of the program about 0.1 s.
+        ffmpeg::util::error::register_all();
         // The CLI prints one-line errors of its own; FFmpeg's log lines would only be noise.
         ffmpeg::util::log::set_level(ffmpeg::util::log::Level::Quiet);
     });
