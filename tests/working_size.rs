@@ -147,14 +147,19 @@ fn compare(clip: &str, whole: &[Value], fitted: &[Value]) -> (f64, f64, usize) {
     (max_px, max_score, objects)
 }
 
+/// The road detector with the working size of YOLOX's letterbox, in `dir`.
+fn fitted_detector(dir: &Path) -> PathBuf {
+    road_detector(
+        dir,
+        "fitted.onnx",
+        Some(serde_json::json!({"longest": 416})),
+    )
+}
+
 fn same_boxes_at_the_working_size(extra: &[&str]) {
     let dir = temp_dir();
     let whole = road_detector(dir.path(), "whole.onnx", None);
-    let fitted = road_detector(
-        dir.path(),
-        "fitted.onnx",
-        Some(serde_json::json!({"longest": 416})),
-    );
+    let fitted = fitted_detector(dir.path());
     let hd = scaled_copy(CLIPS[0], dir.path(), 1920, 1080);
     let clips: Vec<(String, PathBuf)> = CLIPS
         .iter()
@@ -213,4 +218,49 @@ fn a_bad_working_size_is_refused_as_a_model_error() {
         .arg(&bad)
         .run()
         .failure(4, &["working_size", "bad.onnx"]);
+}
+
+/// The records without their timings.
+fn untimed(mut records: Vec<Value>) -> Vec<Value> {
+    for r in &mut records {
+        if let Some(r) = r.as_object_mut() {
+            r.remove("timings_ms");
+        }
+    }
+    records
+}
+
+/// `stream` without pictures makes the detector's input on its decode thread and queues only
+/// that (docs/architecture.md, "Speed"); with `--draw-dir` the whole frame is queued and the
+/// input made beside the model. The two give the same records, exactly (same arithmetic, same
+/// machine), on a clip larger than the working size.
+#[test]
+fn the_decode_threads_detector_input_gives_the_same_records() {
+    let dir = temp_dir();
+    let fitted = fitted_detector(dir.path());
+    let clip = root().join(fixture(CLIPS[0]));
+    let queued = untimed(every_frame(
+        &clip,
+        &fitted,
+        &[],
+        &dir.path().join("a.jsonl"),
+    ));
+    let drawn_dir = dir.path().join("drawn");
+    let drawn_arg = drawn_dir.to_str().expect("a UTF-8 temporary path");
+    let whole = untimed(every_frame(
+        &clip,
+        &fitted,
+        &["--draw-dir", drawn_arg],
+        &dir.path().join("b.jsonl"),
+    ));
+    assert!(
+        std::fs::read_dir(&drawn_dir).map_or(0, |d| d.count()) > 0,
+        "--draw-dir drew nothing"
+    );
+    let objects: usize = queued
+        .iter()
+        .map(|r| r["objects"].as_array().map_or(0, Vec::len))
+        .sum();
+    assert!(objects > queued.len(), "hardly any detections ({objects})");
+    assert_eq!(queued, whole);
 }

@@ -10,7 +10,7 @@ use crate::pipeline::labels::Labels;
 use crate::pipeline::preprocess;
 use crate::pipeline::proposals::Proposal;
 use crate::runtime::session::Tensor;
-use crate::video::Frame;
+use crate::video::{Frame, RgbView};
 
 /// What the detector is fed for one frame.
 #[derive(Debug, Clone)]
@@ -25,19 +25,29 @@ pub struct DetectorInput {
 /// `working_size`) when that shrinks the frame, resized here as the detector's graph would
 /// resize it; else the whole frame.
 pub fn input(frame: &Frame, working_size: Option<WorkingSize>) -> Result<DetectorInput> {
-    match working_size.and_then(|ws| ws.scaled_size(frame.width, frame.height)) {
+    match shrunk_input(frame.view(), working_size) {
+        Some(shrunk) => shrunk,
         None => Ok(DetectorInput {
             image: image_tensor(frame)?,
             scale: [1.0, 1.0],
         }),
-        Some((w, h)) => Ok(DetectorInput {
-            image: preprocess::resize_image(frame, h as usize, w as usize)?,
-            scale: [
-                frame.width as f32 / w as f32,
-                frame.height as f32 / h as f32,
-            ],
-        }),
     }
+}
+
+/// The detector's input at its working size, from any view of the frame (`stream` makes it on
+/// the decode thread, from the converter's buffer); `None` when the working size does not
+/// shrink the frame, which is then fed whole.
+pub fn shrunk_input(
+    view: RgbView<'_>,
+    working_size: Option<WorkingSize>,
+) -> Option<Result<DetectorInput>> {
+    let (w, h) = working_size?.scaled_size(view.width, view.height)?;
+    Some(
+        preprocess::resize_image(view, h as usize, w as usize).map(|image| DetectorInput {
+            image,
+            scale: [view.width as f32 / w as f32, view.height as f32 / h as f32],
+        }),
+    )
 }
 
 /// Boxes in the input's pixels to the frame's.
@@ -215,7 +225,7 @@ mod tests {
         assert_eq!(small.scale, [2.0, 2.0]);
         assert_eq!(
             small.image,
-            preprocess::resize_image(&frame, 18, 32).unwrap()
+            preprocess::resize_image(frame.view(), 18, 32).unwrap()
         );
         let p = Proposal {
             box_px: [1.0, 2.0, 10.0, 17.5],

@@ -8,7 +8,7 @@
 use ndarray::{Array3, Array5};
 
 use crate::error::{Error, Result};
-use crate::video::{Frame, Window};
+use crate::video::{RgbView, Window};
 
 /// The two source samples and weights behind one output coordinate.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -124,7 +124,7 @@ pub fn pack_clip(window: &Window, h: usize, w: usize) -> Result<Array5<f32>> {
             Some(r) if r.in_w == fw && r.in_h == fh => r,
             slot => slot.insert(Resizer::new(fw, fh, w, h)),
         };
-        resizer.rows(&frame.rgb);
+        resizer.rows(&frame.view());
         // Planes of [1, 3, T, h, w]: channel c of frame t starts at (c·T + t)·h·w.
         for c in 0..3 {
             let at = (c * t_len + t) * plane;
@@ -138,17 +138,18 @@ pub fn pack_clip(window: &Window, h: usize, w: usize) -> Result<Array5<f32>> {
 /// value = pixel / 255: the detector's `image` at its working size. The same arithmetic as the
 /// detectors' own resize inside their graphs (which gets pixel / 255 at the frame's size), up to
 /// where the division by 255 falls.
-pub fn resize_image(frame: &Frame, h: usize, w: usize) -> Result<Array3<f32>> {
+pub fn resize_image(frame: RgbView<'_>, h: usize, w: usize) -> Result<Array3<f32>> {
     let (fw, fh) = (frame.width as usize, frame.height as usize);
-    if fw == 0 || fh == 0 || w == 0 || h == 0 || frame.rgb.len() != fw * fh * 3 {
+    if fw == 0 || fh == 0 || w == 0 || h == 0 || !frame.is_complete() {
         return Err(Error::Internal(format!(
-            "frame {} is {fw}×{fh} with {} bytes, to be resized to {w}×{h}",
+            "frame {} is {fw}×{fh} with {} bytes {} apart, to be resized to {w}×{h}",
             frame.index,
-            frame.rgb.len()
+            frame.rgb.len(),
+            frame.stride
         )));
     }
     let mut resizer = Resizer::new(fw, fh, w, h);
-    resizer.rows(&frame.rgb);
+    resizer.rows(&frame);
     image(h, w, |data| {
         for (c, plane) in data.chunks_exact_mut(h * w).enumerate() {
             resizer.columns(c, plane, |v| v / 255.0);
@@ -199,11 +200,12 @@ impl Resizer {
         }
     }
 
-    /// Horizontal pass over the needed rows of an interleaved RGB image.
-    fn rows(&mut self, rgb: &[u8]) {
-        let (in_w, out_w) = (self.in_w, self.out_w);
+    /// Horizontal pass over the needed rows of an interleaved RGB image (complete, `in_w ×
+    /// in_h`).
+    fn rows(&mut self, image: &RgbView<'_>) {
+        let out_w = self.out_w;
         let [r, g, b] = &mut self.rows;
-        let lines = rgb.chunks_exact(in_w * 3);
+        let lines = (0..self.in_h).map(|y| image.row(y));
         let planar = r
             .chunks_exact_mut(out_w)
             .zip(g.chunks_exact_mut(out_w))
@@ -238,6 +240,7 @@ impl Resizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::video::Frame;
 
     fn gray(values: &[u8]) -> Vec<u8> {
         values.to_vec()
@@ -365,7 +368,7 @@ mod tests {
                 .map(|i| ((i * 2654435761u64 as usize) >> 7) as u8)
                 .collect(),
         };
-        let image = resize_image(&frame, 9, 20).unwrap();
+        let image = resize_image(frame.view(), 9, 20).unwrap();
         assert_eq!(image.shape(), &[3, 9, 20]);
         let resized = resize_bilinear(&frame.rgb, 37, 23, 3, 20, 9);
         for y in 0..9 {
@@ -380,7 +383,7 @@ mod tests {
             rgb: vec![0; 5],
             ..frame
         };
-        assert!(resize_image(&short, 9, 20).is_err());
+        assert!(resize_image(short.view(), 9, 20).is_err());
     }
 
     #[test]

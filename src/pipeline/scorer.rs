@@ -11,11 +11,11 @@ use std::time::Instant;
 use ndarray::Array5;
 
 use crate::error::{Error, Result};
-use crate::model::TracksMeta;
 use crate::model::{
     self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
 };
-use crate::pipeline::detect;
+use crate::model::{TracksMeta, WorkingSize};
+use crate::pipeline::detect::{self, DetectorInput};
 use crate::pipeline::detections::FrameDetections;
 use crate::pipeline::history::{self, Observation};
 use crate::pipeline::importance;
@@ -386,6 +386,16 @@ impl Scorer {
         self.score_tracked(prepared, &mut tracker, None, interval)
     }
 
+    /// The working size at which this scorer's detector looks at a frame, when the boxes come
+    /// from the detector and its metadata has one: the detector's input can then be made from
+    /// the frame while decoding, and the frame's pixels dropped (`stream` without pictures).
+    pub fn shrinks_for_detector(&self) -> Option<WorkingSize> {
+        match &self.boxes {
+            Boxes::Detector { model, .. } => model.meta.working_size,
+            Boxes::Proposals { .. } | Boxes::Detections { .. } => None,
+        }
+    }
+
     /// A tracker for one clip or stream, keeping each track's boxes for as long as the model's
     /// history reaches back (at least [`TrackerParams::default`]'s).
     pub fn tracker(&self) -> Tracker {
@@ -520,7 +530,10 @@ impl Scorer {
                 },
             ) => {
                 let t = Instant::now();
-                let input = detect::input(&prepared.target, model.meta.working_size)?;
+                let input = match prepared.detector_input.take() {
+                    Some(input) => input,
+                    None => detect::input(&prepared.target, model.meta.working_size)?,
+                };
                 timings.preprocess += elapsed_ms(t);
                 let t = Instant::now();
                 let all = detect::detect(model, &input.image, labels)?;
@@ -567,6 +580,7 @@ impl Scorer {
             tensor: clip_tensor,
             mut timings,
             earlier: _,
+            detector_input: _,
         } = prepared;
         let (width, height) = (last.width, last.height);
         let mut models = self.models_info();
@@ -772,6 +786,9 @@ pub struct Prepared {
     /// The window's frames before the target: (index, timestamp in seconds), oldest first
     /// (for tracking over the window with a detections file).
     pub earlier: Vec<(u64, f64)>,
+    /// The detector's input, when it was made while decoding ([`Scorer::shrinks_for_detector`];
+    /// `target` then has no pixels); `None`: made from `target` when the detector runs.
+    pub detector_input: Option<DetectorInput>,
 }
 
 impl Preparer {
@@ -853,6 +870,7 @@ impl Preparer {
                 ..Timings::default()
             },
             earlier,
+            detector_input: None,
         })
     }
 }

@@ -10,13 +10,16 @@
 //! what `score --frame K` gives for the same K but for its track ids.
 
 use crate::error::{Error, Result, VideoError};
+use crate::model::WorkingSize;
+use crate::pipeline::detect::{self, DetectorInput};
 use crate::pipeline::detections::FrameDetections;
 use crate::pipeline::scorer::{Preparer, Scorer};
 use crate::pipeline::track::Tracker;
 use crate::report::json::Report;
-use crate::video::{self, Frame, FrameStream, FramesAhead, Window};
+use crate::video::{self, Frame, FrameStream, FramesAhead, RgbView, Window};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Frames decoded ahead of the models: enough to keep the decoder busy while a window is
 /// scored, few enough that memory stays that of a few frames.
@@ -146,6 +149,9 @@ pub struct StreamScorer<'s> {
     pictures: bool,
     /// The last frames converted, contiguous, at most T.
     ring: VecDeque<Frame>,
+    /// The detector's input made on the decode thread from the ring's last frame (then
+    /// without pixels), and the milliseconds it took.
+    shrunk: Option<(Result<DetectorInput>, f64)>,
     emitted: u64,
     /// The last frame read: index and timestamp.
     last: Option<(u64, f64)>,
@@ -191,6 +197,7 @@ impl<'s> StreamScorer<'s> {
             schedule,
             pictures: true,
             ring: VecDeque::with_capacity(preparer.frames()),
+            shrunk: None,
             emitted: 0,
             last: None,
             done: false,
@@ -268,9 +275,20 @@ impl<'s> StreamScorer<'s> {
             if self.schedule.past_end(timestamp_s) {
                 return self.end();
             }
-            let Some(mut frame) = decoded.frame else {
+            let Some(item) = decoded.frame else {
                 self.ring.clear();
+                self.shrunk = None;
                 continue;
+            };
+            let mut frame = match item {
+                Item::Frame(frame) => {
+                    self.shrunk = None;
+                    frame
+                }
+                Item::Shrunk { frame, input, ms } => {
+                    self.shrunk = Some((input, ms));
+                    frame
+                }
             };
             frame.timestamp_s = timestamp_s;
             let target = self.schedule.is_target(index, timestamp_s);
@@ -285,13 +303,24 @@ impl<'s> StreamScorer<'s> {
     }
 
     /// The decode thread, started at the first frame: it converts the frames of the windows.
-    fn ahead(&mut self) -> Result<&mut FramesAhead> {
+    /// When nothing needs a frame's pixels but the detector (a model that reads no clip, no
+    /// pictures wanted, a detector with a working size smaller than the frame), the thread
+    /// makes the detector's input itself and queues only that: at 4K a queued frame would be
+    /// 25 MB.
+    fn ahead(&mut self) -> Result<&mut FramesAhead<Item>> {
         if let Frames::Opened(_) = self.frames {
             let schedule = self.schedule;
+            let clip_free = self.preparer.frames() == 1 && !self.preparer.reads_clip();
+            let shrink = if clip_free && !self.pictures {
+                self.scorer.shrinks_for_detector()
+            } else {
+                None
+            };
             let opened = std::mem::replace(&mut self.frames, Frames::Started);
             if let Frames::Opened(stream) = opened {
                 let needs = move |index| schedule.needs(index);
-                self.frames = Frames::Ahead(stream.ahead(AHEAD, needs));
+                let take = move |view: RgbView<'_>| Item::new(view, shrink);
+                self.frames = Frames::Ahead(stream.ahead_with(AHEAD, needs, take));
             }
         }
         match &mut self.frames {
@@ -325,9 +354,14 @@ impl<'s> StreamScorer<'s> {
             first_index,
             padded: false,
         };
-        let prepared = self
+        let mut prepared = self
             .preparer
             .prepare_decoded(&self.clip, window, decode_ms)?;
+        if let Some((input, ms)) = self.shrunk.take() {
+            prepared.detector_input = Some(input?);
+            prepared.timings.preprocess += ms;
+            prepared.timings.total += ms;
+        }
         let frame = if self.pictures {
             prepared.target.clone()
         } else {
@@ -347,6 +381,7 @@ impl<'s> StreamScorer<'s> {
     fn end(&mut self) -> Result<Option<Scored>> {
         self.done = true;
         self.ring.clear();
+        self.shrunk = None;
         // Nothing more is read: the decode thread stops.
         if let Frames::Ahead(ahead) = &mut self.frames {
             ahead.stop();
@@ -385,7 +420,36 @@ enum Frames {
     Opened(FrameStream),
     /// Only while the thread is being started.
     Started,
-    Ahead(FramesAhead),
+    Ahead(FramesAhead<Item>),
+}
+
+/// A window's frame as the decode thread hands it over.
+enum Item {
+    /// The whole frame, RGB.
+    Frame(Frame),
+    /// The frame without its pixels, and the detector's input made from them (or why it could
+    /// not be made) in `ms` milliseconds.
+    Shrunk {
+        frame: Frame,
+        input: Result<DetectorInput>,
+        ms: f64,
+    },
+}
+
+impl Item {
+    /// `view` as the scorer needs it: shrunk to the detector's input where `shrink` makes it
+    /// smaller, else whole.
+    fn new(view: RgbView<'_>, shrink: Option<WorkingSize>) -> Item {
+        let started = Instant::now();
+        match detect::shrunk_input(view, shrink) {
+            Some(input) => Item::Shrunk {
+                frame: view.without_pixels(),
+                input,
+                ms: started.elapsed().as_secs_f64() * 1e3,
+            },
+            None => Item::Frame(view.to_frame()),
+        }
+    }
 }
 
 #[cfg(test)]

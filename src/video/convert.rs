@@ -11,7 +11,7 @@ use ffmpeg::util::format::Pixel;
 use ffmpeg::util::frame::Video as YuvFrame;
 
 use crate::error::VideoError;
-use crate::video::frame::Frame;
+use crate::video::frame::{Frame, RgbView};
 use crate::video::window::{corrupt, not_a_video};
 
 /// A decoded frame, still in the decoder's pixel format (what `read_window`'s ring keeps).
@@ -26,6 +26,9 @@ pub(super) struct Pending {
 #[derive(Default)]
 pub(super) struct Converter {
     scaler: Option<(ScalerKey, Scaler)>,
+    /// The scaler's output, reused from frame to frame: a fresh 4K picture each time would
+    /// cost 25 MB of page faults per frame.
+    rgb: Option<YuvFrame>,
     /// The size of the first frame converted: every later one must have it too.
     pub(super) size: Option<(u32, u32)>,
 }
@@ -49,6 +52,15 @@ impl Converter {
     }
 
     pub(super) fn convert(&mut self, pending: &Pending, path: &Path) -> Result<Frame, VideoError> {
+        self.convert_view(pending, path).map(|view| view.to_frame())
+    }
+
+    /// The frame converted to RGB in the converter's own buffer, valid until the next call.
+    pub(super) fn convert_view(
+        &mut self,
+        pending: &Pending,
+        path: &Path,
+    ) -> Result<RgbView<'_>, VideoError> {
         let yuv = &pending.yuv;
         let key = ScalerKey {
             format: yuv.format(),
@@ -80,34 +92,29 @@ impl Converter {
             Some((k, scaler)) if *k == key => scaler,
             slot => &mut slot.insert((key, new_scaler(key, path)?)).1,
         };
-        let mut rgb = YuvFrame::empty();
-        scaler.run(yuv, &mut rgb).map_err(|e| {
+        // The scaler allocates the output once (while it is empty) and then writes into it.
+        let rgb = self.rgb.get_or_insert_with(YuvFrame::empty);
+        scaler.run(yuv, rgb).map_err(|e| {
             corrupt(
                 path,
                 format!("cannot convert frame {} to RGB: {e}", pending.index),
             )
         })?;
-        let (width, height) = (key.width as usize, key.height as usize);
-        let stride = rgb.stride(0);
-        let data = rgb.data(0);
-        let row = width * 3;
-        if stride < row || data.len() < stride * (height - 1) + row {
+        let view = RgbView {
+            index: pending.index,
+            timestamp_s: pending.timestamp_s,
+            width: key.width,
+            height: key.height,
+            stride: rgb.stride(0),
+            rgb: rgb.data(0),
+        };
+        if !view.is_complete() {
             return Err(corrupt(
                 path,
                 format!("frame {}: RGB conversion gave a short image", pending.index),
             ));
         }
-        let mut out = Vec::with_capacity(row * height);
-        for y in 0..height {
-            out.extend_from_slice(&data[y * stride..y * stride + row]);
-        }
-        Ok(Frame {
-            index: pending.index,
-            timestamp_s: pending.timestamp_s,
-            width: key.width,
-            height: key.height,
-            rgb: out,
-        })
+        Ok(view)
     }
 }
 

@@ -21,12 +21,74 @@ pub struct Frame {
 impl Frame {
     /// The same frame's index, time and size, without its pixels (`rgb` empty).
     pub fn without_pixels(&self) -> Frame {
+        self.view().without_pixels()
+    }
+
+    /// The frame's pixels as a borrowed [`RgbView`] (rows `width × 3` bytes apart).
+    pub fn view(&self) -> RgbView<'_> {
+        RgbView {
+            index: self.index,
+            timestamp_s: self.timestamp_s,
+            width: self.width,
+            height: self.height,
+            stride: self.width as usize * 3,
+            rgb: &self.rgb,
+        }
+    }
+}
+
+/// An RGB8 picture borrowed where it was made (the converter's own buffer, whose rows may be
+/// padded), so that work that needs only part of it (the detector's small input) never copies
+/// the whole frame. Row `y` is `rgb[y × stride .. y × stride + width × 3]`.
+#[derive(Debug, Clone, Copy)]
+pub struct RgbView<'a> {
+    pub index: u64,
+    pub timestamp_s: f64,
+    pub width: u32,
+    pub height: u32,
+    /// Bytes from one row to the next, at least `width × 3`.
+    pub stride: usize,
+    pub rgb: &'a [u8],
+}
+
+impl RgbView<'_> {
+    /// Whether `rgb` holds every row the size and stride say (a short buffer is not a picture).
+    pub fn is_complete(&self) -> bool {
+        let row = self.width as usize * 3;
+        self.stride >= row
+            && (self.height == 0
+                || self.rgb.len() >= self.stride * (self.height as usize - 1) + row)
+    }
+
+    /// Row `y`, `width × 3` bytes; call only on a complete view with `y < height`.
+    pub fn row(&self, y: usize) -> &[u8] {
+        let from = y * self.stride;
+        &self.rgb[from..from + self.width as usize * 3]
+    }
+
+    /// The frame's index, time and size, without its pixels (`rgb` empty).
+    pub fn without_pixels(&self) -> Frame {
         Frame {
             index: self.index,
             timestamp_s: self.timestamp_s,
             width: self.width,
             height: self.height,
             rgb: Vec::new(),
+        }
+    }
+
+    /// An owned [`Frame`], rows packed.
+    pub fn to_frame(&self) -> Frame {
+        let mut rgb = Vec::with_capacity(self.width as usize * 3 * self.height as usize);
+        for y in 0..self.height as usize {
+            rgb.extend_from_slice(self.row(y));
+        }
+        Frame {
+            index: self.index,
+            timestamp_s: self.timestamp_s,
+            width: self.width,
+            height: self.height,
+            rgb,
         }
     }
 }
@@ -137,5 +199,33 @@ mod tests {
             rgb: vec![128; (w * h * 3) as usize],
         };
         assert_eq!(decode_index_pattern(&flat), None);
+    }
+
+    #[test]
+    fn a_padded_view_packs_its_rows() {
+        // 2 × 2 pixels, rows 8 bytes apart (6 of pixels, 2 of padding), the last row unpadded.
+        let rgb = [1, 2, 3, 4, 5, 6, 99, 99, 7, 8, 9, 10, 11, 12];
+        let view = RgbView {
+            index: 3,
+            timestamp_s: 0.1,
+            width: 2,
+            height: 2,
+            stride: 8,
+            rgb: &rgb,
+        };
+        assert!(view.is_complete());
+        assert_eq!(view.row(1), &[7, 8, 9, 10, 11, 12]);
+        let frame = view.to_frame();
+        assert_eq!(frame.rgb, vec![1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        assert_eq!((frame.index, frame.width, frame.height), (3, 2, 2));
+        assert_eq!(frame.view().to_frame().rgb, frame.rgb);
+        assert!(view.without_pixels().rgb.is_empty());
+        // A buffer one byte short, or rows closer than a row's pixels, is not a picture.
+        assert!(!RgbView {
+            rgb: &rgb[..13],
+            ..view
+        }
+        .is_complete());
+        assert!(!RgbView { stride: 5, ..view }.is_complete());
     }
 }

@@ -66,7 +66,7 @@ use std::path::Path;
 pub use crate::error::VideoError;
 pub(crate) use crate::video::decode::init_ffmpeg;
 pub use crate::video::frame::{
-    decode_index_pattern, DecodeTrace, Frame, Target, Window, FRAME_DIR_FPS,
+    decode_index_pattern, DecodeTrace, Frame, RgbView, Target, Window, FRAME_DIR_FPS,
 };
 pub use crate::video::frame_dir::{count_videos, natural_cmp, VIDEO_EXTENSIONS};
 pub use crate::video::stream::{open_stream, Decoded, FrameStream, FramesAhead, Position};

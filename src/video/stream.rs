@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::error::VideoError;
 use crate::video::convert::Converter;
 use crate::video::decode::VideoDecoder;
-use crate::video::frame::{Frame, FRAME_DIR_FPS};
+use crate::video::frame::{Frame, RgbView, FRAME_DIR_FPS};
 use crate::video::frame_dir::{list_frame_dir, load_image};
 use crate::video::window::io_error;
 
@@ -82,9 +82,21 @@ impl FrameStream {
 
     /// The next frame, RGB; `None` after the last.
     pub fn next_frame(&mut self) -> Result<Option<Frame>, VideoError> {
+        self.next_view(&mut |view| view.to_frame())
+    }
+
+    /// The next frame, converted to RGB and handed to `take` as a view of the converter's
+    /// buffer; `None` after the last.
+    fn next_view<T>(
+        &mut self,
+        take: &mut dyn FnMut(RgbView<'_>) -> T,
+    ) -> Result<Option<T>, VideoError> {
         match &mut self.source {
             Source::Video(video) => match video.next()? {
-                Some(pending) => self.converter.convert(&pending, &self.path).map(Some),
+                Some(pending) => self
+                    .converter
+                    .convert_view(&pending, &self.path)
+                    .map(|view| Some(take(view))),
                 None => Ok(None),
             },
             Source::Dir { images, next } => {
@@ -93,30 +105,33 @@ impl FrameStream {
                 };
                 let frame = load_image(image, *next)?;
                 *next += 1;
-                Ok(Some(frame))
+                Ok(Some(take(frame.view())))
             }
         }
     }
 
-    /// The next frame, converted to RGB when `convert(index)` says so (else only stepped over,
-    /// as by [`FrameStream::skip_frame`]); `None` after the last. What [`FramesAhead`] runs on its
-    /// thread.
-    pub fn next_decoded(
+    /// The next frame, converted to RGB and given to `take` when `convert(index)` says so (else
+    /// only stepped over, as by [`FrameStream::skip_frame`]); `None` after the last. What
+    /// [`FramesAhead`] runs on its thread.
+    pub fn next_decoded<T>(
         &mut self,
         convert: &mut dyn FnMut(u64) -> bool,
-    ) -> Result<Option<Decoded>, VideoError> {
+        take: &mut dyn FnMut(RgbView<'_>) -> T,
+    ) -> Result<Option<Decoded<T>>, VideoError> {
         let started = Instant::now();
         let index = self.position();
         let (position, frame) = if convert(index) {
-            match self.next_frame()? {
-                Some(frame) => (
-                    Position {
-                        index: frame.index,
-                        timestamp_s: frame.timestamp_s,
-                    },
-                    Some(frame),
-                ),
-                None => return Ok(None),
+            let mut position = None;
+            let taken = self.next_view(&mut |view| {
+                position = Some(Position {
+                    index: view.index,
+                    timestamp_s: view.timestamp_s,
+                });
+                take(view)
+            })?;
+            match (position, taken) {
+                (Some(position), Some(taken)) => (position, Some(taken)),
+                _ => return Ok(None),
             }
         } else {
             match self.skip_frame()? {
@@ -134,9 +149,22 @@ impl FrameStream {
     /// Decode ahead on a thread of its own, at most `depth` frames (at least 1) before the
     /// caller; `convert(index)` says which frames to convert to RGB (the others are only
     /// stepped over). Memory stays that of `depth` frames.
-    pub fn ahead<F>(self, depth: usize, mut convert: F) -> FramesAhead
+    pub fn ahead<F>(self, depth: usize, convert: F) -> FramesAhead
     where
         F: FnMut(u64) -> bool + Send + 'static,
+    {
+        self.ahead_with(depth, convert, |view| view.to_frame())
+    }
+
+    /// [`FrameStream::ahead`], with `take` run on the thread on each converted frame's view:
+    /// what it returns is queued instead of the frame. Work that needs less than the whole
+    /// frame (the detector's small input) is then done beside the models, and the queue holds
+    /// only what it made.
+    pub fn ahead_with<F, G, T>(self, depth: usize, mut convert: F, mut take: G) -> FramesAhead<T>
+    where
+        F: FnMut(u64) -> bool + Send + 'static,
+        G: FnMut(RgbView<'_>) -> T + Send + 'static,
+        T: Send + 'static,
     {
         let FrameStream {
             path,
@@ -155,7 +183,7 @@ impl FrameStream {
                 converter: Converter::expecting(size),
             };
             loop {
-                let item = stream.next_decoded(&mut convert);
+                let item = stream.next_decoded(&mut convert, &mut take);
                 let last = !matches!(item, Ok(Some(_)));
                 // A closed channel: the caller stopped reading.
                 if sender.send(item).is_err() || last {
@@ -213,10 +241,11 @@ fn source_hint(source: &Source) -> Option<u64> {
 
 /// One frame as [`FrameStream::next_decoded`] gave it.
 #[derive(Debug, Clone)]
-pub struct Decoded {
+pub struct Decoded<T = Frame> {
     pub position: Position,
-    /// RGB, when it was to be converted.
-    pub frame: Option<Frame>,
+    /// RGB (or what [`FrameStream::ahead_with`]'s `take` made of it), when it was to be
+    /// converted.
+    pub frame: Option<T>,
     /// Decoding (and converting) it took this long, on whichever thread did it.
     pub work_ms: f64,
 }
@@ -224,18 +253,18 @@ pub struct Decoded {
 /// A [`FrameStream`] decoding on its own thread, a bounded queue ahead of the caller
 /// ([`FrameStream::ahead`]): the same frames, in the same order, and the same error at the same
 /// place. Dropping it stops the thread (after at most the frame it is decoding).
-pub struct FramesAhead {
+pub struct FramesAhead<T = Frame> {
     path: PathBuf,
     fps: f64,
     frames_hint: Option<u64>,
-    receiver: Option<Receiver<Result<Option<Decoded>, VideoError>>>,
+    receiver: Option<Receiver<Result<Option<Decoded<T>>, VideoError>>>,
     thread: Option<JoinHandle<()>>,
     read: u64,
     /// The end, or an error, has been handed out: nothing follows.
     ended: bool,
 }
 
-impl FramesAhead {
+impl<T> FramesAhead<T> {
     pub fn path(&self) -> &Path {
         &self.path
     }
@@ -256,7 +285,7 @@ impl FramesAhead {
     }
 
     /// The next frame; `None` after the last. After an error, `None`.
-    pub fn next_decoded(&mut self) -> Result<Option<Decoded>, VideoError> {
+    pub fn next_decoded(&mut self) -> Result<Option<Decoded<T>>, VideoError> {
         if self.ended {
             return Ok(None);
         }
@@ -295,7 +324,7 @@ impl FramesAhead {
     }
 }
 
-impl Drop for FramesAhead {
+impl<T> Drop for FramesAhead<T> {
     fn drop(&mut self) {
         self.stop();
     }
