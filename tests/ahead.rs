@@ -6,7 +6,6 @@
 mod util;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use importance_cli::video::{self, decode_index_pattern, Decoded, FramesAhead, Position};
 use util::{fixture, read_jsonl, root, temp_dir, Cli, DETECTOR_TINY, IMPORTANCE_TINY};
@@ -156,22 +155,12 @@ fn a_queue_dropped_part_way_stops_its_thread() {
 /// before the cut decode and the first packet past it is incomplete), in `dir`.
 fn cut_clip(dir: &Path) -> PathBuf {
     let whole = dir.join("whole.mp4");
-    let status = Command::new("ffmpeg")
-        .args(["-nostdin", "-v", "error", "-y", "-f", "lavfi", "-i"])
-        .arg("testsrc2=s=320x180:rate=30")
-        .args([
-            "-frames:v",
-            "120",
-            "-c:v",
-            "libx264",
-            "-preset",
-            "ultrafast",
-        ])
-        .args(["-pix_fmt", "yuv420p", "-g", "30", "-movflags", "+faststart"])
-        .arg(&whole)
-        .status()
-        .expect("the ffmpeg CLI is needed to make the test clip (apt-get install ffmpeg)");
-    assert!(status.success(), "ffmpeg failed");
+    util::testsrc_clip(
+        &whole,
+        "320x180",
+        120,
+        &["-g", "30", "-movflags", "+faststart"],
+    );
     let bytes = std::fs::read(&whole).expect("the clip");
     let cut = dir.join("cut.mp4");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).expect("writable");

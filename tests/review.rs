@@ -8,7 +8,7 @@ mod util;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -35,31 +35,7 @@ fn stream(clip: impl AsRef<Path>) -> Cli {
 /// A 20 s 360p clip at 30 fps (cached under target/tmp), long enough to stop mid-way.
 fn long_clip() -> &'static Path {
     static CLIP: OnceLock<PathBuf> = OnceLock::new();
-    CLIP.get_or_init(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
-        let path = dir.join("review-20s-360p-30fps.mp4");
-        if !path.exists() {
-            let partial = dir.join(format!("review-20s.partial-{}.mp4", std::process::id()));
-            let status = Command::new("ffmpeg")
-                .args(["-nostdin", "-v", "error", "-y", "-f", "lavfi", "-i"])
-                .arg("testsrc2=s=640x360:rate=30")
-                .args([
-                    "-frames:v",
-                    "600",
-                    "-c:v",
-                    "libx264",
-                    "-preset",
-                    "ultrafast",
-                ])
-                .args(["-pix_fmt", "yuv420p"])
-                .arg(&partial)
-                .status()
-                .expect("the ffmpeg CLI is needed to generate the test video");
-            assert!(status.success(), "ffmpeg failed to generate the test video");
-            std::fs::rename(&partial, &path).expect("cannot move the generated video in place");
-        }
-        path
-    })
+    CLIP.get_or_init(|| util::cached_testsrc_clip("review-20s-360p-30fps.mp4", "640x360", 600, &[]))
 }
 
 /// Files in `dir` but `keep`.

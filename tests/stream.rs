@@ -28,31 +28,7 @@ const TEXTURED: &str = "fixtures/clips/textured.mp4";
 fn long_clip() -> &'static Path {
     static CLIP: OnceLock<PathBuf> = OnceLock::new();
     CLIP.get_or_init(|| {
-        let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
-        let path = dir.join("stream-60s-360p-30fps.mp4");
-        if !path.exists() {
-            let partial = dir.join(format!("stream-60s.partial-{}.mp4", std::process::id()));
-            let status = Command::new("ffmpeg")
-                .args(["-nostdin", "-v", "error", "-y", "-f", "lavfi", "-i"])
-                .arg("testsrc2=s=640x360:rate=30")
-                .args([
-                    "-frames:v",
-                    "1800",
-                    "-c:v",
-                    "libx264",
-                    "-preset",
-                    "ultrafast",
-                ])
-                .args(["-pix_fmt", "yuv420p", "-g", "60"])
-                .arg(&partial)
-                .status()
-                .expect(
-                    "the ffmpeg CLI is needed to generate the test video (apt-get install ffmpeg)",
-                );
-            assert!(status.success(), "ffmpeg failed to generate the test video");
-            std::fs::rename(&partial, &path).expect("cannot move the generated video in place");
-        }
-        path
+        util::cached_testsrc_clip("stream-60s-360p-30fps.mp4", "640x360", 1800, &["-g", "60"])
     })
 }
 

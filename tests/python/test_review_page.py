@@ -31,7 +31,9 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[2]
 BINARY = ROOT / "target" / "release" / "importance-cli"
 ORT_LIB = ROOT / ".ort" / "lib" / "libonnxruntime.so"
-CLIP = ROOT / "fixtures" / "real" / "udacity-vehicle-detection" / "test_video.mp4"
+# Relative to the repository root, where the binary runs: the page (and the screenshot in
+# docs/stream.md) names the clip as a user would have typed it.
+CLIP = Path("fixtures") / "real" / "udacity-vehicle-detection" / "test_video.mp4"
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 # The stated bound of a 10-minute drive's page (docs/stream.md).
@@ -48,7 +50,7 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
     if not BINARY.exists():
         pytest.skip("target/release/importance-cli is not built")
     env = os.environ | {"ORT_DYLIB_PATH": str(ORT_LIB)}
-    return subprocess.run([str(BINARY), *args], capture_output=True, text=True, env=env, timeout=300)
+    return subprocess.run([str(BINARY), *args], capture_output=True, text=True, env=env, timeout=300, cwd=ROOT)
 
 
 @pytest.fixture

@@ -287,3 +287,39 @@ pub fn read_jsonl(path: &Path) -> Vec<Value> {
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l:?}: {e}")))
         .collect()
 }
+
+/// Make `path`: `frames` frames of FFmpeg's `testsrc2` at `size` (`WxH`), 30 fps, H.264
+/// (ultrafast, yuv420p) with `extra` output options.
+pub fn testsrc_clip(path: &Path, size: &str, frames: u32, extra: &[&str]) {
+    let status = std::process::Command::new("ffmpeg")
+        .args(["-nostdin", "-v", "error", "-y", "-f", "lavfi", "-i"])
+        .arg(format!("testsrc2=s={size}:rate=30"))
+        .args(["-frames:v", &frames.to_string()])
+        .args([
+            "-c:v",
+            "libx264",
+            "-preset",
+            "ultrafast",
+            "-pix_fmt",
+            "yuv420p",
+        ])
+        .args(extra)
+        .arg(path)
+        .status()
+        .expect("the ffmpeg CLI is needed to make the test clip (apt-get install ffmpeg)");
+    assert!(status.success(), "ffmpeg failed to make {}", path.display());
+}
+
+/// [`testsrc_clip`] made once per build folder: `name` under `CARGO_TARGET_TMPDIR`, written
+/// under a temporary name and moved in place, so that test binaries running at once never read
+/// half a file.
+pub fn cached_testsrc_clip(name: &str, size: &str, frames: u32, extra: &[&str]) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    let path = dir.join(name);
+    if !path.exists() {
+        let partial = dir.join(format!("{name}.partial-{}.mp4", std::process::id()));
+        testsrc_clip(&partial, size, frames, extra);
+        std::fs::rename(&partial, &path).expect("cannot move the generated video in place");
+    }
+    path
+}
