@@ -9,38 +9,27 @@ mod util;
 use importance_cli::model::TracksMeta;
 use importance_cli::pipeline::history::{self, Observation};
 use importance_cli::pipeline::proposals;
-use importance_cli::pipeline::{BoxSource, Histories, Scorer, Settings};
+use importance_cli::pipeline::{BoxSource, Histories, Scorer};
 use importance_cli::report::json::Report;
-use importance_cli::runtime::session::{BackendKind, Precision};
-use importance_cli::runtime::CacheSetting;
+use importance_cli::runtime::session::BackendKind;
 use importance_cli::video::Target;
 use serde_json::Value;
+use util::tracks_tiny::{sigmoid, A, B, C, D, MODEL as TRACKS_TINY, TOL};
 use util::{fixture, root, temp_dir, write, Cli};
 
-const TRACKS_TINY: &str = "fixtures/models/importance-tracks-tiny.onnx";
 const TRACKS_STEPS: &str = "fixtures/models/broken/importance-tracks-steps.onnx";
 const TEXTURED: &str = "fixtures/clips/textured.mp4";
 const SHORT10: &str = "fixtures/clips/short10.mp4";
-/// scripts/tracks_fixture.py's A, B, C, D and H, step.
-const A: f64 = 5.0;
-const B: f64 = 0.25;
-const C: f64 = 1.0;
-const D: f64 = -1.0;
+/// scripts/tracks_fixture.py's H and step.
 const META: TracksMeta = TracksMeta {
     steps: 4,
     step_s: 0.1,
 };
-/// float32 inference against the formula in float64.
-const TOL: f64 = 1e-5;
 
 /// Three boxes in pixels of the fixture clips, best detector score first.
 const PROPOSALS: &str = r#"[{"box":[10,20,200,180],"label":"car","score":0.9},
     {"box":[300,150,420,340],"label":"person","score":0.8},
     {"box":[500,100,630,300],"label":"truck","score":0.7}]"#;
-
-fn sigmoid(z: f64) -> f64 {
-    1.0 / (1.0 + (-z).exp())
-}
 
 /// The fixture's score of a box with these history rows.
 fn expected(box_norm: [f32; 4], rows: &[[f32; 5]]) -> f64 {
@@ -143,21 +132,11 @@ fn a_model_whose_history_steps_contradict_its_graph_exits_4() {
 fn scorer(backend: BackendKind) -> (Scorer, tempfile::TempDir) {
     let dir = temp_dir();
     let proposals = write(dir.path(), "p.json", PROPOSALS);
-    let settings = Settings {
-        importance_model: root().join(fixture(TRACKS_TINY)),
-        boxes: BoxSource::Proposals(proposals),
-        threshold: None,
-        detector_threshold: None,
-        pad_short: false,
-        threads: Some(1),
+    let settings = util::settings(
+        &root().join(fixture(TRACKS_TINY)),
+        BoxSource::Proposals(proposals),
         backend,
-        precision: Precision::Fp32,
-        ort_lib: Some(root().join(".ort/lib/libonnxruntime.so")),
-        openvino_lib: Some(root().join(".openvino/lib")),
-        cache: CacheSetting::Off,
-        timings: false,
-        fps: None,
-    };
+    );
     (Scorer::new(&settings).expect("the scorer"), dir)
 }
 

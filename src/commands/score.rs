@@ -2,16 +2,14 @@
 
 use std::path::PathBuf;
 
-use std::time::Instant;
-
 use crate::commands::console::{message, print_stdout, tell, OutputError};
 use crate::commands::paths;
-use crate::error::{Error, ExitCode, Failure, VideoError};
-use crate::model;
+use crate::error::{Error, ExitCode, Failure};
+use crate::pipeline::scorer::{Prepared, Preparer};
 use crate::pipeline::{Scorer, Settings};
 use crate::report::draw::{self, WriteError};
-use crate::report::json::{self, elapsed_ms};
-use crate::video::{self, Target, Window};
+use crate::report::json;
+use crate::video::{self, Target};
 
 /// What `score` was asked to do; the binary fills it from its flags.
 #[derive(Debug, Clone)]
@@ -45,21 +43,21 @@ impl Failure for ScoreError {
     }
 }
 
-/// A window decoded beside the models' loading: its length T, the window, the decoding time.
-type Decoded = (usize, Result<Window, VideoError>, f64);
+/// A clip prepared beside the models' loading: the preparer that did it (from the importance
+/// model's metadata) and what it gave.
+type Decoded = (Preparer, Result<Prepared, Error>);
 
-/// The models, loaded while another thread decodes the clip's window (its length T read from the
-/// importance model's metadata): on two cores the clip is ready when the models are. A model
-/// problem is reported before a clip problem, as without the overlap.
+/// The models, loaded while another thread decodes and prepares the clip (as the importance
+/// model's metadata says: its window, and for a model that reads `tracks` its history's
+/// frames): on two cores the clip is ready when the models are. A model problem is reported
+/// before a clip problem, as without the overlap.
 fn load_while_decoding(options: &ScoreOptions) -> (Result<Scorer, Error>, Option<Decoded>) {
     let settings = &options.settings;
     std::thread::scope(|scope| {
         let decoding = scope.spawn(|| {
-            let frames = model::peek_window_frames(&settings.importance_model)?;
-            let started = Instant::now();
-            let window =
-                video::read_window(&options.clip, frames, options.target, settings.pad_short);
-            Some((frames, window, elapsed_ms(started)))
+            let preparer = Preparer::peek(settings)?;
+            let prepared = preparer.prepare(&options.clip, options.target);
+            Some((preparer, prepared))
         });
         let scorer = Scorer::new(settings);
         // A panic in the decoder thread: decode again on this one, where it is reported.
@@ -84,10 +82,8 @@ pub fn execute(options: &ScoreOptions) -> Result<ExitCode, ScoreError> {
     tell(&scorer);
     let preparer = scorer.preparer();
     let prepared = match decoded {
-        // Decoded for the window the model really has (the metadata and the model agree).
-        Some((frames, window, decode_ms)) if frames == preparer.frames() => {
-            preparer.prepare_decoded(&options.clip, window.map_err(Error::from)?, decode_ms)?
-        }
+        // Prepared as the model really asks (the metadata and the model agree).
+        Some((peeked, prepared)) if peeked == preparer => prepared?,
         _ => preparer.prepare(&options.clip, options.target)?,
     };
     let frame = options.draw.as_ref().map(|_| prepared.target.clone());

@@ -82,9 +82,15 @@ fn load(
 /// without loading it (so that a clip can be decoded while the model loads); `None` when the
 /// file or its metadata cannot say (loading it then reports why, or finds T from its shapes).
 pub fn peek_window_frames(path: &Path) -> Option<usize> {
+    peek_importance(path).map(|meta| meta.frames)
+}
+
+/// The metadata of the importance model at `path`, read without loading it (as
+/// [`peek_window_frames`]); `None` when the file or its metadata cannot say.
+pub fn peek_importance(path: &Path) -> Option<ImportanceMeta> {
     let bytes = crate::files::read_bounded(path, crate::files::MODEL_LIMIT).ok()?;
     match parse_metadata(&onnx_metadata(&bytes, METADATA_KEY).ok()??).ok()? {
-        Metadata::Importance(meta) => Some(meta.frames),
+        Metadata::Importance(meta) => Some(meta),
         Metadata::Detector(_) => None,
     }
 }

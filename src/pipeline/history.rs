@@ -114,6 +114,46 @@ pub fn sample(
         .collect()
 }
 
+/// Which of the frames before a target at `t_target` a tracker must see for its rows to be
+/// what they are when it sees every frame, where only some frames are looked at (`score` and
+/// `batch` run the detector on these alone): for each row's τ, the frame at τ where there is
+/// one, else the two frames that bracket τ (rule 1 interpolates between them, rule 2 takes the
+/// nearer); at the clip's start, the first frame where it is within half a frame interval of τ
+/// (rule 2). A τ before that picks none, and its row stays masked. `times` are the earlier
+/// frames' timestamps, in order; one flag each.
+pub fn frames_for_rows(
+    times: &[f64],
+    t_target: f64,
+    meta: &TracksMeta,
+    frame_interval_s: f64,
+) -> Vec<bool> {
+    let all = times.len();
+    let times = &times[..times.partition_point(|t| *t < t_target - TIME_EPS_S)];
+    let mut picked = vec![false; times.len()];
+    let half = if frame_interval_s.is_finite() && frame_interval_s > 0.0 {
+        frame_interval_s / 2.0
+    } else {
+        0.0
+    };
+    for h in 0..meta.steps {
+        let tau = t_target - (meta.steps - h) as f64 * meta.step_s;
+        // The earliest frame at or after τ, and the latest before it.
+        let next = times.partition_point(|t| *t < tau - TIME_EPS_S);
+        match (next.checked_sub(1), times.get(next)) {
+            (_, Some(t)) if (t - tau).abs() <= TIME_EPS_S => picked[next] = true,
+            (Some(prev), Some(_)) => {
+                picked[prev] = true;
+                picked[next] = true;
+            }
+            (Some(prev), None) if tau - times[prev] <= half + TIME_EPS_S => picked[prev] = true,
+            (None, Some(t)) if t - tau <= half + TIME_EPS_S => picked[next] = true,
+            _ => {}
+        }
+    }
+    picked.resize(all, false);
+    picked
+}
+
 /// The `tracks` input `[1, n, H, 5]`: slot i from `histories[i]` (the candidates' order, as
 /// they fill the slots), every slot past them (the hood-box padding) all invalid.
 pub fn pack(
@@ -381,6 +421,46 @@ mod tests {
         }
         // More histories than slots: the extra are dropped, not a panic.
         assert_eq!(pack(&[&a, &a], 1, 1.0, &META, 0.1).shape(), &[1, 1, 6, ROW]);
+    }
+
+    #[test]
+    fn the_frames_at_or_around_each_row_are_picked() {
+        let meta = TracksMeta {
+            steps: 3,
+            step_s: 0.1,
+        };
+        let at = |times: &[f64], interval: f64| -> Vec<usize> {
+            let picked = frames_for_rows(times, 1.0, &meta, interval);
+            assert_eq!(picked.len(), times.len());
+            (0..times.len()).filter(|&i| picked[i]).collect()
+        };
+        // 30 fps, target at 1.0 s: τ = 0.7, 0.8, 0.9 are frames 21, 24 and 27 exactly.
+        let times: Vec<f64> = (0..30).map(|i| f64::from(i) / 30.0).collect();
+        assert_eq!(at(&times, 1.0 / 30.0), [21, 24, 27]);
+        // 25 fps: τ = 0.8 is frame 20; 0.7 and 0.9 lie half-way between frames 17 and 18, 22
+        // and 23.
+        let times: Vec<f64> = (0..25).map(|i| f64::from(i) / 25.0).collect();
+        assert_eq!(at(&times, 1.0 / 25.0), [17, 18, 20, 22, 23]);
+        // Whatever is picked gives the rows that every frame gives.
+        let track: Vec<Observation> = times.iter().map(|&t| obs(t, smooth(t))).collect();
+        let picked = frames_for_rows(&times, 1.0, &meta, 1.0 / 25.0);
+        let seen: Vec<Observation> = track
+            .iter()
+            .zip(&picked)
+            .filter(|(_, p)| **p)
+            .map(|(o, _)| *o)
+            .collect();
+        assert_eq!(
+            sample(&seen, 1.0, &meta, 1.0 / 25.0),
+            sample(&track, 1.0, &meta, 1.0 / 25.0)
+        );
+        // A clip that starts 0.12 s before the target: τ = 0.7 and 0.8 have no frame near them;
+        // 0.9 is between 0.88 and 0.92.
+        assert_eq!(at(&[0.88, 0.92, 0.96], 0.04), [0, 1]);
+        // One that starts 0.01 s after τ = 0.8: within half a frame, that frame is taken.
+        assert_eq!(at(&[0.81, 0.86, 0.91, 0.96], 0.05), [0, 1, 2]);
+        // The target's own time and later are never picked.
+        assert_eq!(at(&[0.95, 1.0, 1.05], 0.1), [0]);
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::model::{
     self, DetectorModel, ImportanceModel, DEFAULT_DETECTOR_THRESHOLD, DEFAULT_IMPORTANCE_THRESHOLD,
 };
-use crate::model::{TracksMeta, WorkingSize};
+use crate::model::{ImportanceMeta, TracksMeta, WorkingSize};
 use crate::pipeline::detect::{self, DetectorInput};
 use crate::pipeline::detections::FrameDetections;
 use crate::pipeline::history::{self, Observation};
@@ -310,14 +310,12 @@ impl Scorer {
     /// What decoding and preprocessing need, detached from the sessions so that other threads
     /// can prepare clips while this scorer runs the models.
     pub fn preparer(&self) -> Preparer {
-        Preparer {
-            reads_clip: self.importance.meta.reads_clip,
-            frames: self.importance.meta.frames,
-            height: self.importance.meta.height,
-            width: self.importance.meta.width,
-            pad_short: self.pad_short,
-            fps: self.fps,
-        }
+        let source = match self.boxes {
+            Boxes::Detector { .. } => Source::Detector,
+            Boxes::Detections { .. } => Source::Detections,
+            Boxes::Proposals { .. } => Source::Proposals,
+        };
+        Preparer::of(&self.importance.meta, source, self.pad_short, self.fps)
     }
 
     /// Score the window of `clip` ending at `target`.
@@ -360,11 +358,14 @@ impl Scorer {
     }
 
     /// Run the models on a prepared clip, its objects tracked over the window's frames: with a
-    /// detections file, its boxes of every frame of the window; with the detector or a proposals
-    /// file, the target frame's alone (ids 1, 2, … in slot order; see docs/architecture.md, "The
-    /// tracker").
-    pub fn score_prepared(&mut self, prepared: Prepared) -> Result<Report> {
+    /// detections file, its boxes of every earlier frame [`Prepared::earlier`] lists (the
+    /// window's, and a model that reads `tracks` its history's reach); with the detector, the
+    /// [`Prepared::history`] frames (a model that reads `tracks`: the frames nearest its rows)
+    /// and the target frame; with a proposals file, the target frame's alone (ids 1, 2, … in
+    /// slot order; see docs/architecture.md, "The tracker").
+    pub fn score_prepared(&mut self, mut prepared: Prepared) -> Result<Report> {
         let mut tracker = self.tracker();
+        self.track_history(&mut prepared, &mut tracker)?;
         // The window's own frame interval where it has two frames, else 30 fps's.
         let interval = match prepared.earlier.as_slice() {
             [.., (_, t)] if prepared.target.timestamp_s > *t => prepared.target.timestamp_s - t,
@@ -394,6 +395,37 @@ impl Scorer {
             Boxes::Detector { model, .. } => model.meta.working_size,
             Boxes::Proposals { .. } | Boxes::Detections { .. } => None,
         }
+    }
+
+    /// The detector and `tracker` on `prepared`'s history frames, oldest first (their time added
+    /// to its `detect` and `preprocess` timings), so that the target frame's tracks have a past.
+    fn track_history(&mut self, prepared: &mut Prepared, tracker: &mut Tracker) -> Result<()> {
+        let Boxes::Detector {
+            model,
+            labels,
+            threshold,
+        } = &mut self.boxes
+        else {
+            return Ok(());
+        };
+        let n = self.importance.meta.proposals;
+        let started = Instant::now();
+        let timings = &mut prepared.timings;
+        for frame in std::mem::take(&mut prepared.history) {
+            let t = Instant::now();
+            let input = detect::input(&frame, model.meta.working_size)?;
+            timings.preprocess += elapsed_ms(t);
+            let t = Instant::now();
+            let all = detect::detect(model, &input.image, labels)?;
+            let all = detect::to_frame_pixels(all, input.scale);
+            timings.detect += elapsed_ms(t);
+            let kept = proposals::select(all, &model.meta.keep, *threshold, n);
+            let (width, height) = (frame.width, frame.height);
+            tracker.set_frame(width, height);
+            tracker.update(frame.timestamp_s, &track_input(&kept, width, height));
+        }
+        timings.total += elapsed_ms(started);
+        Ok(())
     }
 
     /// A tracker for one clip or stream, keeping each track's boxes for as long as the model's
@@ -538,7 +570,7 @@ impl Scorer {
                 let t = Instant::now();
                 let all = detect::detect(model, &input.image, labels)?;
                 let all = detect::to_frame_pixels(all, input.scale);
-                timings.detect = elapsed_ms(t);
+                timings.detect += elapsed_ms(t);
                 (
                     None,
                     proposals::select(all, &model.meta.keep, *threshold, n),
@@ -581,6 +613,7 @@ impl Scorer {
             mut timings,
             earlier: _,
             detector_input: _,
+            history: _,
         } = prepared;
         let (width, height) = (last.width, last.height);
         let mut models = self.models_info();
@@ -769,6 +802,18 @@ pub struct Preparer {
     pad_short: bool,
     /// A frame directory's rate (`--fps`).
     fps: Option<f64>,
+    /// A model that reads `tracks`, with boxes that can be had for earlier frames (the detector
+    /// or a detections file): the history to look back for, and whether the detector needs
+    /// those frames' pixels ([`Prepared::history`]).
+    lookback: Option<(TracksMeta, bool)>,
+}
+
+/// Where a [`Preparer`]'s boxes will come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Source {
+    Detector,
+    Detections,
+    Proposals,
 }
 
 /// A clip decoded and packed for the importance model: everything that needs no session.
@@ -783,15 +828,55 @@ pub struct Prepared {
     pub tensor: Option<Array5<f32>>,
     /// Decoding and packing so far (`total`: their wall time); the scorer adds the rest.
     pub timings: Timings,
-    /// The window's frames before the target: (index, timestamp in seconds), oldest first
-    /// (for tracking over the window with a detections file).
+    /// The frames before the target that the tracker may see: (index, timestamp in seconds),
+    /// oldest first: the window's, and for a model that reads `tracks` those of its history's
+    /// reach (for tracking with a detections file, which has boxes for every one).
     pub earlier: Vec<(u64, f64)>,
     /// The detector's input, when it was made while decoding ([`Scorer::shrinks_for_detector`];
     /// `target` then has no pixels); `None`: made from `target` when the detector runs.
     pub detector_input: Option<DetectorInput>,
+    /// For a model that reads `tracks` with the detector: the earlier frames nearest each of
+    /// its history's rows ([`history::frames_for_rows`]), with their pixels, oldest first; the
+    /// detector and the tracker run on them before the target frame. Empty otherwise.
+    pub history: Vec<Frame>,
 }
 
 impl Preparer {
+    fn of(meta: &ImportanceMeta, source: Source, pad_short: bool, fps: Option<f64>) -> Preparer {
+        let lookback = match (meta.tracks, source) {
+            (Some(tracks), Source::Detector) => Some((tracks, true)),
+            (Some(tracks), Source::Detections) => Some((tracks, false)),
+            (_, Source::Proposals) | (None, _) => None,
+        };
+        Preparer {
+            reads_clip: meta.reads_clip,
+            frames: meta.frames,
+            height: meta.height,
+            width: meta.width,
+            pad_short,
+            fps,
+            lookback,
+        }
+    }
+
+    /// The preparer that [`Scorer::new`] with `settings` would give, from the importance
+    /// model's metadata alone (read without loading it), so that a clip can be decoded while
+    /// the models load; `None` when the metadata cannot say.
+    pub fn peek(settings: &Settings) -> Option<Preparer> {
+        let meta = model::peek_importance(&settings.importance_model)?;
+        let source = match settings.boxes {
+            BoxSource::Detector(_) => Source::Detector,
+            BoxSource::Detections(_) => Source::Detections,
+            BoxSource::Proposals(_) => Source::Proposals,
+        };
+        Some(Preparer::of(
+            &meta,
+            source,
+            settings.pad_short,
+            settings.fps,
+        ))
+    }
+
     /// Frames in a window (T; 1 for a model that reads no clip).
     pub fn frames(&self) -> usize {
         self.frames
@@ -808,10 +893,43 @@ impl Preparer {
     }
 
     /// Decode the window of `clip` ending at `target` and pack it.
+    /// For a model that reads `tracks`, also the frames before the target that its history
+    /// reaches ([`Prepared::earlier`], [`Prepared::history`]); a clip that starts within that
+    /// reach gives fewer, and the rows before its start stay masked.
     pub fn prepare(&self, clip: &Path, target: Target) -> Result<Prepared> {
         let started = Instant::now();
-        let window = video::read_window(clip, self.frames, target, self.pad_short)?;
-        self.prepare_decoded(clip, window, elapsed_ms(started))
+        let Some((tracks, pixels)) = self.lookback else {
+            let window = video::read_window(clip, self.frames, target, self.pad_short)?;
+            return self.prepare_decoded(clip, window, elapsed_ms(started));
+        };
+        let dir_fps = self.fps.filter(|_| clip.is_dir());
+        // Where a frame's time is its index over a frame directory's rate, the pick sees that.
+        let pick = |times: &[(u64, f64)], target: (u64, f64)| -> Vec<bool> {
+            if !pixels {
+                return vec![false; times.len()];
+            }
+            let interval = match times.last() {
+                Some(&(_, t)) if target.1 > t => target.1 - t,
+                _ => 1.0 / dir_fps.unwrap_or(video::FRAME_DIR_FPS),
+            };
+            let stamps: Vec<f64> = times.iter().map(|&(_, t)| t).collect();
+            history::frames_for_rows(&stamps, target.1, &tracks, interval)
+        };
+        let lookback = video::Lookback {
+            seconds: tracks.reach_s(),
+            frame_dir_fps: dir_fps,
+            pick: &pick,
+        };
+        let (window, back) =
+            video::read_window_looking_back(clip, self.frames, target, self.pad_short, &lookback)?;
+        let mut prepared = self.prepare_decoded(clip, window, elapsed_ms(started))?;
+        let mut earlier: Vec<(u64, f64)> = back.iter().map(|f| (f.index, f.timestamp_s)).collect();
+        earlier.extend(prepared.earlier.iter().copied());
+        earlier.sort_by_key(|f| f.0);
+        earlier.dedup_by_key(|f| f.0);
+        prepared.earlier = earlier;
+        prepared.history = back.into_iter().filter(|f| !f.rgb.is_empty()).collect();
+        Ok(prepared)
     }
 
     /// Pack a window that took `decode_ms` to decode elsewhere (another thread, a stream).
@@ -871,6 +989,7 @@ impl Preparer {
             },
             earlier,
             detector_input: None,
+            history: Vec::new(),
         })
     }
 }

@@ -14,7 +14,7 @@ use ffmpeg::util::frame::Video as YuvFrame;
 
 use crate::error::VideoError;
 use crate::video::convert::{Converter, Pending};
-use crate::video::frame::{DecodeTrace, Frame, Target, Window};
+use crate::video::frame::{DecodeTrace, Frame, Lookback, Target, Window};
 use crate::video::window::{
     corrupt, frame_time, io_error, not_a_video, pad_front, plan_window, too_short, Ring,
 };
@@ -43,11 +43,27 @@ pub(super) fn read_video_file(
     target: Target,
     pad_short: bool,
 ) -> Result<(Window, DecodeTrace), VideoError> {
+    read_video_file_looking_back(path, size, frames, target, pad_short, None)
+        .map(|(window, _, trace)| (window, trace))
+}
+
+/// [`read_video_file`], also returning the frames of `lookback` before the target.
+pub(super) fn read_video_file_looking_back(
+    path: &Path,
+    size: u64,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+    lookback: Option<&Lookback<'_>>,
+) -> Result<(Window, Vec<Frame>, DecodeTrace), VideoError> {
+    // The ring holds the window and the frames looked back at (with the target).
     let mut decoder = VideoDecoder::open(path, size)?;
+    let back_frames = lookback.map_or(0, |l| l.frames(decoder.fps));
+    let keep = frames.max(back_frames + 1);
     let mut wasted = 0;
     let mut found = None;
-    if let Some(plan) = decoder.seek_plan(frames, target) {
-        found = decoder.decode_seeked(plan, frames, target);
+    if let Some(plan) = decoder.seek_plan(keep, target) {
+        found = decoder.decode_seeked(plan, keep, target);
         if found.is_none() {
             // Something did not add up: start over and count every frame.
             wasted = decoder.pictures;
@@ -57,7 +73,7 @@ pub(super) fn read_video_file(
     let seeked = found.is_some();
     let (ring, count) = match found {
         Some(found) => found,
-        None => decode_from_start(&mut decoder, path, frames, target)?,
+        None => decode_from_start(&mut decoder, path, keep, target)?,
     };
     let trace = DecodeTrace {
         seeked,
@@ -67,10 +83,49 @@ pub(super) fn read_video_file(
     let plan = plan_window(count, frames, pad_short)
         .map_err(|()| too_short(path, count, frames, target))?;
 
+    let pending = ring.into_vec();
+    let n = pending.len();
+    let in_window = n.saturating_sub(frames);
+    let (back_from, picked) = match lookback {
+        Some(l) => {
+            let from = n.saturating_sub(back_frames + 1);
+            let times: Vec<(u64, f64)> = pending[from..n.saturating_sub(1)]
+                .iter()
+                .map(|p| (p.index, p.timestamp_s))
+                .collect();
+            let target = pending
+                .last()
+                .map_or((0, 0.0), |p| (p.index, p.timestamp_s));
+            (from, (l.pick)(&times, target))
+        }
+        None => (n, Vec::new()),
+    };
     let mut converter = Converter::default();
     let mut out: Vec<Frame> = Vec::with_capacity(frames);
-    for pending in ring.into_vec() {
-        out.push(converter.convert(&pending, path)?);
+    let mut back: Vec<Frame> = Vec::with_capacity(n - back_from);
+    for (i, pending) in pending.iter().enumerate() {
+        let wanted = i >= back_from && picked.get(i - back_from).copied().unwrap_or(false);
+        let frame = if i >= in_window || wanted {
+            converter.convert(pending, path)?
+        } else {
+            Frame {
+                index: pending.index,
+                timestamp_s: pending.timestamp_s,
+                width: pending.yuv.width(),
+                height: pending.yuv.height(),
+                rgb: Vec::new(),
+            }
+        };
+        if i >= back_from && i + 1 < n {
+            back.push(if wanted {
+                frame.clone()
+            } else {
+                frame.without_pixels()
+            });
+        }
+        if i >= in_window {
+            out.push(frame);
+        }
     }
     debug_assert_eq!(out.first().map(|f| f.index), Some(plan.first));
     pad_front(&mut out, plan.pad);
@@ -79,7 +134,7 @@ pub(super) fn read_video_file(
         first_index: plan.first,
         padded: plan.pad > 0,
     };
-    Ok((window, trace))
+    Ok((window, back, trace))
 }
 
 /// Decode from the first frame, keeping the last `frames` frames up to the target; also the

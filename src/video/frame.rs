@@ -113,6 +113,32 @@ pub struct Window {
     pub padded: bool,
 }
 
+/// Which frames before a window's target [`crate::video::read_window_looking_back`] also
+/// returns: those within `seconds` of the target (fewer at the start of the clip), each
+/// converted to RGB only where `pick` says so.
+pub struct Lookback<'a> {
+    /// How far back, by the clip's frame rate (the count is rounded up, with a frame to spare).
+    pub seconds: f64,
+    /// A frame directory's rate (`--fps`); `None`: [`FRAME_DIR_FPS`]. Video files use their own.
+    pub frame_dir_fps: Option<f64>,
+    /// Given those frames' (index, timestamp in seconds), oldest first, and the target's, which
+    /// of them to convert (one flag each); the others come without pixels (`rgb` empty).
+    #[allow(clippy::type_complexity)]
+    pub pick: &'a dyn Fn(&[(u64, f64)], (u64, f64)) -> Vec<bool>,
+}
+
+impl Lookback<'_> {
+    /// How many frames before the target `seconds` covers at `fps`.
+    pub(crate) fn frames(&self, fps: f64) -> usize {
+        let fps = if fps.is_finite() && fps > 0.0 {
+            fps
+        } else {
+            FRAME_DIR_FPS
+        };
+        (self.seconds.max(0.0) * fps + 0.5).ceil() as usize + 1
+    }
+}
+
 /// How [`read_window`] got its frames (for tests and benchmarks).
 #[doc(hidden)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

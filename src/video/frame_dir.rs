@@ -4,7 +4,7 @@ use std::cmp::Ordering;
 use std::path::{Path, PathBuf};
 
 use crate::error::VideoError;
-use crate::video::frame::{Frame, Target, Window, FRAME_DIR_FPS};
+use crate::video::frame::{Frame, Lookback, Target, Window, FRAME_DIR_FPS};
 use crate::video::window::{corrupt, io_error, not_a_video, pad_front, plan_window, too_short};
 
 /// File extensions (lower case) read from a frame directory.
@@ -83,6 +83,17 @@ pub(super) fn read_frame_dir(
     target: Target,
     pad_short: bool,
 ) -> Result<Window, VideoError> {
+    read_frame_dir_looking_back(dir, frames, target, pad_short, None).map(|(window, _)| window)
+}
+
+/// [`read_frame_dir`], also returning the frames of `lookback` before the target.
+pub(super) fn read_frame_dir_looking_back(
+    dir: &Path,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+    lookback: Option<&Lookback<'_>>,
+) -> Result<(Window, Vec<Frame>), VideoError> {
     let images = list_frame_dir(dir)?;
     let total = images.len() as u64;
 
@@ -104,12 +115,38 @@ pub(super) fn read_frame_dir(
     for index in plan.first..available {
         out.push(load_image(&images[index as usize], index)?);
     }
+    let mut back = Vec::new();
+    if let (Some(l), Some(last)) = (lookback, out.last()) {
+        let fps = l.frame_dir_fps.unwrap_or(FRAME_DIR_FPS);
+        let target = available - 1;
+        let from = target.saturating_sub(l.frames(fps) as u64);
+        let time = |index: u64| index as f64 / fps;
+        let times: Vec<(u64, f64)> = (from..target).map(|i| (i, time(i))).collect();
+        let picked = (l.pick)(&times, (target, time(target)));
+        for (k, index) in (from..target).enumerate() {
+            let frame = if picked.get(k).copied().unwrap_or(false) {
+                match index.checked_sub(plan.first) {
+                    Some(i) => out[i as usize].clone(),
+                    None => load_image(&images[index as usize], index)?,
+                }
+            } else {
+                Frame {
+                    index,
+                    timestamp_s: time(index),
+                    rgb: Vec::new(),
+                    ..last.without_pixels()
+                }
+            };
+            back.push(frame);
+        }
+    }
     pad_front(&mut out, plan.pad);
-    Ok(Window {
+    let window = Window {
         frames: out,
         first_index: plan.first,
         padded: plan.pad > 0,
-    })
+    };
+    Ok((window, back))
 }
 
 /// The images of a frame directory in natural file-name order, every one's header read and all

@@ -66,13 +66,13 @@ use std::path::Path;
 pub use crate::error::VideoError;
 pub(crate) use crate::video::decode::init_ffmpeg;
 pub use crate::video::frame::{
-    decode_index_pattern, DecodeTrace, Frame, RgbView, Target, Window, FRAME_DIR_FPS,
+    decode_index_pattern, DecodeTrace, Frame, Lookback, RgbView, Target, Window, FRAME_DIR_FPS,
 };
 pub use crate::video::frame_dir::{count_videos, natural_cmp, VIDEO_EXTENSIONS};
 pub use crate::video::stream::{open_stream, Decoded, FrameStream, FramesAhead, Position};
 
-use crate::video::decode::read_video_file;
-use crate::video::frame_dir::read_frame_dir;
+use crate::video::decode::{read_video_file, read_video_file_looking_back};
+use crate::video::frame_dir::{read_frame_dir, read_frame_dir_looking_back};
 use crate::video::window::io_error;
 
 /// Decode the `frames` frames ending at `target`. Never holds more than `frames` decoded frames.
@@ -87,6 +87,34 @@ pub fn read_window(
     pad_short: bool,
 ) -> Result<Window, VideoError> {
     read_window_traced(path, frames, target, pad_short).map(|(window, _)| window)
+}
+
+/// [`read_window`], and the frames before the target that `lookback` asks for (oldest first; for
+/// the history of a model that reads `tracks`): decoded in the same pass, and converted to RGB
+/// only where [`Lookback::pick`] says so. A clip with fewer frames before the target gives
+/// fewer, not an error; the window's own rules (too short, `pad_short`) are [`read_window`]'s.
+pub fn read_window_looking_back(
+    path: &Path,
+    frames: usize,
+    target: Target,
+    pad_short: bool,
+    lookback: &Lookback<'_>,
+) -> Result<(Window, Vec<Frame>), VideoError> {
+    if frames == 0 {
+        return Err(VideoError::EmptyWindow {
+            path: path.to_path_buf(),
+        });
+    }
+    let meta = std::fs::metadata(path).map_err(|e| io_error(path, &e))?;
+    if meta.is_dir() {
+        read_frame_dir_looking_back(path, frames, target, pad_short, Some(lookback))
+    } else if meta.is_file() {
+        read_video_file_looking_back(path, meta.len(), frames, target, pad_short, Some(lookback))
+            .map(|(window, back, _)| (window, back))
+    } else {
+        // Refused as `read_window` refuses it.
+        read_window(path, frames, target, pad_short).map(|window| (window, Vec::new()))
+    }
 }
 
 /// [`read_window`], also saying how the frames were decoded.

@@ -15,6 +15,45 @@ pub const DETECTOR_TINY: &str = "fixtures/models/detector-tiny.onnx";
 /// A clip-free importance model (metadata `"inputs":["boxes"]`, the one input `boxes`).
 pub const BOXES_TINY: &str = "fixtures/models/importance-boxes-tiny.onnx";
 
+/// A library [`Settings`] for one thread of `backend`, the repository's runtimes, no cache.
+pub fn settings(
+    importance: &Path,
+    boxes: importance_cli::pipeline::BoxSource,
+    backend: importance_cli::runtime::session::BackendKind,
+) -> importance_cli::pipeline::Settings {
+    importance_cli::pipeline::Settings {
+        importance_model: importance.to_path_buf(),
+        boxes,
+        threshold: None,
+        detector_threshold: None,
+        pad_short: false,
+        threads: Some(1),
+        backend,
+        precision: importance_cli::runtime::session::Precision::Fp32,
+        ort_lib: Some(root().join(".ort/lib/libonnxruntime.so")),
+        openvino_lib: Some(root().join(".openvino/lib")),
+        cache: importance_cli::runtime::CacheSetting::Off,
+        timings: false,
+        fps: None,
+    }
+}
+
+/// scripts/tracks_fixture.py's model of the `tracks` input: per slot
+/// sigmoid(A · Σ_h valid_h · (cx − cx_h) + B · Σ_h valid_h + C · x1 + D), H = 4 rows 0.1 s apart.
+pub mod tracks_tiny {
+    pub const MODEL: &str = "fixtures/models/importance-tracks-tiny.onnx";
+    pub const A: f64 = 5.0;
+    pub const B: f64 = 0.25;
+    pub const C: f64 = 1.0;
+    pub const D: f64 = -1.0;
+    /// float32 inference against the formula in float64.
+    pub const TOL: f64 = 1e-5;
+
+    pub fn sigmoid(z: f64) -> f64 {
+        1.0 / (1.0 + (-z).exp())
+    }
+}
+
 pub fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
