@@ -11,6 +11,9 @@
 # none; a binary that does not know the key ignores it). frames/s = frames / wall-clock seconds of
 # the whole command, model loading included.
 #
+# Then `batch` against the independent Python road pipeline on the real clips and on the 720p and
+# 1080p copies (seconds per clip, model loading included).
+#
 # Usage: scripts/bench_1080p.sh [--old BIN] [--new BIN] [--no-long]
 #   --old BIN   a second binary to run beside it (e.g. one built from an older commit into a
 #               temporary folder); without it only --new runs
@@ -109,6 +112,31 @@ done
 for n in "${names[@]}"; do
     awk -v a="${fps[$n,720p]}" -v b="${fps[$n,1080p]}" -v n="$n" \
         'BEGIN { printf "%s: 1080p / 720p cost per frame: %.2f\n", n, a / b }'
+done
+
+# `batch` against the independent Python road pipeline (scripts/road_pipeline.py: OpenCV, the raw
+# YOLOX-Nano in onnxruntime), one process each over the same clips, model loading and start-up
+# included, alternating, median of 3: the 3 real clips, then the 720p and 1080p copies.
+real=(fixtures/real/udacity-vehicle-detection/test_video.mp4 fixtures/real/udacity-lanelines/solidWhiteRight.mp4
+      fixtures/real/derived/test_video_right_lane.mp4)
+wall() { # command... -> seconds
+    /usr/bin/time -f %e -o "$tmp/wall" "$@" >/dev/null 2>&1 || { echo "bench_1080p.sh: failed: $*" >&2; exit 1; }
+    cat "$tmp/wall"
+}
+median3() { printf '%s\n' "$@" | sort -g | sed -n 2p; }
+printf '%-4s %-22s %9s %12s %12s %8s\n' bin clips clips "python s" "batch s" ratio
+for i in "${!bins[@]}"; do
+    for set in real copies; do
+        if [ "$set" = real ]; then clips=("${real[@]}"); else clips=("$c720" "$c1080"); fi
+        py_runs=() batch_runs=()
+        for _ in 1 2 3; do
+            py_runs+=("$(wall "$py" scripts/road_pipeline.py "${clips[@]}")")
+            batch_runs+=("$(wall "${bins[$i]}" batch "${clips[@]}" "${models[@]}" --quiet --out "$tmp/batch.$RANDOM.jsonl")")
+        done
+        p="$(median3 "${py_runs[@]}")" b="$(median3 "${batch_runs[@]}")"
+        awk -v n="${names[$i]}" -v s="$set" -v k="${#clips[@]}" -v p="$p" -v b="$b" \
+            'BEGIN { printf "%-4s %-22s %9d %12.3f %12.3f %8.2f\n", n, s, k, p / k, b / k, p / b }'
+    done
 done
 
 if [ "$long" = 1 ]; then
