@@ -5,7 +5,7 @@ importance model run with ONNX Runtime on the frame, the boxes packed as the CLI
 the hood box). A sanity check of a model trained on KITTI geometry on another camera.
 
   road_check.py CLIP [CLIP...] [--frame K] [--detector models/road/detector.onnx]
-                [--importance models/road/importance.onnx]
+                [--importance models/road/importance-static.onnx]
 
 Prints, per clip, every kept detection (pixels, label, detector score) with its importance, most
 important first, and whether it is marked (importance >= the model's importance_threshold).
@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--labels", type=Path, help="hand labels (fixtures/real/labels/detections.json): measure")
     parser.add_argument("--frame", type=int, default=None, help="0-based frame (default: the last)")
     parser.add_argument("--detector", type=Path, default=ROOT / "models" / "road" / "detector.onnx")
-    parser.add_argument("--importance", type=Path, default=ROOT / "models" / "road" / "importance.onnx")
+    parser.add_argument("--importance", type=Path, default=ROOT / "models" / "road" / "importance-static.onnx")
     args = parser.parse_args(argv)
     if args.labels:
         result = measure(args.labels, onnx_detector(args.detector))

@@ -2,7 +2,7 @@
 """The independent Python road pipeline as a command: one JSON line per clip on stdout.
 
   road_pipeline.py CLIP... [--detector models/road/yolox-nano/yolox_nano.onnx]
-                   [--importance-model models/road/importance.onnx] [--threads 2]
+                   [--importance-model models/road/importance-static.onnx] [--threads 2]
 
 OpenCV decodes each clip to its last frame, the raw YOLOX-Nano runs in onnxruntime with Megvii's
 demo pre- and post-processing, then the road importance model scores the boxes
@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("clips", nargs="+", type=Path)
     parser.add_argument("--detector", type=Path, default=ROAD / "yolox-nano" / "yolox_nano.onnx")
-    parser.add_argument("--importance-model", type=Path, default=ROAD / "importance.onnx")
+    parser.add_argument("--importance-model", type=Path, default=ROAD / "importance-static.onnx")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     try:

@@ -56,8 +56,8 @@ impl ModelSet {
     pub fn description(self) -> &'static str {
         match self {
             ModelSet::Road => {
-                "YOLOX-Nano (COCO) detector and a boxes-only importance model trained on TOI's \
-                 real KITTI labels, for real dashcam video"
+                "YOLOX-Nano (COCO) detector and a boxes-only importance model that reads each \
+                 box's track, trained on TOI's real KITTI labels, for real dashcam video"
             }
             ModelSet::Synth => "the demo models trained on synthetic clips (scripts/synth.py)",
         }

@@ -159,9 +159,13 @@ fn score_and_draw_on_both_real_clips_with_the_road_models() {
         let dir = temp_dir();
         let png = dir.path().join("last.png");
         let report = road("score", clip).arg("--draw").arg(&png).run().success();
-        assert_eq!(
-            Path::new(report["models"]["importance"]["path"].as_str().unwrap()),
-            root().join("models/road/importance.onnx")
+        let model = Path::new(report["models"]["importance"]["path"].as_str().unwrap());
+        assert_eq!(model, root().join("models/road/importance.onnx"));
+        // The default road model is the motion model (#34): it reads each box's track.
+        let meta = importance_cli::model::peek_importance(model).expect("its metadata");
+        assert!(
+            meta.tracks.is_some(),
+            "{clip}: the default reads no `tracks`"
         );
         assert_eq!(
             report["window"]["frames"], 1,
@@ -290,7 +294,8 @@ fn a_car_ahead_in_the_ego_lane_is_the_most_important_and_side_cars_are_not_marke
             "a car beside the lane is marked: {record}"
         );
     }
-    // Its importance crosses the model's threshold in most windows (30 of 38 when written).
+    // Its importance crosses the model's threshold in most windows (the motion model, the default
+    // since #34: 22 of 38 when written; the static model: 30).
     assert!(
         marked_ahead * 2 > records.len(),
         "marked in {marked_ahead} of 38"

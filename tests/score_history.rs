@@ -17,7 +17,8 @@ use serde_json::Value;
 use util::tracks_tiny::{sigmoid, A, B, C, D, MODEL as TRACKS_TINY, TOL};
 use util::{fixture, root, temp_dir, write, Cli};
 
-const MOTION: &str = "models/road/importance-motion.onnx";
+/// The default road importance model, which reads `tracks`.
+const MOTION: &str = "models/road/importance.onnx";
 const DETECTOR: &str = "models/road/detector.onnx";
 /// 38 frames at 25 fps, 770×432: a lead car in the ego lane throughout.
 const LEAD_CAR: &str = "fixtures/real/derived/test_video_right_lane.mp4";

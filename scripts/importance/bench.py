@@ -99,8 +99,9 @@ ORT_FEW_PROPOSALS = Variant(f"ONNX Runtime, detector with {FEW_PROPOSALS} RPN pr
 ROAD_DETECTOR = REPO / "models" / "road" / "detector.onnx"
 ORT_ROAD = Variant("ONNX Runtime, road detector YOLOX-Nano", (), "-road", detector=ROAD_DETECTOR)
 # The whole road set (issue 28): the road detector and the clip-free boxes-only importance model, which
-# reads no frames, so `stream` decodes each frame once and never packs a clip.
-ROAD_IMPORTANCE = REPO / "models" / "road" / "importance.onnx"
+# reads no frames, so `stream` decodes each frame once and never packs a clip. The static one (the default
+# until issue 34), which the independent Python road pipeline (g) reproduces.
+ROAD_IMPORTANCE = REPO / "models" / "road" / "importance-static.onnx"
 ORT_ROAD_SET = Variant("ONNX Runtime, road models (YOLOX-Nano, boxes-only importance)", (), "-roadset",
                        importance=ROAD_IMPORTANCE, detector=ROAD_DETECTOR)  # fmt: skip
 # The real clip's own frame rate: the road set's stream row is real time at or above it.

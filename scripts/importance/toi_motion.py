@@ -69,7 +69,7 @@ FEATURE_SETS = ("static", "motion", "raw")
 HEADS = ("mlp", "linear", "mlp+linear")
 METHODS = ("net", "lr", "gb", "static-road")
 LOOKAHEAD_S = 1.0  # how far ahead the lane offset is extrapolated
-# The static road recipe (models/road/importance.onnx): train.py toi-boxes --no-graph --box-context,
+# The static road recipe (models/road/importance-static.onnx): train.py toi-boxes --no-graph --box-context,
 # 4 epochs, the last kept, importance_threshold 0.217.
 STATIC_ROAD = {"epochs": 4, "threshold": 0.217, "flags": ["--no-graph", "--box-context"]}
 

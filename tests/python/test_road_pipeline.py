@@ -1,9 +1,11 @@
 """The independent Python road pipeline (importance/road_pipeline.py, which scripts/bench.py times the
-CLI against) finds what `importance-cli score` finds on the real clips: the same objects, boxes within
-2 px, importance within 0.01. It resizes in 8 bits as Megvii's demo does (the CLI's detector resizes
-in float) and OpenCV converts YUV to BGR its own way, which is why it is not bit for bit the same; on
-the 770x432 crop of fixtures/real/derived/ that is enough to lose a car at detector score 0.34 (the
-threshold is 0.3), so the comparison is on the two original 1280x720 clips. About 5 s."""
+CLI against) finds what `importance-cli score` finds on the real clips with the static road model
+(models/road/importance-static.onnx; the default motion model needs the tracker's histories, which this
+pipeline does not have): the same objects, boxes within 2 px, importance within 0.01. It resizes in 8
+bits as Megvii's demo does (the CLI's detector resizes in float) and OpenCV converts YUV to BGR its own
+way, which is why it is not bit for bit the same; on the 770x432 crop of fixtures/real/derived/ that is
+enough to lose a car at detector score 0.34 (the threshold is 0.3), so the comparison is on the two
+original 1280x720 clips. About 5 s."""
 
 from __future__ import annotations
 
@@ -31,14 +33,15 @@ IMPORTANCE_TOLERANCE = 0.01
 
 @pytest.fixture(scope="module")
 def pipeline() -> road_pipeline.RoadPipeline:
-    return road_pipeline.RoadPipeline(ROAD / "yolox-nano" / "yolox_nano.onnx", ROAD / "importance.onnx")
+    return road_pipeline.RoadPipeline(ROAD / "yolox-nano" / "yolox_nano.onnx", ROAD / "importance-static.onnx")
 
 
 def cli_record(clip: Path) -> dict:
     if not BINARY.exists():
         pytest.skip("the release binary is built by scripts/setup.sh")
     env = {**os.environ, "ORT_DYLIB_PATH": str(ORT_LIB)}
-    out = subprocess.run([str(BINARY), "score", str(clip)], capture_output=True, text=True, env=env, check=True)
+    cmd = [str(BINARY), "score", str(clip), "--importance-model", str(ROAD / "importance-static.onnx")]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout)
 
 

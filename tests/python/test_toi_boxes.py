@@ -341,10 +341,10 @@ def onnx_figures(model: Path, frames: list[toi_boxes.Frame], threshold: float) -
     return {**figures, "mean_drive_ap": float(np.mean(per_drive))}
 
 
-def test_the_bundled_road_model_is_clip_free_trained_on_the_15_drives_and_what_its_recipe_makes(tmp_path: Path) -> None:
+def test_the_static_road_model_is_clip_free_trained_on_the_15_drives_and_what_its_recipe_makes(tmp_path: Path) -> None:
     import export
 
-    bundled = ROOT / "models" / "road" / "importance.onnx"
+    bundled = ROOT / "models" / "road" / "importance-static.onnx"
     meta = metadata(bundled)
     assert meta["inputs"] == ["boxes"] and not {"frames", "height", "width"} & set(meta)
     drives = sorted(p.stem for p in TOI.glob("[0-9]*.txt"))
