@@ -12,6 +12,11 @@
 //!   1 left, at a stricter IoU; stage 3: a track seen once (its velocity still unknown, so a
 //!   fast object has moved off its box) against the detections left, by the distance of the
 //!   centres relative to the box's size, of a similar size;
+//! - before stage 1, where at least [`TrackerParams::shift_min`] tracks seen once agree on one
+//!   shift to detections of their size (a turning camera moves a whole row of cars by about
+//!   their spacing per frame at 10 Hz) and clearly more than agree on none, those tracks are
+//!   moved by it; with the frame's size known, a box predicted partly outside the frame is
+//!   compared by its part inside;
 //! - birth: every detection still unmatched starts a track, because every object of a record
 //!   has an id; death: a track lost for longer than [`TrackerParams::max_lost_s`] (and at least
 //!   [`TrackerParams::max_lost_updates`] updates), or one that was last seen at the left or right
@@ -68,6 +73,13 @@ pub struct TrackerParams {
     pub q_velocity: f64,
     /// Standard deviation of a detected coordinate, as a fraction of the box's size.
     pub r_measure: f64,
+    /// The common shift of the tracks seen once ([`Tracker::update`]) needs at least this
+    /// many of them to agree on it ...
+    pub shift_min: usize,
+    /// ... within this many box sizes (the larger side) ...
+    pub shift_tolerance: f64,
+    /// ... and more of them than agree on no shift at all, by more than this many.
+    pub shift_margin: usize,
 }
 
 impl Default for TrackerParams {
@@ -83,11 +95,14 @@ impl Default for TrackerParams {
             edge_fraction: 0.02,
             edge_updates: 2,
             // Measured on TOI's drives (docs/architecture.md, "The tracker"): 4× ByteTrack's
-            // position noise and 4× its velocity noise per second (position h/20, velocity h/160
-            // per frame at 30 fps); ByteTrack's measurement noise (h/20).
+            // position noise and 16× its velocity noise per second (position h/20, velocity
+            // h/160 per frame at 30 fps); ByteTrack's measurement noise (h/20).
             q_position: 0.3,
-            q_velocity: 4.0,
+            q_velocity: 16.0,
             r_measure: 0.05,
+            shift_min: 3,
+            shift_tolerance: 0.1,
+            shift_margin: 1,
         }
     }
 }
@@ -348,11 +363,17 @@ fn match_iou(
     detections: &[Detection],
     dets: &[usize],
     min_iou: f64,
+    frame: Option<Frame>,
 ) -> Vec<(usize, usize)> {
     if tracks.is_empty() || dets.is_empty() {
         return Vec::new();
     }
-    let predicted: Vec<[f64; 4]> = tracks.iter().map(|&t| all[t].box_px()).collect();
+    // The detector sees only what is inside the frame: a box predicted partly outside it is
+    // compared by its part inside (an object entering or leaving at the side).
+    let predicted: Vec<[f64; 4]> = tracks
+        .iter()
+        .map(|&t| frame.map_or(all[t].box_px(), |f| f.clip(all[t].box_px())))
+        .collect();
     let cost: Vec<Vec<f64>> = predicted
         .iter()
         .map(|p| {
@@ -397,6 +418,60 @@ fn record(pairs: Vec<(usize, usize)>, owner: &mut [Option<usize>], matched: &mut
     }
 }
 
+/// The shift of the image common to the tracks seen once (velocity unknown), where one is
+/// clear: the offset from a track's box to a detection of a similar size that the most such
+/// tracks share (within [`TrackerParams::shift_tolerance`] box sizes), when at least
+/// [`TrackerParams::shift_min`] share it and more than share no shift at all. A turning camera
+/// moves a row of parked cars by about their spacing from frame to frame at 10 Hz, so that
+/// each one's new box lands on its neighbour's old one.
+fn common_shift(
+    tracks: &[Track],
+    detections: &[Detection],
+    params: &TrackerParams,
+) -> Option<[f64; 2]> {
+    let young: Vec<&Track> = tracks.iter().filter(|t| t.seen == 1).collect();
+    if young.len() < params.shift_min || detections.is_empty() {
+        return None;
+    }
+    let similar = |a: f64, b: f64| (0.7..=1.4).contains(&((b + 1.0) / (a + 1.0)));
+    // Per young track: its size and the offsets to the detections it could be.
+    let offsets: Vec<(f64, Vec<[f64; 2]>)> = young
+        .iter()
+        .map(|t| {
+            let [cx, cy, w, h] = t.axes.map(|a| a.p);
+            let size = w.max(h).max(MIN_SCALE);
+            let near = detections
+                .iter()
+                .filter_map(|d| {
+                    let [dx, dy, dw, dh] = centre_form(&d.box_px);
+                    let o = [dx - cx, dy - cy];
+                    (similar(w, dw)
+                        && similar(h, dh)
+                        && o[0].hypot(o[1]) <= params.young_distance * size)
+                        .then_some(o)
+                })
+                .collect();
+            (size, near)
+        })
+        .collect();
+    let support = |o: [f64; 2]| {
+        offsets
+            .iter()
+            .filter(|(size, near)| {
+                near.iter()
+                    .any(|n| (n[0] - o[0]).hypot(n[1] - o[1]) <= params.shift_tolerance * size)
+            })
+            .count()
+    };
+    let still = support([0.0, 0.0]);
+    let (best, count) = offsets
+        .iter()
+        .flat_map(|(_, near)| near.iter().copied())
+        .map(|o| (o, support(o)))
+        .fold(([0.0, 0.0], 0), |acc, x| if x.1 > acc.1 { x } else { acc });
+    (count >= params.shift_min && count > still + params.shift_margin).then_some(best)
+}
+
 /// Stage 3: tracks seen once against detections, by centre distance in box sizes.
 fn match_young(
     all: &[Track],
@@ -429,6 +504,40 @@ fn match_young(
     assigned(&cost, tracks, dets, max_distance)
 }
 
+/// The frame's size in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Frame {
+    width: f64,
+    height: f64,
+}
+
+impl Frame {
+    /// `b` (x1, y1, x2, y2) cut to the frame; a box wholly outside keeps no area.
+    fn clip(self, b: [f64; 4]) -> [f64; 4] {
+        let x1 = b[0].clamp(0.0, self.width);
+        let y1 = b[1].clamp(0.0, self.height);
+        [
+            x1,
+            y1,
+            b[2].clamp(x1, self.width),
+            b[3].clamp(y1, self.height),
+        ]
+    }
+}
+
+/// The frame's left and right edges: a box within `margin` pixels of either is at the edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Edge {
+    margin: f64,
+    width: f64,
+}
+
+impl Edge {
+    fn touches(self, b: &[f32; 4]) -> bool {
+        f64::from(b[0]) <= self.margin || f64::from(b[2]) >= self.width - self.margin
+    }
+}
+
 /// The tracks of one clip or stream; see the module documentation.
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -436,8 +545,8 @@ pub struct Tracker {
     tracks: Vec<Track>,
     next_id: u64,
     last_s: Option<f64>,
-    /// The frame's width, for the edge rule.
-    width: Option<f64>,
+    /// The frame's size, for the edge rule and to cut predicted boxes to the frame.
+    frame: Option<Frame>,
 }
 
 impl Default for Tracker {
@@ -453,13 +562,24 @@ impl Tracker {
             tracks: Vec::new(),
             next_id: 1,
             last_s: None,
-            width: None,
+            frame: None,
         }
     }
 
-    /// The frame's size in pixels, for the edge rule (boxes at its left or right edge).
-    pub fn set_frame(&mut self, width: u32, _height: u32) {
-        self.width = (width > 0).then_some(f64::from(width));
+    /// The frame's size in pixels, for the edge rule (boxes at its left or right edge) and to
+    /// compare a box predicted partly outside the frame by its part inside.
+    pub fn set_frame(&mut self, width: u32, height: u32) {
+        self.frame = (width > 0 && height > 0).then_some(Frame {
+            width: f64::from(width),
+            height: f64::from(height),
+        });
+    }
+
+    fn edge(&self) -> Option<Edge> {
+        self.frame.map(|f| Edge {
+            margin: f.width * self.params.edge_fraction,
+            width: f.width,
+        })
     }
 
     pub fn params(&self) -> &TrackerParams {
@@ -477,6 +597,16 @@ impl Tracker {
         for track in &mut self.tracks {
             track.predict(dt, &params);
         }
+        if dt > 0.0 {
+            if let Some([ox, oy]) = common_shift(&self.tracks, detections, &params) {
+                for track in self.tracks.iter_mut().filter(|t| t.seen == 1) {
+                    track.axes[0].p += ox;
+                    track.axes[1].p += oy;
+                    track.axes[0].v += ox / dt;
+                    track.axes[1].v += oy / dt;
+                }
+            }
+        }
         let mut owner: Vec<Option<usize>> = vec![None; detections.len()];
         let mut matched = vec![false; self.tracks.len()];
         let (high, low): (Vec<usize>, Vec<usize>) =
@@ -484,7 +614,14 @@ impl Tracker {
 
         // Stage 1: high-score detections, every track.
         let pool: Vec<usize> = (0..self.tracks.len()).collect();
-        let pairs = match_iou(&self.tracks, &pool, detections, &high, params.min_iou);
+        let pairs = match_iou(
+            &self.tracks,
+            &pool,
+            detections,
+            &high,
+            params.min_iou,
+            self.frame,
+        );
         record(pairs, &mut owner, &mut matched);
 
         // Stage 2: low-score detections, the tracked (not lost) tracks left.
@@ -493,7 +630,14 @@ impl Tracker {
             .copied()
             .filter(|&t| !matched[t] && self.tracks[t].state == State::Tracked)
             .collect();
-        let pairs = match_iou(&self.tracks, &left, detections, &low, params.min_iou_low);
+        let pairs = match_iou(
+            &self.tracks,
+            &left,
+            detections,
+            &low,
+            params.min_iou_low,
+            self.frame,
+        );
         record(pairs, &mut owner, &mut matched);
 
         // Stage 3: tracks seen once, the detections left.
@@ -521,17 +665,14 @@ impl Tracker {
         }
         // Unmatched tracks are lost; long-lost ones die, and so do those that left the frame.
         let mut keep = vec![true; self.tracks.len()];
-        let edge = self.width.map(|w| (w * params.edge_fraction, w));
+        let edge = self.edge();
         for (t, track) in self.tracks.iter_mut().enumerate() {
             if matched[t] {
                 continue;
             }
             track.missed += 1;
             track.state = State::Lost;
-            let at_edge = edge.is_some_and(|(margin, width)| {
-                f64::from(track.last_box[0]) <= margin
-                    || f64::from(track.last_box[2]) >= width - margin
-            });
+            let at_edge = edge.is_some_and(|e| e.touches(&track.last_box));
             let long_lost = timestamp_s - track.last_matched_s > params.max_lost_s
                 && track.missed >= params.max_lost_updates;
             if long_lost || (at_edge && track.missed >= params.edge_updates) {
@@ -725,6 +866,64 @@ mod tests {
         let mut other = Tracker::default();
         other.update(0.0, &[det(100.0, 100.0, 20.0, 50.0)]);
         assert_eq!(other.update(0.1, &[det(120.0, 100.0, 40.0, 50.0)]), vec![2]);
+    }
+
+    /// A row of parked cars seen from a turning camera at 10 Hz (TOI's drive 0022): every box
+    /// moves by most of the cars' spacing from one frame to the next, so that each new box
+    /// overlaps its neighbour's old one more than its own. The shift the row shares keeps each
+    /// car's id.
+    #[test]
+    fn a_row_moving_by_its_spacing_keeps_its_ids() {
+        let row = |k: usize| -> Vec<Detection> {
+            (0..4)
+                .map(|i| det(100.0 + 45.0 * i as f32 + 36.0 * k as f32, 190.0, 60.0, 45.0))
+                .collect()
+        };
+        for (params, keeps) in [
+            (TrackerParams::default(), true),
+            (
+                TrackerParams {
+                    shift_min: usize::MAX,
+                    ..TrackerParams::default()
+                },
+                false,
+            ),
+        ] {
+            let mut tracker = Tracker::new(params);
+            tracker.set_frame(1242, 375);
+            let ids: Vec<Vec<u64>> = (0..8)
+                .map(|k| tracker.update(k as f64 / 10.0, &row(k)))
+                .collect();
+            let held = ids.iter().all(|frame| *frame == ids[0]);
+            assert_eq!(held, keeps, "{ids:?}");
+        }
+    }
+
+    /// A box predicted partly outside the frame is compared by its part inside: a car leaving
+    /// at the left edge, its box cut to a sliver, keeps its id.
+    #[test]
+    fn a_car_leaving_at_the_edge_is_compared_by_its_part_inside() {
+        for (frame, expect) in [(Some((1242, 375)), 1), (None, 2)] {
+            let mut tracker = Tracker::default();
+            if let Some((w, h)) = frame {
+                tracker.set_frame(w, h);
+            }
+            // Moving left by 50 px a frame, predicted at (-40..30) next, detected cut by the
+            // edge to (2..12): IoU 1/7 with the whole predicted box, 1/3 with its part inside.
+            let mut ids = Vec::new();
+            for (k, x) in [260.0f32, 210.0, 160.0, 110.0, 60.0, 10.0]
+                .into_iter()
+                .enumerate()
+            {
+                ids = tracker.update(k as f64 / 10.0, &[det(x, 150.0, 70.0, 140.0)]);
+            }
+            assert_eq!(ids, vec![1]);
+            let cut = Detection {
+                box_px: [2.0, 150.0, 12.0, 290.0],
+                score: 0.9,
+            };
+            assert_eq!(tracker.update(0.6, &[cut]), vec![expect], "{frame:?}");
+        }
     }
 
     #[test]

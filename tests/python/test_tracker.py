@@ -184,14 +184,14 @@ def test_there_are_fifteen_drives() -> None:
 def test_idf1_clean(tmp_path: Path) -> None:
     ours, baseline = figures(tmp_path, jitter=0.0, drop=0.0)
     print(f"\nTOI clean boxes: IDF1 tracker {ours:.4f}, greedy IoU + constant velocity {baseline:.4f}")
-    assert ours >= 0.985
+    assert ours >= 0.993
     assert ours > baseline
 
 
 def test_idf1_jittered_and_dropped(tmp_path: Path) -> None:
     ours, baseline = figures(tmp_path, jitter=0.05, drop=0.10)
     print(f"\nTOI jitter 5%, 10% dropped: IDF1 tracker {ours:.4f}, greedy IoU + constant velocity {baseline:.4f}")
-    assert ours >= 0.94
+    assert ours >= 0.948
     assert ours > baseline
 
 
