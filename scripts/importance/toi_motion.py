@@ -412,16 +412,24 @@ class BoostedTrees(nn.Module):
         return model.eval()
 
     def feature_scores(self, features: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+        """Scores of the real slots; a padding slot (the hood box) gets 0. Only the real rows are walked,
+        and each level looks its nodes up once in one table of (feature, threshold, left, right), held
+        as float32 (node and feature indices are far below 2**24, so exact): in ONNX Runtime that is a
+        fifth of the Gathers of a lookup per array, over a few rows instead of all N."""
         rows = features.reshape(-1, features.shape[-1])  # [R, F]
-        trees = self.feature.shape[0]
-        node = (torch.arange(trees, device=rows.device) * self.feature.shape[1]).unsqueeze(0).expand(rows.shape[0], -1)
-        feature, threshold = self.feature.reshape(-1), self.threshold.reshape(-1)
-        left, right = self.left.reshape(-1), self.right.reshape(-1)
+        keep = real.reshape(-1).nonzero().squeeze(1)  # [r]
+        picked = rows.index_select(0, keep)  # [r, F]
+        trees, size = self.feature.shape
+        columns = (self.feature, self.threshold, self.left, self.right)
+        table = torch.stack([c.reshape(-1).to(rows.dtype) for c in columns], dim=1)  # [nodes, 4]
+        node = (torch.arange(trees, device=rows.device) * size).unsqueeze(0).expand(picked.shape[0], -1)
         for _ in range(self.depth):
-            value = rows.gather(1, feature[node])
-            node = torch.where(value <= threshold[node], left[node], right[node])
-        raw = self.value.reshape(-1)[node].sum(dim=1) + self.baseline
-        return torch.sigmoid(raw).reshape(features.shape[:-1])
+            entry = table[node]  # [r, T, 4]
+            value = picked.gather(1, entry[..., 0].long())
+            node = torch.where(value <= entry[..., 1], entry[..., 2], entry[..., 3]).long()
+        scores = torch.sigmoid(self.value.reshape(-1)[node].sum(dim=1) + self.baseline)
+        out = torch.zeros(rows.shape[0], dtype=rows.dtype, device=rows.device).scatter(0, keep, scores)
+        return out.reshape(features.shape[:-1])
 
     def forward(self, boxes: torch.Tensor, tracks: torch.Tensor) -> torch.Tensor:
         real = ~importance_model.padding_mask(boxes)

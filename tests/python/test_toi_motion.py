@@ -231,6 +231,14 @@ def test_gradient_boosting_becomes_a_graph_of_its_trees_with_the_same_scores(
     # right at a split goes the other way (one box of the 1,000 here, by 1e-4).
     difference = np.abs(got[real.numpy()] - expected)
     assert np.mean(difference > 1e-4) <= 0.005 and difference.max() <= 0.02
+    # Only the real rows are walked: the padding slots score 0, and a frame with no real box at all
+    # (only the hood-box padding) runs too.
+    assert np.all(got[~real.numpy()] == 0)
+    empty = np.broadcast_to(np.asarray(im.HOOD_BOX, np.float32), (1, 40, 4)).copy()
+    (none,) = ort.InferenceSession(str(tmp_path / "gb.onnx"), providers=["CPUExecutionProvider"]).run(
+        None, {"boxes": empty, "tracks": np.zeros((1, 40, 6, 5), np.float32)}
+    )
+    assert none.shape == (1, 40) and np.all(none == 0)
 
 
 # ---------------------------------------------------------------------------------------------
