@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Performance benchmark: importance-cli against the Python pipelines, side by side in one run.
 
-  bench.py [--quick] [--repeat N] [--only a,b,b2,c,d,e,long,agreement,road] [--no-openvino] [--out FILE | --no-write]
+  bench.py [--quick] [--repeat N] [--only a,b,b2,c,d,e,long,agreement,road,motion] [--no-openvino]
+           [--out FILE | --no-write]
 
 Prepares its inputs in .cache/bench/ (git-ignored, kept between runs): 720p H.264 clips of 30
 frames (1 s) from several ffmpeg test sources, a 10-minute 720p video, and paper-size models
@@ -33,7 +34,8 @@ largest difference on fixed boxes. `--no-openvino` leaves those rows out.
 (d-road) and (e-road) are (d) and (e) with the bundled road detector (models/road/detector.onnx,
 YOLOX-Nano) in place of the R50-FPN; `road` adds `stream --stride 1` per frame on the real
 fixtures/real/udacity-vehicle-detection/test_video.mp4 with each of the two detectors, (s) and
-(s-road), side by side in the same run.
+(s-road), side by side in the same run. `motion` runs the same stream with tracking and the motion
+road model (s-roadmotion) alternating with the static road set (s-roadstatic), 3 runs each.
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="2 clips, no long video unless cached, no file written")
     parser.add_argument("--repeat", type=int, default=None, help="clips (samples) per pipeline (default 6; quick 2)")
-    parser.add_argument("--only", default="a,b,b2,c,d,e,long,agreement,road",
-                        help="comma-separated subset of a,b,b2,c,d,e,long,agreement,road")  # fmt: skip
+    parser.add_argument("--only", default="a,b,b2,c,d,e,long,agreement,road,motion",
+                        help="comma-separated subset of a,b,b2,c,d,e,long,agreement,road,motion")  # fmt: skip
     parser.add_argument("--no-openvino", action="store_true", help="leave out the OpenVINO rows")
     parser.add_argument("--out", default=str(bench.REPO / "docs" / "benchmarks.md"))
     parser.add_argument("--no-write", action="store_true")

@@ -102,8 +102,15 @@ ORT_ROAD = Variant("ONNX Runtime, road detector YOLOX-Nano", (), "-road", detect
 # reads no frames, so `stream` decodes each frame once and never packs a clip. The static one (the default
 # until issue 34), which the independent Python road pipeline (g) reproduces.
 ROAD_IMPORTANCE = REPO / "models" / "road" / "importance-static.onnx"
-ORT_ROAD_SET = Variant("ONNX Runtime, road models (YOLOX-Nano, boxes-only importance)", (), "-roadset",
+ORT_ROAD_SET = Variant("ONNX Runtime, road models (YOLOX-Nano, static boxes-only importance)", (), "-roadset",
                        importance=ROAD_IMPORTANCE, detector=ROAD_DETECTOR)  # fmt: skip
+# The motion road model (issue 34, the default since): it reads each box's track (`tracks`), which `stream`'s
+# tracker feeds it; row (s-roadmotion) runs it beside the static road set in one alternation.
+ROAD_MOTION = REPO / "models" / "road" / "importance.onnx"
+ORT_ROAD_MOTION = Variant("ONNX Runtime, road models with the motion importance model (tracks)", (), "-roadmotion",
+                          importance=ROAD_MOTION, detector=ROAD_DETECTOR)  # fmt: skip
+# Issue 34: the motion model's stream keeps at least this share of the static road set's frame rate.
+MOTION_STREAM_RATIO = 0.9
 # The real clip's own frame rate: the road set's stream row is real time at or above it.
 STREAM_CLIP_FPS = 25.0
 VARIANTS: list[Variant] = [ORT, OPENVINO_FP32, OPENVINO_BF16, OPENVINO_INT8, ORT_FEW_PROPOSALS, ORT_ROAD]
@@ -477,6 +484,33 @@ def bench_stream(clip: Path, variant: Variant) -> Row:
                stage_medians(timings), proc.peak_rss_kib, note)  # fmt: skip
 
 
+def bench_motion_stream(clip: Path, repeat: int) -> list[Row]:
+    """(s-roadmotion) `stream --stride 1` with tracking and the motion road model, and (s-roadstatic) the same
+    with the static road set, alternating `repeat` runs each in one process order (static first), so both see
+    the same machine; each row the median of its runs' per-frame medians (as `bench_stream`), its stages from
+    the run nearest that median."""
+    runs: dict[str, list[Row]] = {"static": [], "motion": []}
+    for _ in range(repeat):
+        runs["static"].append(bench_stream(clip, ORT_ROAD_SET))
+        runs["motion"].append(bench_stream(clip, ORT_ROAD_MOTION))
+
+    def middle(rows: list[Row]) -> Row:
+        m = median([r.per_clip_s for r in rows])
+        return min(rows, key=lambda r: abs(r.per_clip_s - m))
+
+    static, motion = middle(runs["static"]), middle(runs["motion"])
+    per_frame = {name: [f"{r.per_clip_s * 1e3:.1f}" for r in rows] for name, rows in runs.items()}
+    return [
+        Row("s-roadmotion", f"importance-cli stream, per frame ({ORT_ROAD_MOTION.label})", motion.per_clip_s,
+            motion.stages, max(r.peak_rss_kib or 0 for r in runs["motion"]) or None,
+            f"{clip.name}; median of {repeat} runs alternating with (s-roadstatic): ms/frame "
+            f"{', '.join(per_frame['motion'])}"),
+        Row("s-roadstatic", f"importance-cli stream, per frame ({ORT_ROAD_SET.label}; beside s-roadmotion)",
+            static.per_clip_s, static.stages, max(r.peak_rss_kib or 0 for r in runs["static"]) or None,
+            f"the same alternation: ms/frame {', '.join(per_frame['static'])}"),
+    ]  # fmt: skip
+
+
 def bench_sessions(clip: Path, repeat: int, variant: Variant) -> Row:
     proc = run([str(BINARY), "bench-sessions", str(clip), *variant.models(), "--repeat", str(repeat), *variant.args])
     times = json.loads(proc.stdout)
@@ -791,6 +825,13 @@ def report(results: dict[str, object]) -> str:
         checks.append(f"stream with the road models, every frame of the 720p real clip: "
                       f"{1 / road_stream.per_clip_s:.1f} frames/s (target ≥ {STREAM_CLIP_FPS:.0f}, the clip's own "
                       f"rate; per frame {stages})")  # fmt: skip
+    motion_stream, static_stream = by_key.get("s-roadmotion"), by_key.get("s-roadstatic")
+    if motion_stream and static_stream:
+        ratio = static_stream.per_clip_s / motion_stream.per_clip_s
+        checks.append(f"stream with tracking and the motion road model, every frame of the 720p real clip: "
+                      f"{1 / motion_stream.per_clip_s:.1f} frames/s (target ≥ {STREAM_CLIP_FPS:.0f}), "
+                      f"{ratio:.2f}× the static road set's {1 / static_stream.per_clip_s:.1f} frames/s in the same "
+                      f"run (target ≥ {MOTION_STREAM_RATIO})")  # fmt: skip
     if "c" in by_key and by_key["c"].peak_rss_kib:
         checks.append(f"score peak RSS = {by_key['c'].peak_rss_kib / 1024**2:.2f} GiB (target ≤ 1.5)")
     if gemm and flops and d:
@@ -944,6 +985,8 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
             steps.append(("d", lambda v=variant: rows.append(bench_batch(clips, v))))
         if "road" in only and variant in (ORT, ORT_ROAD):
             steps.append(("stream", lambda v=variant: rows.append(bench_stream(STREAM_CLIP, v))))
+        if "motion" in only and variant == ORT_ROAD:
+            steps.append(("motion", lambda: rows.extend(bench_motion_stream(STREAM_CLIP, max(repeat, 3)))))
         if "road" in only and variant == ORT_ROAD:
             steps.append(("stream", lambda: rows.append(bench_stream(STREAM_CLIP, ORT_ROAD_SET))))
             steps.append(("g", lambda: rows.extend(bench_road_pipelines(REAL_CLIPS, max(repeat, 3)))))
