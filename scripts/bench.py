@@ -35,7 +35,7 @@ largest difference on fixed boxes. `--no-openvino` leaves those rows out.
 YOLOX-Nano) in place of the R50-FPN; `road` adds `stream --stride 1` per frame on the real
 fixtures/real/udacity-vehicle-detection/test_video.mp4 with each of the two detectors, (s) and
 (s-road), side by side in the same run. `motion` runs the same stream with tracking and the motion
-road model (s-roadmotion) alternating with the static road set (s-roadstatic), 3 runs each.
+road model (s-roadmotion) alternating with the static road set (s-roadstatic), at least 7 runs each.
 """
 
 from __future__ import annotations

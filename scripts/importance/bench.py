@@ -486,9 +486,9 @@ def bench_stream(clip: Path, variant: Variant) -> Row:
 
 def bench_motion_stream(clip: Path, repeat: int) -> list[Row]:
     """(s-roadmotion) `stream --stride 1` with tracking and the motion road model, and (s-roadstatic) the same
-    with the static road set, alternating `repeat` runs each in one process order (static first), so both see
-    the same machine; each row the median of its runs' per-frame medians (as `bench_stream`), its stages from
-    the run nearest that median."""
+    with the static road set, alternating `repeat` runs each (static first), so both see the same machine; each
+    row the median of its runs' per-frame medians (as `bench_stream`), its stages from the run nearest that
+    median; the note also gives the median of the ratios of each pair of runs."""
     runs: dict[str, list[Row]] = {"static": [], "motion": []}
     for _ in range(repeat):
         runs["static"].append(bench_stream(clip, ORT_ROAD_SET))
@@ -500,11 +500,13 @@ def bench_motion_stream(clip: Path, repeat: int) -> list[Row]:
 
     static, motion = middle(runs["static"]), middle(runs["motion"])
     per_frame = {name: [f"{r.per_clip_s * 1e3:.1f}" for r in rows] for name, rows in runs.items()}
+    # Each motion run against the static run just before it: a neighbour's load hits both alike.
+    paired = median([s.per_clip_s / m.per_clip_s for s, m in zip(runs["static"], runs["motion"], strict=True)])
     return [
         Row("s-roadmotion", f"importance-cli stream, per frame ({ORT_ROAD_MOTION.label})", motion.per_clip_s,
             motion.stages, max(r.peak_rss_kib or 0 for r in runs["motion"]) or None,
             f"{clip.name}; median of {repeat} runs alternating with (s-roadstatic): ms/frame "
-            f"{', '.join(per_frame['motion'])}"),
+            f"{', '.join(per_frame['motion'])}; static ÷ motion per pair of runs, median {paired:.2f}"),
         Row("s-roadstatic", f"importance-cli stream, per frame ({ORT_ROAD_SET.label}; beside s-roadmotion)",
             static.per_clip_s, static.stages, max(r.peak_rss_kib or 0 for r in runs["static"]) or None,
             f"the same alternation: ms/frame {', '.join(per_frame['static'])}"),
@@ -986,7 +988,7 @@ def measure(repeat: int, only: set[str], quick: bool, no_openvino: bool) -> dict
         if "road" in only and variant in (ORT, ORT_ROAD):
             steps.append(("stream", lambda v=variant: rows.append(bench_stream(STREAM_CLIP, v))))
         if "motion" in only and variant == ORT_ROAD:
-            steps.append(("motion", lambda: rows.extend(bench_motion_stream(STREAM_CLIP, max(repeat, 3)))))
+            steps.append(("motion", lambda: rows.extend(bench_motion_stream(STREAM_CLIP, max(repeat, 7)))))
         if "road" in only and variant == ORT_ROAD:
             steps.append(("stream", lambda: rows.append(bench_stream(STREAM_CLIP, ORT_ROAD_SET))))
             steps.append(("g", lambda: rows.extend(bench_road_pipelines(REAL_CLIPS, max(repeat, 3)))))
