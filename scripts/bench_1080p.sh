@@ -19,15 +19,20 @@
 #               temporary folder); without it only --new runs
 #   --new BIN   default: this checkout's target/release/importance-cli (built here)
 #   --no-long   leave out the 1-minute / 10-minute rows
+#   --clips DIR keep the clips in DIR and reuse those already there (default: a temporary folder)
+#   --importance MODEL  the importance model (default models/road/importance.onnx, the default
+#               road model; models/road/importance-static.onnx for a binary that predates it)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-old="" new="" long=1
+old="" new="" long=1 clips_dir="" importance=models/road/importance.onnx
 while [ $# -gt 0 ]; do
     case "$1" in
         --old) old="$2"; shift 2 ;;
         --new) new="$2"; shift 2 ;;
         --no-long) long=0; shift ;;
+        --clips) clips_dir="$2"; shift 2 ;;
+        --importance) importance="$2"; shift 2 ;;
         *) echo "bench_1080p.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -64,15 +69,20 @@ for p in m.metadata_props:
         p.value = json.dumps(meta)
 onnx.save(m, sys.argv[1])
 EOF
-models=(--importance-model models/road/importance.onnx --detector-model "$tmp/detector.onnx")
+models=(--importance-model "$importance" --detector-model "$tmp/detector.onnx")
 
-copy() { # name scale loops -> path
-    local out="$tmp/$1.mp4"
-    ffmpeg -nostdin -v error -y -stream_loop "$(( $3 - 1 ))" -i "$src" -vf "scale=$2" \
-        -c:v libx264 -preset veryfast -crf 18 -pix_fmt yuv420p "$out"
+clips_dir="${clips_dir:-$tmp}"
+mkdir -p "$clips_dir"
+copy() { # name scale loops -> path (kept when --clips DIR already has it)
+    local out="$clips_dir/$1.mp4"
+    if [ ! -s "$out" ]; then
+        ffmpeg -nostdin -v error -y -stream_loop "$(( $3 - 1 ))" -i "$src" -vf "scale=$2" \
+            -c:v libx264 -preset veryfast -crf 18 -pix_fmt yuv420p "$out.partial.mp4"
+        mv "$out.partial.mp4" "$out"
+    fi
     echo "$out"
 }
-echo "making the clips in $tmp" >&2
+echo "making the clips in $clips_dir" >&2
 c720="$(copy 720p 1280:720 8)"
 c1080="$(copy 1080p 1920:1080 8)"
 c2160="$(copy 2160p 3840:2160 8)"
@@ -103,7 +113,7 @@ declare -A fps
 printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' bin clip frames/s "RSS MiB" decode preprocess detect importance
 for i in "${!bins[@]}"; do
     for res in 720p 1080p 2160p; do
-        clip="$tmp/$res.mp4"
+        clip="$clips_dir/$res.mp4"
         read -r f rss d p det imp _ <<<"$(run "${bins[$i]}" "$clip" --stride 1)"
         fps["${names[$i]},$res"]="$f"
         printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' "${names[$i]}" "$res" "$f" "$rss" "$d" "$p" "$det" "$imp"
@@ -147,7 +157,7 @@ if [ "$long" = 1 ]; then
     printf '%-4s %-7s %9s %9s\n' bin video records "RSS MiB"
     for i in "${!bins[@]}"; do
         for v in 1min 10min; do
-            read -r _ rss _ _ _ _ n <<<"$(run "${bins[$i]}" "$tmp/$v.mp4")"
+            read -r _ rss _ _ _ _ n <<<"$(run "${bins[$i]}" "$clips_dir/$v.mp4")"
             printf '%-4s %-7s %9s %9s\n' "${names[$i]}" "$v" "$n" "$rss"
         done
     done
