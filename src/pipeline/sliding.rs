@@ -286,6 +286,8 @@ impl<'s> StreamScorer<'s> {
                     frame
                 }
                 Item::Shrunk { frame, input, ms } => {
+                    // The decode thread's time includes the resize, which is preprocessing.
+                    decode_ms = (decode_ms - ms).max(0.0);
                     self.shrunk = Some((input, ms));
                     frame
                 }
