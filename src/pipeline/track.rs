@@ -159,18 +159,9 @@ impl Axis {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum State {
-    /// Matched on the last update.
-    Tracked,
-    /// Unmatched on the last update(s).
-    Lost,
-}
-
 #[derive(Debug, Clone)]
 struct Track {
     id: u64,
-    state: State,
     /// cx, cy, w, h.
     axes: [Axis; 4],
     last_matched_s: f64,
@@ -191,7 +182,6 @@ impl Track {
         let (sw, sh) = (w.max(MIN_SCALE), h.max(MIN_SCALE));
         Track {
             id,
-            state: State::Tracked,
             axes: [
                 Axis::new(cx, sw, params),
                 Axis::new(cy, sh, params),
@@ -235,7 +225,6 @@ impl Track {
         for ((axis, z), scale) in self.axes.iter_mut().zip(z).zip(scales) {
             axis.correct(z, scale, params);
         }
-        self.state = State::Tracked;
         self.missed = 0;
         self.seen += 1;
         self.last_box = d.box_px;
@@ -624,12 +613,11 @@ impl Tracker {
         );
         record(pairs, &mut owner, &mut matched);
 
-        // Stage 2: low-score detections, the tracked (not lost) tracks left.
-        let left: Vec<usize> = pool
-            .iter()
-            .copied()
-            .filter(|&t| !matched[t] && self.tracks[t].state == State::Tracked)
-            .collect();
+        // Stage 2: low-score detections, the tracks left, lost ones too. ByteTrack keeps lost
+        // tracks out of this stage, but it also starts no track from a low-score detection;
+        // here one does, so a car missed for a frame and then found at a low score would get
+        // a new id (solidWhiteRight.mp4's pickup behind another car, frames 214-215).
+        let left: Vec<usize> = pool.iter().copied().filter(|&t| !matched[t]).collect();
         let pairs = match_iou(
             &self.tracks,
             &left,
@@ -671,7 +659,6 @@ impl Tracker {
                 continue;
             }
             track.missed += 1;
-            track.state = State::Lost;
             let at_edge = edge.is_some_and(|e| e.touches(&track.last_box));
             let long_lost = timestamp_s - track.last_matched_s > params.max_lost_s
                 && track.missed >= params.max_lost_updates;
@@ -924,6 +911,22 @@ mod tests {
             };
             assert_eq!(tracker.update(0.6, &[cut]), vec![expect], "{frame:?}");
         }
+    }
+
+    /// A far car the detector finds only now and then, at low scores: missed for a frame, its lost
+    /// track is found again by the next low-score detection on it rather than given a new id.
+    #[test]
+    fn a_low_score_detection_finds_a_lost_track_again() {
+        let low = |x: f32| Detection {
+            score: 0.35,
+            ..det(x, 300.0, 40.0, 30.0)
+        };
+        let mut tracker = Tracker::default();
+        for k in 0..5 {
+            assert_eq!(tracker.update(f64::from(k) / 25.0, &[low(280.0)]), vec![1]);
+        }
+        tracker.update(5.0 / 25.0, &[]);
+        assert_eq!(tracker.update(6.0 / 25.0, &[low(281.0)]), vec![1]);
     }
 
     #[test]
