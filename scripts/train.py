@@ -22,12 +22,15 @@ training details"), with k-fold cross-validation.
                  [--seeds 0 1 2] [--drives D ...] [--all-drives]       (leave one drive out)
   train.py toi-motion --resume RUN_DIR
   train.py toi-motion-table RUN_DIR... [--out table.md]
+  train.py toi-motion-blend --annotations fixtures/toi --out-dir DIR [--steps 10] [--seed 0] [--jobs 2]
 
 `toi-boxes` trains the boxes-only model (--boxes-only is implied) on TOI's annotation files, folds by
 drive, or with --baseline a scikit-learn baseline on the same per-box features; `toi-table` gives
 their pooled and per-fold AP/F1/accuracy beside TOI's published rows (importance/toi_boxes.py).
 `toi-motion` trains the motion-aware model (the boxes and their tracks' past boxes) or a baseline
-leaving one drive out; `toi-motion-table` scores every run by one metric code (importance/toi_motion.py).
+leaving one drive out; `toi-motion-table` scores every run by one metric code (importance/toi_motion.py);
+`toi-motion-blend` blends gradient boosting with motion and the static logistic regression, the weight
+chosen by a leave-one-drive-out inside each fold's training drives.
 
 Data set (JSON lines, one clip per line; `train.py dataset` makes one from synth.py's labels, the
 proposals being the true boxes jittered and some dropped, or, with --predictions, the boxes that
@@ -320,6 +323,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     motion_table.add_argument("runs", nargs="+", help="toi-motion output folders")
     motion_table.add_argument("--out", help="also write the table (markdown) here")
     motion_table.set_defaults(func=toi_motion.table_command)
+    blend = sub.add_parser("toi-motion-blend", help="a blend of two baselines, its weight chosen inside the training "
+                           "drives (nested leave one drive out)")  # fmt: skip
+    blend.add_argument("--annotations", nargs="+", required=True, metavar="PATH",
+                       help="TOI annotation files or folders")  # fmt: skip
+    blend.add_argument("--out-dir", required=True, help="where the eval files and blend.json go")
+    blend.add_argument("--steps", type=int, default=toi_motion.DEFAULT_STEPS, help="history steps H (0.1 s each)")
+    blend.add_argument("--seed", type=int, default=0)
+    blend.add_argument("--jobs", type=int, default=1, help="inner folds fitted in parallel (processes)")
+    blend.add_argument("--max-frames", type=int, default=None, help="first frames of each drive only (tests)")
+    blend.add_argument("--out", help="also write the table (markdown) here")
+    blend.set_defaults(func=toi_motion.blend_command)
     return parser.parse_args(argv)
 
 

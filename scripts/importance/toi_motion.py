@@ -53,8 +53,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from importance import metrics, onnx_export, toi_boxes, training
 from importance import model as importance_model
-from importance import onnx_export, toi_boxes, training
 from importance.console import log
 from importance.toi import read_annotations, zero_area
 
@@ -818,6 +818,138 @@ def main(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# A blend of two baselines, its weight chosen inside the training drives (nested leave one drive out)
+
+# w * the first member's probability + (1 - w) * the second's. Gradient boosting with motion is the
+# best row of the table; the static logistic regression is strong where the trees are weak (0020, 0028).
+BLEND_MEMBERS = (("gb", ("static", "motion")), ("lr", ("static",)))
+BLEND_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+_BLEND_FRAMES: list[MotionFrame] = []  # the frames of the inner folds, in each worker
+
+
+def blend_tag(weight: float | None) -> str:
+    """The eval files' tag: w050 for the first member at weight 0.5, `nested` for the chosen weight."""
+    return "nested" if weight is None else f"w{round(100 * weight):03d}"
+
+
+def member_scores(frames: Sequence[MotionFrame], train_drives: Sequence[str], test_drives: Sequence[str], steps: int,
+                  seed: int) -> list[tuple[toi_boxes.Scored, toi_boxes.Scored]]:  # fmt: skip
+    """Each member of the blend fitted on `train_drives`: its (test, train) scores."""
+    train = [f for f in frames if f.drive in train_drives]
+    test = [f for f in frames if f.drive in test_drives]
+    scored = []
+    for method, features in BLEND_MEMBERS:
+        score, _ = baseline_scorer(method, MotionConfig(steps=steps, features=features), train, seed)
+        scored.append((score(test), score(train)))
+    return scored
+
+
+def blended(first: toi_boxes.Scored, second: toi_boxes.Scored, weight: float) -> toi_boxes.Scored:
+    return toi_boxes.Scored(first.frames, [weight * a + (1 - weight) * b
+                                           for a, b in zip(first.scores, second.scores, strict=True)])  # fmt: skip
+
+
+def drive_ap(scored: toi_boxes.Scored) -> float | None:
+    """A drive's AP (all-point, the metric of lodo_report); None without an important box."""
+    clips = scored.clips()
+    return metrics.average_precision(clips)["ap_all"] if any(c[2] for c in clips) else None
+
+
+def _inner_fold(job: tuple[str, str, int, int]) -> tuple[str, list[float] | None]:
+    """Outer drive `outer`, inner drive `inner`: the blend's AP on `inner` at each weight, the members
+    fitted on the other drives (neither `outer` nor `inner`)."""
+    outer, inner, steps, seed = job
+    drives = sorted({f.drive for f in _BLEND_FRAMES})
+    (first, _), (second, _) = member_scores(_BLEND_FRAMES, [d for d in drives if d not in (outer, inner)], [inner],
+                                            steps, seed)  # fmt: skip
+    aps = [drive_ap(blended(first, second, w)) for w in BLEND_WEIGHTS]
+    return outer, None if aps[0] is None else aps  # type: ignore[return-value]
+
+
+def blend_frames(files: Sequence[Path], max_frames: int | None) -> list[MotionFrame]:
+    frames = read_motion_frames(files)
+    return [f for f in frames if f.frame.frame < max_frames] if max_frames else frames
+
+
+def _start_blend_worker(files: Sequence[Path], max_frames: int | None, threads: int | None = None) -> None:
+    global _BLEND_FRAMES
+    if threads is not None:  # one OpenMP thread per worker: more than the cores makes them spin against each other
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(threads)
+        torch.set_num_threads(threads)
+    _BLEND_FRAMES = blend_frames(files, max_frames)
+
+
+def nested_blend(files: Sequence[Path], max_frames: int | None, out_dir: Path, steps: int, seed: int, jobs: int
+                 ) -> dict[str, object]:  # fmt: skip
+    """For each drive of `files` (their first `max_frames` frames): the weight whose blend has the
+    best mean per-drive AP in a leave-one-drive-out over the other drives alone, then the members
+    fitted on those and blended at that weight score the drive (DRIVE.nested.*), at the best-F1
+    threshold on the others; every fixed weight beside it (DRIVE.wNNN.*). The inner folds run in
+    `jobs` processes. Writes blend.json (the weights chosen and the inner means) and returns it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    _start_blend_worker(files, max_frames)
+    frames = _BLEND_FRAMES
+    drives = sorted({f.drive for f in frames})
+    inner_jobs = [(d, e, steps, seed) for d in drives for e in drives if e != d]
+    if jobs > 1:
+        # Spawned, not forked: a fork after torch's or scikit-learn's OpenMP threads have run can hang.
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_start_blend_worker,
+                                 initargs=(list(files), max_frames, 1)) as pool:  # fmt: skip
+            results = list(pool.map(_inner_fold, inner_jobs, chunksize=4))
+    else:
+        results = [_inner_fold(job) for job in inner_jobs]
+    inner: dict[str, list[list[float]]] = {}
+    for outer, aps in results:
+        if aps is not None:
+            inner.setdefault(outer, []).append(aps)
+    chosen: dict[str, float] = {}
+    inner_means: dict[str, list[float]] = {}
+    for d in drives:
+        if d not in inner:
+            raise SystemExit(f"train.py toi-motion-blend: no drive but {d} has an important box to choose a weight on")
+        inner_means[d] = [float(m) for m in np.mean(inner[d], axis=0)]
+        chosen[d] = BLEND_WEIGHTS[int(np.argmax(inner_means[d]))]  # ties: the lower weight
+        (first, first_train), (second, second_train) = member_scores(frames, [x for x in drives if x != d], [d],
+                                                                     steps, seed)  # fmt: skip
+        for weight in (*BLEND_WEIGHTS, None):
+            w = chosen[d] if weight is None else weight
+            threshold, _ = toi_boxes.best_f1_threshold(blended(first_train, second_train, w))
+            test = blended(first, second, w)
+            pred = out_dir / f"{d}.{blend_tag(weight)}.pred.jsonl"
+            toi_boxes.write_eval_files(test, [threshold] * len(test.frames), pred, out_dir / f"{d}.gt.jsonl")
+        log(f"blend {d}: weight {chosen[d]} (inner means {', '.join(f'{m:.3f}' for m in inner_means[d])})")
+    summary: dict[str, object] = {"members": [list(m) for m in BLEND_MEMBERS], "weights": list(BLEND_WEIGHTS),
+                                  "steps": steps, "seed": seed, "chosen": chosen,
+                                  "inner_mean_ap": inner_means}  # fmt: skip
+    (out_dir / "blend.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def blend_table(run: Path) -> str:
+    """Markdown: each fixed weight's row and the nested one, by lodo_report."""
+    rows, per_drive_rows = [], []
+    for weight in (*BLEND_WEIGHTS, None):
+        report = lodo_report(run, blend_tag(weight))
+        name = "weight chosen inside the training drives" if weight is None else f"weight {weight}"
+        rows.append((name, report["mean_drive_ap"], "", report["pooled"], report["drives"]))
+        per_drive_rows.append((name, report["per_drive"]))
+    return markdown_table(rows, per_drive_rows)  # type: ignore[arg-type]
+
+
+def blend_command(args: argparse.Namespace) -> int:
+    """train.py toi-motion-blend."""
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    nested_blend(toi_boxes.annotation_files(args.annotations), args.max_frames, out_dir, args.steps, args.seed,
+                 args.jobs)  # fmt: skip
+    return toi_boxes.print_table(blend_table(out_dir), args.out)
+
+
+# ---------------------------------------------------------------------------------------------
 # The table: one metric code for every row
 
 
@@ -868,6 +1000,13 @@ def table(runs: Sequence[Path]) -> str:
             rows.append((f"{run.name} (ensemble of {len(seeds)})", ens["mean_drive_ap"], "", ens["pooled"],
                          ens["drives"]))  # type: ignore[arg-type]  # fmt: skip
             per_drive_rows.append((f"{run.name} (ensemble)", ens["per_drive"]))  # type: ignore[arg-type]
+    return markdown_table(rows, per_drive_rows)  # type: ignore[arg-type]
+
+
+def markdown_table(rows: Sequence[tuple[str, float, str, dict[str, float], int]],
+                   per_drive_rows: Sequence[tuple[str, dict[str, float]]]) -> str:  # fmt: skip
+    """The summary rows (name, mean per-drive AP, seeds' range, pooled figures, drives), then the
+    per-drive AP of each row."""
     lines = ["| variant | mean per-drive AP | seeds' range | pooled AP | pooled F1 | pooled Acc | drives |",
              "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for name, mean, spread, pooled, drives in rows:

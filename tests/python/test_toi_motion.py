@@ -344,6 +344,39 @@ def test_the_model_and_the_baselines_are_scored_by_one_metric_code(tmp_path: Pat
 # Augmentation: what a miss does
 
 
+def test_the_blend_weight_of_a_drive_is_chosen_without_it_and_the_end_weights_are_the_members_alone(
+    tmp_path: Path,
+) -> None:
+    drives = DRIVES[:3]
+    files = [str(TOI / f"{d}.txt") for d in drives]
+    out = tmp_path / "blend"
+    subprocess.run([sys.executable, str(SCRIPTS / "train.py"), "toi-motion-blend", "--annotations", *files,
+                    "--out-dir", str(out), "--max-frames", "40", "--steps", "6", "--jobs", "2"],
+                   check=True, capture_output=True, timeout=600)  # fmt: skip
+    summary = json.loads((out / "blend.json").read_text())
+    frames = tm.blend_frames([Path(f) for f in files], 40)
+    # Weights 1 and 0: gradient boosting with motion, and the static logistic regression, alone.
+    held = drives[0]
+    train = [f for f in frames if f.drive != held]
+    for tag, (method, features) in zip(("w100", "w000"), tm.BLEND_MEMBERS, strict=True):
+        score, _ = tm.baseline_scorer(method, tm.MotionConfig(steps=6, features=features), train, 0)
+        alone = metrics.average_precision(score([f for f in frames if f.drive == held]).clips())["ap_all"]
+        assert tm.lodo_report(out, tag)["per_drive"][held] == pytest.approx(alone, abs=1e-12), tag  # type: ignore[index]
+    # A drive's weight is what a plain leave-one-drive-out over the other drives, without it, prefers.
+    others = drives[1:]
+    aps = []
+    for inner in others:
+        (first, _), (second, _) = tm.member_scores(frames, [d for d in others if d != inner], [inner], 6, 0)
+        aps.append([tm.drive_ap(tm.blended(first, second, w)) for w in tm.BLEND_WEIGHTS])
+    means = np.mean(aps, axis=0)
+    assert summary["inner_mean_ap"][held] == pytest.approx(means, abs=1e-12)
+    assert summary["chosen"][held] == tm.BLEND_WEIGHTS[int(np.argmax(means))]
+    # With the held-out drive among the training drives the inner figures differ: the check can fail.
+    (first, _), (second, _) = tm.member_scores(frames, [held, others[1]], [others[0]], 6, 0)
+    assert tm.drive_ap(tm.blended(first, second, 0.5)) != pytest.approx(aps[0][2], abs=1e-9)
+    assert "| weight chosen inside the training drives |" in tm.blend_table(out)
+
+
 def test_a_missed_unimportant_box_is_gone_and_a_missed_important_box_stays_where_it_is() -> None:
     boxes = toi_boxes.normalised(np.asarray([[200, 170, 400, 300], [700, 180, 760, 210], [900, 150, 1000, 230.0]]))
     labels = np.asarray([False, True, False])
