@@ -138,6 +138,23 @@ fn probability(name: &str, p: f64) -> Result<()> {
     }
 }
 
+/// The detector on one frame's input, its boxes in the frame's pixels and the `n` kept of them
+/// (its time added to `timings.detect`): for the target frame and for the history's frames alike.
+fn detect_and_select(
+    model: &mut DetectorModel,
+    labels: &Labels,
+    threshold: f32,
+    n: usize,
+    input: &DetectorInput,
+    timings: &mut Timings,
+) -> Result<Vec<Proposal>> {
+    let t = Instant::now();
+    let all = detect::detect(model, &input.image, labels)?;
+    let all = detect::to_frame_pixels(all, input.scale);
+    timings.detect += elapsed_ms(t);
+    Ok(proposals::select(all, &model.meta.keep, threshold, n))
+}
+
 impl Scorer {
     pub fn new(settings: &Settings) -> Result<Scorer> {
         if let Some(p) = settings.threshold {
@@ -415,11 +432,7 @@ impl Scorer {
             let t = Instant::now();
             let input = detect::input(&frame, model.meta.working_size)?;
             timings.preprocess += elapsed_ms(t);
-            let t = Instant::now();
-            let all = detect::detect(model, &input.image, labels)?;
-            let all = detect::to_frame_pixels(all, input.scale);
-            timings.detect += elapsed_ms(t);
-            let kept = proposals::select(all, &model.meta.keep, *threshold, n);
+            let kept = detect_and_select(model, labels, *threshold, n, &input, timings)?;
             let (width, height) = (frame.width, frame.height);
             tracker.set_frame(width, height);
             tracker.update(frame.timestamp_s, &track_input(&kept, width, height));
@@ -567,13 +580,9 @@ impl Scorer {
                     None => detect::input(&prepared.target, model.meta.working_size)?,
                 };
                 timings.preprocess += elapsed_ms(t);
-                let t = Instant::now();
-                let all = detect::detect(model, &input.image, labels)?;
-                let all = detect::to_frame_pixels(all, input.scale);
-                timings.detect += elapsed_ms(t);
                 (
                     None,
-                    proposals::select(all, &model.meta.keep, *threshold, n),
+                    detect_and_select(model, labels, *threshold, n, &input, timings)?,
                 )
             }
             (None, Boxes::Proposals { proposals, .. }) => {
