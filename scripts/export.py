@@ -14,7 +14,7 @@
                        [--calibration-video CLIP ...] [--windows-per-video 4]
                        [--tolerance 0.1] --out INT8.onnx   (an int8 copy of an importance model)
   export.py yolo       --model SRC.onnx [--layout auto|yolox|ultralytics] [--labels FILE] [--score-threshold 0.3]
-                       [--nms-iou 0.45] [--top-k 100] [--cross-class-iou 0.7] [--licence TEXT] --out FILE
+                       [--nms-iou 0.45] [--top-k 100] [--cross-class-iou 0.7] [--rect] [--licence TEXT] --out FILE
                        (a YOLOX or Ultralytics ONNX wrapped into a contract detector: letterbox, decoding, NMS
                        and the road classes' cross-class suppression inside the graph)
 
@@ -106,7 +106,7 @@ def cmd_yolo(args: argparse.Namespace) -> None:
     extra = onnx_export.extra_provenance(args.provenance)
     summary = yolo.wrap(Path(args.model), Path(args.out), args.layout, Path(args.labels) if args.labels else None,
                         args.score_threshold, args.nms_iou, args.top_k, args.licence, extra,
-                        args.cross_class_iou)  # fmt: skip
+                        args.cross_class_iou, args.rect)  # fmt: skip
     size = Path(args.out).stat().st_size
     height, width = summary["input_size"]  # type: ignore[misc]
     print(f"{args.out}: {size / 1e6:.1f} MB, {summary['family']} {height}x{width}, "
@@ -204,6 +204,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     yo.add_argument("--cross-class-iou", type=float, default=yolo.DEFAULT_CROSS_CLASS_IOU,
                     help="a road-class box that a better-scoring one of any road class overlaps by more is "
                          "dropped: one vehicle, found as car and truck (default %(default)s; 0: off)")  # fmt: skip
+    yo.add_argument("--rect", action="store_true",
+                    help="rectangular inference: pad the letterbox only to the next multiple of 32 on each side, "
+                         "not to the network's size (a 16:9 frame: 416x256 instead of 416x416, about 0.6x the work; "
+                         "the network must take any size)")  # fmt: skip
     yo.add_argument("--licence", help="the source model's licence, recorded in the metadata (e.g. Apache-2.0)")
     yo.add_argument("--provenance", action="append", default=[], metavar="KEY=VALUE",
                     help="extra metadata (repeatable)")  # fmt: skip

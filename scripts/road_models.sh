@@ -19,5 +19,5 @@ while (($#)); do
 done
 
 .venv/bin/python scripts/export.py yolo --model models/road/yolox-nano/yolox_nano.onnx \
-  --score-threshold 0.3 --nms-iou 0.45 --cross-class-iou 0.7 --licence Apache-2.0 \
+  --score-threshold 0.3 --nms-iou 0.45 --cross-class-iou 0.7 --rect --licence Apache-2.0 \
   --provenance made_by=scripts/road_models.sh --out "$out"

@@ -6,7 +6,12 @@ nothing about it:
 
 - letterbox to the network's static input size: scale r = min(H/h, W/w), half-pixel bilinear
   resize (ONNX Resize, no antialiasing, in float), pad 114; YOLOX puts the image top-left, size
-  int(h*r) x int(w*r), BGR 0-255; Ultralytics centres it, size round(h*r) x round(w*r), RGB 0-1;
+  int(h*r) x int(w*r), BGR 0-255; Ultralytics centres it, size round(h*r) x round(w*r), RGB 0-1.
+  With `rect` (YOLOv5's "rectangular inference"), the pad only reaches the next multiple of the
+  largest stride (32) on each side, not H x W: a 16:9 frame runs YOLOX-Nano at 416 x 256, 0.6x the
+  work. The network then runs at a size it was not exported at, so the wrap drops the source's
+  shape annotations and decodes on grids computed from the padded size; only a network whose
+  graph takes any size (YOLOX's does: its Reshapes and Resizes carry no fixed size) can be wrapped so;
 - decoding: YOLOX's raw (x, y, log w, log h) on the grids of strides 8/16/32, score = objectness x
   class score, every class of every anchor a candidate; Ultralytics' decoded (cx, cy, w, h), each
   anchor a candidate in its best class only;
@@ -52,6 +57,8 @@ from importance.onnx_export import ExportError
 
 LAYOUTS = ("yolox", "ultralytics")
 STRIDES = (8, 16, 32)
+# `rect`: each side of the letterbox is padded to a multiple of the largest stride only.
+RECT_MULTIPLE = max(STRIDES)
 PAD_VALUE = 114.0
 OPSET = onnx_export.OPSET
 DEFAULT_SCORE_THRESHOLD = 0.3
@@ -95,6 +102,7 @@ class Source:
     opset: int  # of the original file
     sha256: str
     converted_diff: float = 0.0
+    rect: bool = False  # letterbox to a multiple of RECT_MULTIPLE, not to height x width (see the module's docstring)
 
 
 def _dims(value: onnx.ValueInfoProto) -> list[int | str]:
@@ -107,7 +115,7 @@ def anchor_count(height: int, width: int) -> int:
 
 def _session(model: onnx.ModelProto) -> ort.InferenceSession:
     options = ort.SessionOptions()
-    options.log_severity_level = 3
+    options.log_severity_level = 4  # a failing run raises; its log line would only repeat it on stderr
     return ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
 
 
@@ -122,8 +130,31 @@ def _layout_of(shape: tuple[int, ...], anchors: int) -> tuple[str, int] | None:
     return None
 
 
-def inspect(path: Path, layout: str = "auto") -> Source:
-    """Read a YOLO ONNX file, find its layout and input size, bring it to opset >= OPSET; ExportError if not one."""
+def size_free(model: onnx.ModelProto) -> onnx.ModelProto:
+    """A copy of a one-input, one-output network whose input's height and width and output's sizes are symbolic and
+    whose inner shape annotations are gone: a network that takes any size can then run at another."""
+    free = onnx.ModelProto()
+    free.CopyFrom(model)
+    initializers = {t.name for t in free.graph.initializer}
+    (image,) = [i for i in free.graph.input if i.name not in initializers]
+    dims = image.type.tensor_type.shape.dim
+    dims[2].dim_param, dims[3].dim_param = "height", "width"
+    for i, dim in enumerate(free.graph.output[0].type.tensor_type.shape.dim):
+        dim.dim_param = f"out{i}"
+    del free.graph.value_info[:]
+    return free
+
+
+def _rect_probe_size(height: int, width: int) -> tuple[int, int]:
+    """A smaller, non-square size that a `rect` letterbox gives: the short side cut to about half."""
+    if height <= width:
+        return max(RECT_MULTIPLE, height // 2 // RECT_MULTIPLE * RECT_MULTIPLE), width
+    return height, max(RECT_MULTIPLE, width // 2 // RECT_MULTIPLE * RECT_MULTIPLE)
+
+
+def inspect(path: Path, layout: str = "auto", rect: bool = False) -> Source:
+    """Read a YOLO ONNX file, find its layout and input size, bring it to opset >= OPSET; ExportError if not one.
+    With `rect`, the model is made size-free (`size_free`) and must run at a smaller size too."""
     try:
         original = onnx.load(str(path))
     except Exception as error:  # protobuf raises several types; all mean "not an ONNX model"
@@ -180,9 +211,29 @@ def inspect(path: Path, layout: str = "auto") -> Source:
         converted_diff = float(np.abs(again - raw).max())
         if converted_diff > CONVERSION_TOLERANCE * max(1.0, float(np.abs(raw).max())):
             raise ExportError(f"{path}: its opset {OPSET} conversion differs from the original by {converted_diff:.3g}")
+    if rect:
+        if height % RECT_MULTIPLE or width % RECT_MULTIPLE:
+            raise ExportError(f"{path}: --rect needs an input size in multiples of {RECT_MULTIPLE}, not "
+                              f"{height}x{width}")  # fmt: skip
+        model = size_free(model)
+        small_h, small_w = _rect_probe_size(height, width)
+        try:
+            (small,) = _session(model).run([output.name], {image.name: np.full((1, 3, small_h, small_w), 0.5,
+                                                                                np.float32)})  # fmt: skip
+            (again,) = _session(model).run([output.name], {image.name: probe})
+        except Exception as error:  # onnxruntime raises its own exception types
+            raise ExportError(f"{path}: --rect: the network does not run at {small_h}x{small_w}, only at its own "
+                              f"{height}x{width} ({str(error).splitlines()[0]})") from error  # fmt: skip
+        small_anchors = anchor_count(small_h, small_w)
+        expected = (1, small_anchors, 5 + classes) if found_layout == "yolox" else (1, 4 + classes, small_anchors)
+        if tuple(small.shape) != expected:
+            raise ExportError(f"{path}: --rect: at {small_h}x{small_w} its output is {list(small.shape)}, not the "
+                              f"{found_layout} layout's {list(expected)}")  # fmt: skip
+        if float(np.abs(again - raw).max()) > CONVERSION_TOLERANCE * max(1.0, float(np.abs(raw).max())):
+            raise ExportError(f"{path}: --rect: without its shape annotations it computes something else")
     return Source(path=path, model=model, input_name=image.name, output_name=output.name, height=height, width=width,
                   layout=found_layout, classes=classes, anchors=anchors, opset=opset,
-                  sha256=onnx_export.sha256_of(path), converted_diff=converted_diff)  # fmt: skip
+                  sha256=onnx_export.sha256_of(path), converted_diff=converted_diff, rect=rect)  # fmt: skip
 
 
 def class_ids(classes: int, labels_file: Path | None) -> tuple[list[int], dict[str, str]]:
@@ -257,18 +308,24 @@ def _preprocess(g: _Graph, source: Source, letterboxed: str) -> tuple[str, str, 
     r = g.op("Where", by_height, g.op("Div", g.const([float(big_h)], np.float32), hf),
              g.op("Div", g.const([float(big_w)], np.float32), wf))  # fmt: skip
     x = g.op("Unsqueeze", "image", g.const([0]))
+    if source.rect:  # each side padded up to the next multiple of RECT_MULTIPLE: ceil(n / M) * M
+        multiple = g.const([RECT_MULTIPLE])
+        canvas_h, canvas_w = (g.op("Mul", g.op("Div", g.op("Add", n, g.const([RECT_MULTIPLE - 1])), multiple), multiple)
+                              for n in (nh, nw))  # fmt: skip
+    else:
+        canvas_h, canvas_w = g.const([big_h]), g.const([big_w])
     if source.layout == "yolox":  # BGR, 0-255
         x = g.op("Mul", g.op("Gather", x, g.const([2, 1, 0]), axis=1), g.const([255.0], np.float32))
         pad_value = PAD_VALUE
         top, left = g.const([0]), g.const([0])
     else:  # RGB, 0-1, centred: the smaller half of the padding above and left
         pad_value = PAD_VALUE / 255.0
-        top = g.op("Div", g.op("Sub", g.const([big_h]), nh), g.const([2]))
-        left = g.op("Div", g.op("Sub", g.const([big_w]), nw), g.const([2]))
+        top = g.op("Div", g.op("Sub", canvas_h, nh), g.const([2]))
+        left = g.op("Div", g.op("Sub", canvas_w, nw), g.const([2]))
     sizes = g.op("Concat", g.const([1, 3]), nh, nw, axis=0)
     resized = g.op("Resize", x, "", "", sizes, mode="linear", coordinate_transformation_mode="half_pixel")
-    bottom = g.op("Sub", g.op("Sub", g.const([big_h]), nh), top)
-    right = g.op("Sub", g.op("Sub", g.const([big_w]), nw), left)
+    bottom = g.op("Sub", g.op("Sub", canvas_h, nh), top)
+    right = g.op("Sub", g.op("Sub", canvas_w, nw), left)
     pads = g.op("Concat", g.const([0, 0]), top, left, g.const([0, 0]), bottom, right, axis=0)
     g.nodes.append(helper.make_node("Pad", [resized, pads, g.const([pad_value], np.float32)], [letterboxed],
                                     name="wrap/letterbox", mode="constant"))  # fmt: skip
@@ -286,18 +343,36 @@ def _grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(cells).astype(np.float32), np.concatenate(strides).astype(np.float32)
 
 
-def _decode(g: _Graph, source: Source, raw: str) -> tuple[str, str]:
+def _dynamic_grid(g: _Graph, letterboxed: str) -> tuple[str, str]:
+    """_grid's (cells, strides) computed in the graph from the letterboxed input's own size (`rect`)."""
+    shape = g.op("Shape", letterboxed)
+    cells, strides = [], []
+    for s in STRIDES:
+        gh, gw = (g.op("Div", g.op("Gather", shape, g.const(axis), axis=0), g.const(s)) for axis in (2, 3))
+        size = g.op("Concat", g.op("Unsqueeze", gh, g.const([0])), g.op("Unsqueeze", gw, g.const([0])), axis=0)
+        xs = g.op("Expand", g.op("Unsqueeze", g.op("Range", g.const(0), gw, g.const(1)), g.const([0])), size)
+        ys = g.op("Expand", g.op("Unsqueeze", g.op("Range", g.const(0), gh, g.const(1)), g.const([1])), size)
+        column = g.const([-1, 1])
+        cells.append(g.op("Concat", g.op("Reshape", xs, column), g.op("Reshape", ys, column), axis=1))
+        strides.append(g.op("Expand", g.const([[float(s)]], np.float32), g.op("Shape", g.op("Reshape", xs, column))))
+    return g.op("Cast", g.op("Concat", *cells, axis=0), to=TensorProto.FLOAT), g.op("Concat", *strides, axis=0)
+
+
+def _decode(g: _Graph, source: Source, raw: str, letterboxed: str) -> tuple[str, str]:
     """The network's output -> (boxes [A, 4] x1y1x2y2 in letterbox pixels, scores [A, C])."""
-    a, c = source.anchors, source.classes
+    a, c = (-1 if source.rect else source.anchors), source.classes
 
     def cols(x: str, start: int, end: int) -> str:
         return g.op("Slice", x, g.const([start]), g.const([end]), g.const([1]))
 
     if source.layout == "yolox":
         rows = g.op("Reshape", raw, g.const([a, 5 + c]))
-        cells, strides = _grid(source.height, source.width)
-        stride = g.const(strides, np.float32)
-        centre = g.op("Mul", g.op("Add", cols(rows, 0, 2), g.const(cells, np.float32)), stride)
+        if source.rect:
+            cell, stride = _dynamic_grid(g, letterboxed)
+        else:
+            cells, strides = _grid(source.height, source.width)
+            cell, stride = g.const(cells, np.float32), g.const(strides, np.float32)
+        centre = g.op("Mul", g.op("Add", cols(rows, 0, 2), cell), stride)
         size = g.op("Mul", g.op("Exp", cols(rows, 2, 4)), stride)
         scores = g.op("Mul", cols(rows, 4, 5), cols(rows, 5, 5 + c))
     else:
@@ -347,7 +422,7 @@ def build(source: Source, ids: list[int], score_threshold: float, nms_iou: float
     r, left, top, hf, wf = _preprocess(g, source, PREFIX + source.input_name)
     pre_nodes = list(g.nodes)
     g.nodes.clear()
-    boxes, scores = _decode(g, source, PREFIX + source.output_name)
+    boxes, scores = _decode(g, source, PREFIX + source.output_name, PREFIX + source.input_name)
     by_class = g.op("Transpose", scores, perm=[1, 0])  # [C, A]
     selected = g.op("NonMaxSuppression", g.op("Unsqueeze", boxes, g.const([0])), g.op("Unsqueeze", by_class,
                     g.const([0])), g.const([top_k]), g.const([nms_iou], np.float32),
@@ -417,6 +492,10 @@ def metadata(source: Source, labels: dict[str, str], ids: list[int], score_thres
         optional["cross_class_nms"] = {"iou": cross_class_iou, "labels": group}
     if source.height == source.width:  # see the module's docstring
         optional["working_size"] = {"longest": source.height}
+    pad = "pad 114"
+    if source.rect:
+        optional["letterbox_multiple"] = RECT_MULTIPLE
+        pad = f"pad 114 to a multiple of {RECT_MULTIPLE}"
     return {
         "contract": 1,
         "kind": "detector",
@@ -433,9 +512,7 @@ def metadata(source: Source, labels: dict[str, str], ids: list[int], score_thres
         "nms_iou": nms_iou,
         "top_k": top_k,
         **optional,
-        "letterbox": (
-            "top-left, pad 114, BGR 0-255" if source.layout == "yolox" else "centred, pad 114, RGB 0-1"
-        ),  # fmt: skip
+        "letterbox": f"top-left, {pad}, BGR 0-255" if source.layout == "yolox" else f"centred, {pad}, RGB 0-1",
         "resize": "bilinear",
         "licence": licence or "not given",
         "wrap_version": WRAP_VERSION,
@@ -469,20 +546,20 @@ def run_wrapped(session: ort.InferenceSession, rgb: np.ndarray) -> tuple[np.ndar
 def wrap(model_path: Path, out: Path, layout: str = "auto", labels_file: Path | None = None,
          score_threshold: float = DEFAULT_SCORE_THRESHOLD, nms_iou: float = DEFAULT_NMS_IOU,
          top_k: int = DEFAULT_TOP_K, licence: str | None = None, extra: dict[str, object] | None = None,
-         cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> dict[str, object]:  # fmt: skip
+         cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU, rect: bool = False) -> dict[str, object]:  # fmt: skip
     """Wrap `model_path` into the contract detector `out` and verify it; returns a summary.
     On ExportError nothing is written."""
     check_thresholds(score_threshold, nms_iou, top_k, cross_class_iou)
     onnx_export.refuse_overwriting(model_path, out)
     if not model_path.is_file():
         raise ExportError(f"--model {model_path}: no such file")
-    source = inspect(model_path, layout)
+    source = inspect(model_path, layout, rect)
     ids, labels = class_ids(source.classes, labels_file)
     meta = metadata(source, labels, ids, score_threshold, nms_iou, top_k, licence, cross_class_iou) | (extra or {})
     model = build(source, ids, score_threshold, nms_iou, top_k, cross_class_iou)
     onnx_export.write_with_metadata(model.SerializeToString(), meta, out)
     try:
-        summary = verify(out, source.path, score_threshold, nms_iou, top_k, ids, cross_class_iou)
+        summary = verify(out, source.path, score_threshold, nms_iou, top_k, ids, cross_class_iou, rect)
     except ExportError:
         out.unlink(missing_ok=True)
         raise
@@ -490,12 +567,12 @@ def wrap(model_path: Path, out: Path, layout: str = "auto", labels_file: Path | 
 
 
 def verify(out: Path, original: Path, score_threshold: float, nms_iou: float, top_k: int, ids: list[int],
-           cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU) -> dict[str, object]:  # fmt: skip
+           cross_class_iou: float = DEFAULT_CROSS_CLASS_IOU, rect: bool = False) -> dict[str, object]:  # fmt: skip
     """The wrapped model against the numpy reference on the original file, on verification_images()."""
     from importance import yolo_reference  # the independent reference; imported late, it is optional to the wrap
 
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    reference = yolo_reference.Reference(original, score_threshold, nms_iou, top_k, ids, cross_class_iou)
+    reference = yolo_reference.Reference(original, score_threshold, nms_iou, top_k, ids, cross_class_iou, rect)
     compared, worst_box, worst_score = 0, 0.0, 0.0
     for image in verification_images():
         got = run_wrapped(session, image)

@@ -13,6 +13,10 @@ round(h*r), centred (top = round(dh - 0.1), left = round(dw - 0.1) of the half p
 pad 114, RGB, /255; the output [1, 4+C, A] holds decoded (cx, cy, w, h) in input pixels and C class
 scores; each anchor is a candidate in its best class only; per-class NMS; boxes minus the pad, / r.
 
+Rectangular inference (YOLOv5's `rect`, the wrap's --rect): the canvas is not H x W but the resized
+frame padded on each side to the next multiple of 32 (the largest stride), placed as above; the
+network runs at that size (its file's fixed input size relaxed) and the grids are that size's.
+
 Both: per-class greedy NMS (a box above the score threshold is kept unless one of its class with a
 higher score overlaps it by IoU > the threshold; IoU without the old "+1" pixel convention), at most
 top_k per class, then the top_k best overall; then, best first, a detection of a road class (person,
@@ -30,9 +34,11 @@ float64, not rounded (OpenCV INTER_LINEAR's and ONNX Resize's formula), so that 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 
 # torchvision's 91-id COCO category ids of the 80 contiguous classes (the usual coco80-to-91 table).
@@ -47,6 +53,17 @@ Detections = tuple[np.ndarray, np.ndarray, np.ndarray]
 # torchvision's ids of the road classes: person, bicycle, car, motorcycle, bus, train, truck, traffic light,
 # stop sign (the paper's list).
 ROAD_IDS = frozenset({1, 2, 3, 4, 6, 7, 8, 10, 13})
+
+
+def any_size(path: Path) -> onnx.ModelProto:
+    """The network of `path` with its input's height and width left free and no inner shape annotations."""
+    model = onnx.load(str(path))
+    for dim in model.graph.input[0].type.tensor_type.shape.dim[2:]:
+        dim.ClearField("dim_value")
+    for dim in model.graph.output[0].type.tensor_type.shape.dim:
+        dim.ClearField("dim_value")
+    del model.graph.value_info[:]
+    return model
 
 
 def bilinear(image: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
@@ -96,13 +113,14 @@ class Reference:
     """The family's recipe around the original ONNX file; call it on an RGB uint8 [h, w, 3] frame."""
 
     def __init__(self, path: Path, score_threshold: float = 0.3, nms_iou: float = 0.45, top_k: int = 100,
-                 ids: list[int] | None = None, cross_class_iou: float = 0.7) -> None:  # fmt: skip
+                 ids: list[int] | None = None, cross_class_iou: float = 0.7, rect: bool = False) -> None:  # fmt: skip
         options = ort.SessionOptions()
         options.log_severity_level = 3
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         (inp,) = self.session.get_inputs()
         self.input_name = inp.name
         _, _, self.height, self.width = inp.shape
+        self.rect = rect
         self.score_threshold, self.nms_iou, self.top_k = score_threshold, nms_iou, top_k
         self.cross_class_iou = cross_class_iou
         anchors = sum((self.height // s) * (self.width // s) for s in (8, 16, 32))
@@ -113,34 +131,43 @@ class Reference:
             self.family, classes = "ultralytics", probe.shape[1] - 4
         else:
             raise ValueError(f"{path}: output {probe.shape} is neither layout")
+        if rect:
+            self.session = ort.InferenceSession(any_size(path).SerializeToString(), options,
+                                                providers=["CPUExecutionProvider"])  # fmt: skip
         self.ids = np.asarray(ids if ids is not None else COCO80_TO_91, np.int64)
         if len(self.ids) != classes:
             raise ValueError(f"{len(self.ids)} label ids for {classes} classes")
 
     def letterbox(self, rgb: np.ndarray) -> tuple[np.ndarray, float, float, float]:
-        """The network input [1, 3, H, W] float32, the scale r, and the pad (left, top)."""
+        """The network input [1, 3, H, W] float32 (H x W the canvas), the scale r, and the pad (left, top)."""
         h, w = rgb.shape[:2]
         r = min(self.height / h, self.width / w)
-        canvas = np.full((self.height, self.width, 3), 114.0)
         if self.family == "yolox":
             nh, nw = int(h * r), int(w * r)
+        else:
+            nh, nw = int(round(h * r)), int(round(w * r))
+        canvas_h, canvas_w = self.height, self.width
+        if self.rect:
+            canvas_h, canvas_w = math.ceil(nh / 32) * 32, math.ceil(nw / 32) * 32
+        canvas = np.full((canvas_h, canvas_w, 3), 114.0)
+        if self.family == "yolox":
             canvas[:nh, :nw] = bilinear(rgb[:, :, ::-1].astype(np.float64), nh, nw)
             left = top = 0.0
         else:
-            nh, nw = int(round(h * r)), int(round(w * r))
-            dh, dw = (self.height - nh) / 2, (self.width - nw) / 2
+            dh, dw = (canvas_h - nh) / 2, (canvas_w - nw) / 2
             top, left = int(round(dh - 0.1)), int(round(dw - 0.1))
             canvas[top : top + nh, left : left + nw] = bilinear(rgb.astype(np.float64), nh, nw)
             canvas /= 255.0
         return canvas.transpose(2, 0, 1)[None].astype(np.float32), r, float(left), float(top)
 
-    def decode(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Boxes [A, 4] x1y1x2y2 in network pixels and candidate scores [A, C] (0 where not a candidate)."""
+    def decode(self, raw: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes [A, 4] x1y1x2y2 in network pixels and candidate scores [A, C] (0 where not a candidate), for a
+        network input of height x width."""
         if self.family == "yolox":
             rows = raw[0].astype(np.float64)
             grids, strides = [], []
             for s in (8, 16, 32):
-                gh, gw = self.height // s, self.width // s
+                gh, gw = height // s, width // s
                 xv, yv = np.meshgrid(np.arange(gw), np.arange(gh))
                 grids.append(np.stack((xv, yv), 2).reshape(-1, 2))
                 strides.append(np.full((gh * gw, 1), s))
@@ -172,7 +199,7 @@ class Reference:
         h, w = rgb.shape[:2]
         tensor, r, left, top = self.letterbox(rgb)
         (raw,) = self.session.run(None, {self.input_name: tensor})
-        boxes, scores = self.decode(raw)
+        boxes, scores = self.decode(raw, *tensor.shape[2:])
         found: list[tuple[float, int, int]] = []  # (score, class, anchor)
         for c in range(scores.shape[1]):
             candidates = np.nonzero(scores[:, c] > self.score_threshold)[0]

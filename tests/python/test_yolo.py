@@ -35,6 +35,9 @@ CLIPS = {
 BINARY = Path(os.environ.get("IMPORTANCE_CLI_BINARY", REPO / "target" / "release" / "importance-cli"))
 IMPORTANCE_MODEL = REPO / "fixtures" / "models" / "importance-tiny.onnx"
 HAND_LABELS = REPO / "fixtures" / "real" / "labels" / "detections.json"
+# The arguments of scripts/road_models.sh, which makes models/road/detector.onnx.
+ROAD_ARGS = ["--cross-class-iou", "0.7", "--rect", "--licence", "Apache-2.0",
+             "--provenance", "made_by=scripts/road_models.sh"]  # fmt: skip
 # The fake Ultralytics model's input: not square, so that both axes of the centred letterbox count.
 FAKE_HEIGHT, FAKE_WIDTH = 96, 128
 
@@ -48,16 +51,21 @@ class FakeUltralytics(nn.Module):
     def __init__(self, classes: int = 80, seed: int = 0) -> None:
         super().__init__()
         generator = torch.Generator().manual_seed(seed)
-        self.mix = nn.Parameter(torch.randn(classes, 3, generator=generator) * 6, requires_grad=False)
+        # Logits mostly within +-10: a float32 sigmoid saturates to a tie at 1.0 from about 17, and the order of
+        # tied boxes in NMS is each implementation's own.
+        self.mix = nn.Parameter(torch.randn(classes, 3, generator=generator) * 1.5, requires_grad=False)
         self.bias = nn.Parameter(torch.randn(classes, generator=generator) - 3, requires_grad=False)
+
+    def cell_indices(self, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each cell's (row, column) [1, h, w], as ops on `f` itself: the exported graph takes any size."""
+        ones = f[:, 0] * 0 + 1  # not ones_like: the exporter would fold that into a constant of this size
+        return ones.cumsum(1) - 1, ones.cumsum(2) - 1
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rows = []
         for s in yolo.STRIDES:
             f = F.avg_pool2d(x, s)
-            _, _, h, w = f.shape
-            ys = torch.arange(h, dtype=torch.float32).view(1, h, 1).expand(1, h, w)
-            xs = torch.arange(w, dtype=torch.float32).view(1, 1, w).expand(1, h, w)
+            ys, xs = self.cell_indices(f)
             cx = (xs + 0.5 + f[:, 0] - 0.5) * s
             cy = (ys + 0.5 + f[:, 1] - 0.5) * s
             size_w, size_h = s * (1 + 3 * f[:, 2]), s * (1 + 2 * f[:, 0])
@@ -65,6 +73,15 @@ class FakeUltralytics(nn.Module):
             boxes = torch.stack([cx, cy, size_w, size_h], 1)
             rows.append(torch.cat([boxes, scores], 1).flatten(2))
         return torch.cat(rows, 2)
+
+
+class FixedSizeUltralytics(FakeUltralytics):
+    """The same with the grid sizes traced as constants: its graph runs at its own input size only."""
+
+    def cell_indices(self, f: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _, _, h, w = f.shape
+        ys = torch.arange(h, dtype=torch.float32).view(1, h, 1).expand(1, h, w)
+        return ys, torch.arange(w, dtype=torch.float32).view(1, 1, w).expand(1, h, w)
 
 
 class DecodedYolox(FakeUltralytics):
@@ -81,8 +98,8 @@ class NeitherLayout(nn.Module):
         return x.flatten(2)[:, :, :50]
 
 
-def save(module: nn.Module, path: Path, dynamic: bool = False) -> Path:
-    image = torch.rand(1, 3, FAKE_HEIGHT, FAKE_WIDTH)
+def save(module: nn.Module, path: Path, dynamic: bool = False, width: int = FAKE_WIDTH) -> Path:
+    image = torch.rand(1, 3, FAKE_HEIGHT, width)
     axes = {"images": {2: "height", 3: "width"}} if dynamic else None
     with warnings.catch_warnings():  # the TorchScript exporter's deprecation notices
         warnings.simplefilter("ignore")
@@ -119,7 +136,15 @@ def decode_frames(clip: str, wanted: Iterable[int]) -> dict[int, np.ndarray]:
 def wrapped_yolox(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("yolox") / "detector.onnx"
     # The arguments of scripts/road_models.sh, which makes models/road/detector.onnx.
-    args = ["--cross-class-iou", "0.7", "--licence", "Apache-2.0", "--provenance", "made_by=scripts/road_models.sh"]
+    assert export.main(["yolo", "--model", str(YOLOX), *ROAD_ARGS, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def square_yolox(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The road detector without --rect: the letterbox padded to the network's 416 x 416."""
+    out = tmp_path_factory.mktemp("yolox-square") / "detector.onnx"
+    args = [a for a in ROAD_ARGS if a != "--rect"]
     assert export.main(["yolo", "--model", str(YOLOX), *args, "--out", str(out)]) == 0
     return out
 
@@ -144,6 +169,7 @@ def test_yolox_wraps_under_the_detector_contract(wrapped_yolox: Path) -> None:
     assert (meta["source_sha256"], meta["licence"], meta["source_opset"]) == (YOLOX_SHA256, "Apache-2.0", 11)
     assert (meta["cross_class_nms"], meta["wrap_version"]) == ({"iou": 0.7, "labels": meta["keep"]}, "2")
     assert meta["working_size"] == {"longest": 416}
+    assert (meta["letterbox_multiple"], meta["letterbox"]) == (32, "top-left, pad 114 to a multiple of 32, BGR 0-255")
 
 
 def test_the_two_coco_tables_agree() -> None:
@@ -157,7 +183,7 @@ def test_the_two_coco_tables_agree() -> None:
 
 def test_yolox_matches_the_reference_on_real_frames(wrapped_yolox: Path, real_frames: list) -> None:
     """At least 20 real frames of both clips: every box within 1 px, same labels, scores within 1e-4."""
-    ours, theirs = session(wrapped_yolox), yolo_reference.Reference(YOLOX, 0.3, 0.45, 100)
+    ours, theirs = session(wrapped_yolox), yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, rect=True)
     assert len(real_frames) >= 20 and len({clip for clip, _, _ in real_frames}) == 2
     pairs, worst_box, worst_score = 0, 0.0, 0.0
     for clip, index, frame in real_frames:
@@ -189,16 +215,16 @@ def road_doubles(detections: tuple[np.ndarray, np.ndarray, np.ndarray], iou: flo
 
 def test_one_vehicle_scored_as_car_and_truck_gives_one_box(wrapped_yolox: Path, real_frames: list) -> None:
     """Per-class NMS alone keeps a car and a truck box on the white car of solidWhiteRight's frame 100 (IoU 0.94);
-    the cross-class suppression keeps the better one (the car, 0.72 against 0.43) and leaves no such pair on any
+    the cross-class suppression keeps the better one (the car, 0.71 against 0.42) and leaves no such pair on any
     of the real frames."""
-    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0)
+    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0, rect=True)
     ours = session(wrapped_yolox)
     labelled = road_check.decode_frame(REPO / "fixtures/real/udacity-lanelines/solidWhiteRight.mp4", 100)
     assert road_doubles(per_class(labelled)) == [(3, 8)]
     boxes, labels, scores = yolo.run_wrapped(ours, labelled)
     assert road_doubles((boxes, labels, scores)) == []
     near = [i for i in range(len(labels)) if road_check.iou(boxes[i], np.array([154.0, 293.0, 229.0, 342.0])) > 0.7]
-    assert [(int(labels[i]), round(float(scores[i]), 2)) for i in near] == [(3, 0.72)]
+    assert [(int(labels[i]), round(float(scores[i]), 2)) for i in near] == [(3, 0.71)]
     for clip, index, image in real_frames:
         assert road_doubles(yolo.run_wrapped(ours, image)) == [], f"{clip} frame {index}"
 
@@ -207,7 +233,7 @@ def test_the_cross_class_suppression_raises_precision_on_the_hand_labels(wrapped
     """scripts/road_check.py --labels (tests/real.rs's rules) on fixtures/real/labels/: precision rises, recall
     does not fall, against the same detector with per-class NMS only (the reference without the suppression)."""
     meta = metadata_of(wrapped_yolox)
-    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0)
+    per_class = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, cross_class_iou=0.0, rect=True)
     before = road_check.measure(HAND_LABELS, lambda image: (*per_class(image), meta))
     after = road_check.measure(HAND_LABELS, road_check.onnx_detector(wrapped_yolox))
     print(f"per-class NMS: recall {before['found']}/{before['labelled']}, precision {before['true']}/"
@@ -242,14 +268,53 @@ def test_a_frame_scaled_to_the_working_size_gives_the_full_frames_boxes(wrapped_
     print(f"{len(real_frames)} frames at the working size: boxes within {worst:.3g} px of the full frame's")
 
 
-def test_ultralytics_layout_wraps_and_matches_the_reference(tmp_path: Path, real_frames: list) -> None:
+# --rect against the full letterbox on the real frames: what the smaller canvas may move (its border
+# lies nearer the image's bottom rows, so the deepest layers' context there changes). Measured
+# 2026-12-22 on the 26 frames: boxes median 0.1 px, worst 1.3 px, scores within 0.13.
+RECT_BOX_PX, RECT_SCORE, RECT_COMPARED_ABOVE = 2.0, 0.15, 0.45
+
+
+def test_the_rect_letterbox_keeps_the_hand_labels_and_the_boxes(wrapped_yolox: Path, square_yolox: Path,
+                                                                 real_frames: list) -> None:  # fmt: skip
+    """The road detector's --rect against the same wrap padded to 416 x 416: the hand-label recall and precision
+    (scripts/road_check.py --labels, tests/real.rs's rules) are the same, and on the real frames every road
+    detection that the full letterbox scores >= 0.45 is found by --rect with its label, its box within 2 px and its
+    score within 0.15 (nearer the 0.3 threshold a detection may fall either side of it)."""
+    rect, square = road_check.onnx_detector(wrapped_yolox), road_check.onnx_detector(square_yolox)
+    with_rect, without = road_check.measure(HAND_LABELS, rect), road_check.measure(HAND_LABELS, square)
+    counts = [(m["found"], m["labelled"], m["true"], m["detected"]) for m in (with_rect, without)]
+    print(f"hand labels, found/labelled, true/detected: --rect {counts[0]}, 416 x 416 {counts[1]}")
+    assert counts[0] == counts[1] and counts[0][1] >= 15
+    ours, full = session(wrapped_yolox), session(square_yolox)
+    compared, worst_box, worst_score = 0, 0.0, 0.0
+    for clip, index, frame in real_frames:
+        boxes, labels, scores = yolo.run_wrapped(ours, frame)
+        for box, label, score in zip(*yolo.run_wrapped(full, frame), strict=True):
+            if label not in yolo_reference.ROAD_IDS or score < RECT_COMPARED_ABOVE:
+                continue
+            same = [i for i in range(len(labels)) if labels[i] == label]
+            assert same, f"{clip} frame {index}: no label {label} with --rect"
+            best = min(same, key=lambda i: float(np.abs(boxes[i] - box).max()))
+            box_diff, score_diff = float(np.abs(boxes[best] - box).max()), abs(float(scores[best] - score))
+            assert box_diff <= RECT_BOX_PX and score_diff <= RECT_SCORE, f"{clip} frame {index}: {box}, {score}"
+            compared, worst_box, worst_score = compared + 1, max(worst_box, box_diff), max(worst_score, score_diff)
+    assert compared >= 2 * len(real_frames)
+    print(f"{compared} road detections: --rect boxes within {worst_box:.3g} px, scores within {worst_score:.3g}")
+
+
+@pytest.mark.parametrize("rect", [False, True], ids=["letterbox", "rect"])
+def test_ultralytics_layout_wraps_and_matches_the_reference(tmp_path: Path, real_frames: list, rect: bool) -> None:
+    """Both letterboxes of the centred layout. With --rect a 16:9 frame still fills the 96 x 128 network's width
+    and runs at 96 x 128, but a 500 x 300 one runs at 96 x 64 and a square one at 96 x 96, so the centring pads
+    differ from the full letterbox's."""
     source = save(FakeUltralytics(), tmp_path / "yolov8-fake.onnx")
     out = tmp_path / "detector.onnx"
-    assert export.main(["yolo", "--model", str(source), "--out", str(out)]) == 0
+    assert export.main(["yolo", "--model", str(source), *(["--rect"] if rect else []), "--out", str(out)]) == 0
     meta = metadata_of(out)
     assert (meta["family"], meta["input_size"], meta["classes"]) == ("ultralytics", [FAKE_HEIGHT, FAKE_WIDTH], 80)
     assert "working_size" not in meta  # not square: no one longest side gives r = 1 for every frame
-    ours, theirs = session(out), yolo_reference.Reference(source, 0.3, 0.45, 100)
+    assert meta.get("letterbox_multiple") == (32 if rect else None)
+    ours, theirs = session(out), yolo_reference.Reference(source, 0.3, 0.45, 100, rect=rect)
     assert theirs.family == "ultralytics"
     images = [f for _, _, f in real_frames[::4]] + yolo.verification_images(seed=11)
     pairs = 0
@@ -284,6 +349,10 @@ REFUSALS = {
     "forced other layout": (lambda d: ["--model", str(YOLOX), "--layout", "ultralytics"], "not ultralytics"),
     "labels of another count": (lambda d: ["--model", str(YOLOX), "--labels", str(YOLOX.parent / "LICENSE")],
                                 "the model has 80 classes"),
+    "--rect on a fixed-size network": (lambda d: ["--model", str(save(FixedSizeUltralytics(), d / "m.onnx")),
+                                                  "--rect"], "--rect: the network does not run at"),
+    "--rect off the stride": (lambda d: ["--model", str(save(FakeUltralytics(), d / "m.onnx", width=120)), "--rect"],
+                              "--rect needs an input size in multiples of 32, not 96x120"),
     "YOLOX decoded already": (lambda d: ["--model", str(save(DecodedYolox(), d / "m.onnx"))], "look decoded already"),
     "not an ONNX file": (lambda d: ["--model", str(YOLOX.parent / "coco_classes.txt")], "not an ONNX model"),
 }  # fmt: skip
@@ -334,7 +403,7 @@ def test_the_cli_matches_the_reference_on_real_frames(wrapped_yolox: Path, backe
     decoded frames, through `stream` on both clips: boxes within 1 px, same labels, scores within 1e-4."""
     if not BINARY.exists():
         pytest.skip(f"no {BINARY}")
-    theirs = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100)
+    theirs = yolo_reference.Reference(YOLOX, 0.3, 0.45, 100, rect=True)
     keep = set(metadata_of(wrapped_yolox)["keep"])  # type: ignore[arg-type]
     frames, pairs, worst_box, worst_score = 0, 0, 0.0, 0.0
     for clip, stride in (("fixtures/real/udacity-vehicle-detection/test_video.mp4", 2),
