@@ -22,13 +22,20 @@
 #   --clips DIR keep the clips in DIR and reuse those already there (default: a temporary folder)
 #   --importance MODEL  the importance model (default models/road/importance.onnx, the default
 #               road model; models/road/importance-static.onnx for a binary that predates it)
+#   --old-detector FILE  the detector of the --old rows (default: models/road/detector.onnx, as
+#               for --new), e.g. the 416x416 letterbox made without `export.py yolo --rect`
+#   --old-args "ARGS"    extra `stream` and `batch` arguments of the --old rows, e.g.
+#               "--threads 2" (with an explicit thread count `stream` runs no second detector)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 old="" new="" long=1 clips_dir="" importance=models/road/importance.onnx
+old_detector=models/road/detector.onnx old_args=""
 while [ $# -gt 0 ]; do
     case "$1" in
         --old) old="$2"; shift 2 ;;
+        --old-detector) old_detector="$2"; shift 2 ;;
+        --old-args) old_args="$2"; shift 2 ;;
         --new) new="$2"; shift 2 ;;
         --no-long) long=0; shift ;;
         --clips) clips_dir="$2"; shift 2 ;;
@@ -57,19 +64,28 @@ tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 src=fixtures/real/udacity-vehicle-detection/test_video.mp4
 
-# The road detector with its working size.
-"$py" - "$tmp/detector.onnx" <<'EOF'
+# The road detectors with their working size.
+with_working_size() { # source destination
+    "$py" - "$1" "$2" <<'EOF'
 import json, sys
 import onnx
-m = onnx.load("models/road/detector.onnx")
+m = onnx.load(sys.argv[1])
 for p in m.metadata_props:
     if p.key == "importance-cli":
         meta = json.loads(p.value)
         meta.setdefault("working_size", {"longest": 416})
         p.value = json.dumps(meta)
-onnx.save(m, sys.argv[1])
+onnx.save(m, sys.argv[2])
 EOF
-models=(--importance-model "$importance" --detector-model "$tmp/detector.onnx")
+}
+with_working_size models/road/detector.onnx "$tmp/detector.onnx"
+with_working_size "$old_detector" "$tmp/old-detector.onnx"
+# Each binary's model and extra arguments, as words, by its index in bins.
+model_args=("--importance-model $importance --detector-model $tmp/detector.onnx")
+if [ -n "$old" ]; then
+    model_args=("--importance-model $importance --detector-model $tmp/old-detector.onnx $old_args"
+                "--importance-model $importance --detector-model $tmp/detector.onnx")
+fi
 
 clips_dir="${clips_dir:-$tmp}"
 mkdir -p "$clips_dir"
@@ -89,10 +105,11 @@ c2160="$(copy 2160p 3840:2160 8)"
 
 load() { cut -d' ' -f1-3 /proc/loadavg; }
 
-run() { # bin clip extra... -> "fps rss_mib decode preprocess detect importance records"
-    local bin="$1" clip="$2"; shift 2
+run() { # index clip extra... -> "fps rss_mib decode preprocess detect importance records"
+    local i="$1" clip="$2"; shift 2
     local log="$tmp/time.log" out="$tmp/out.jsonl"
-    /usr/bin/time -v "$bin" stream "$clip" "${models[@]}" --timings --out "$out" "$@" 2>"$log" >/dev/null
+    # shellcheck disable=SC2086  # the model arguments are words
+    /usr/bin/time -v "${bins[$i]}" stream "$clip" ${model_args[$i]} --timings --out "$out" "$@" 2>"$log" >/dev/null
     "$py" - "$log" "$out" <<'EOF'
 import json, re, statistics, sys
 log = open(sys.argv[1]).read()
@@ -114,7 +131,7 @@ printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' bin clip frames/s "RSS MiB" decod
 for i in "${!bins[@]}"; do
     for res in 720p 1080p 2160p; do
         clip="$clips_dir/$res.mp4"
-        read -r f rss d p det imp _ <<<"$(run "${bins[$i]}" "$clip" --stride 1)"
+        read -r f rss d p det imp _ <<<"$(run "$i" "$clip" --stride 1)"
         fps["${names[$i]},$res"]="$f"
         printf '%-4s %-6s %9s %9s %9s %11s %9s %11s\n' "${names[$i]}" "$res" "$f" "$rss" "$d" "$p" "$det" "$imp"
     done
@@ -141,7 +158,8 @@ for i in "${!bins[@]}"; do
         py_runs=() batch_runs=()
         for _ in 1 2 3; do
             py_runs+=("$(wall "$py" scripts/road_pipeline.py "${clips[@]}")")
-            batch_runs+=("$(wall "${bins[$i]}" batch "${clips[@]}" "${models[@]}" --quiet --out "$tmp/batch.$RANDOM.jsonl")")
+            # shellcheck disable=SC2086
+            batch_runs+=("$(wall "${bins[$i]}" batch "${clips[@]}" ${model_args[$i]} --quiet --out "$tmp/batch.$RANDOM.jsonl")")
         done
         p="$(median3 "${py_runs[@]}")" b="$(median3 "${batch_runs[@]}")"
         awk -v n="${names[$i]}" -v s="$set" -v k="${#clips[@]}" -v p="$p" -v b="$b" \
@@ -157,7 +175,7 @@ if [ "$long" = 1 ]; then
     printf '%-4s %-7s %9s %9s\n' bin video records "RSS MiB"
     for i in "${!bins[@]}"; do
         for v in 1min 10min; do
-            read -r _ rss _ _ _ _ n <<<"$(run "${bins[$i]}" "$clips_dir/$v.mp4")"
+            read -r _ rss _ _ _ _ n <<<"$(run "$i" "$clips_dir/$v.mp4")"
             printf '%-4s %-7s %9s %9s\n' "${names[$i]}" "$v" "$n" "$rss"
         done
     done

@@ -13,6 +13,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use importance_cli::model::{onnx_metadata, METADATA_KEY};
+use importance_cli::pipeline::sliding::{StreamOptions, StreamScorer};
+use importance_cli::pipeline::{BoxSource, Scorer};
+use importance_cli::runtime::session::BackendKind;
 use serde_json::Value;
 use util::{fixture, read_jsonl, root, temp_dir, Cli, BOXES_TINY};
 
@@ -239,10 +242,12 @@ fn the_decode_threads_detector_input_gives_the_same_records() {
     let dir = temp_dir();
     let fitted = fitted_detector(dir.path());
     let clip = root().join(fixture(CLIPS[0]));
+    // With a thread count given, no second detector runs beside (see the test below): the
+    // scorer's one session detects every frame in both runs.
     let queued = untimed(every_frame(
         &clip,
         &fitted,
-        &[],
+        &["--threads", "2"],
         &dir.path().join("a.jsonl"),
     ));
     let drawn_dir = dir.path().join("drawn");
@@ -250,7 +255,7 @@ fn the_decode_threads_detector_input_gives_the_same_records() {
     let whole = untimed(every_frame(
         &clip,
         &fitted,
-        &["--draw-dir", drawn_arg],
+        &["--draw-dir", drawn_arg, "--threads", "2"],
         &dir.path().join("b.jsonl"),
     ));
     assert!(
@@ -263,4 +268,79 @@ fn the_decode_threads_detector_input_gives_the_same_records() {
         .sum();
     assert!(objects > queued.len(), "hardly any detections ({objects})");
     assert_eq!(queued, whole);
+}
+
+/// Every frame's record of `clip` through the library's [`StreamScorer`], as `stream --stride 1`
+/// writes them (no pictures), with `threads` per session; and how many of them the decode
+/// thread's second detector found.
+fn streamed(clip: &Path, detector: &Path, threads: Option<usize>) -> (Vec<Value>, u64) {
+    let mut settings = util::settings(
+        &root().join(fixture(BOXES_TINY)),
+        BoxSource::Detector(detector.to_path_buf()),
+        BackendKind::Ort,
+    );
+    settings.threads = threads;
+    let mut scorer = Scorer::new(&settings).expect("the scorer");
+    let options = StreamOptions {
+        stride: Some(1),
+        ..StreamOptions::default()
+    };
+    let mut streamer = StreamScorer::new(&mut scorer, clip, &options).expect("the clip opens");
+    streamer.pictures(false);
+    let mut records = Vec::new();
+    while let Some(scored) = streamer.next_scored().expect("a record") {
+        records.push(serde_json::to_value(&scored.report).expect("a JSON report"));
+    }
+    (records, streamer.detected_beside())
+}
+
+/// The second detector against the scorer's own: sessions of other thread counts may sum in
+/// another order (the last bits of a float).
+const BESIDE_BOX_TOL_PX: f64 = 0.01;
+const BESIDE_SCORE_TOL: f64 = 1e-5;
+
+/// With the runtime's thread count and two CPUs, `stream` without pictures runs a second copy of
+/// the detector on its decode thread for every second frame (docs/architecture.md, "Speed"):
+/// it takes exactly half of the frames, and the records are those of the scorer's detector
+/// alone, in the same order with the same objects.
+#[test]
+fn a_second_detector_on_the_decode_thread_takes_every_other_frame_and_changes_no_record() {
+    if importance_cli::runtime::max_threads() < 2 {
+        eprintln!("one CPU: the second detector does not run");
+        return;
+    }
+    let dir = temp_dir();
+    let fitted = fitted_detector(dir.path());
+    let clip = root().join(fixture(CLIPS[0]));
+    // The runtime's thread count: the second detector runs.
+    let (beside, taken) = streamed(&clip, &fitted, None);
+    // An explicit thread count: the scorer's detector alone.
+    let (alone, none) = streamed(&clip, &fitted, Some(2));
+    assert!(beside.len() >= 30, "{} records", beside.len());
+    assert_eq!(taken, beside.len() as u64 / 2, "every second frame");
+    assert_eq!(none, 0);
+    let (px, score, objects) = compare(CLIPS[0], &alone, &beside);
+    assert!(objects > beside.len(), "hardly any detections ({objects})");
+    assert!(
+        px <= BESIDE_BOX_TOL_PX && score <= BESIDE_SCORE_TOL,
+        "boxes {px} px, scores {score} apart"
+    );
+    let ids = |records: &[Value]| -> Vec<Value> {
+        records
+            .iter()
+            .map(|r| {
+                serde_json::json!([
+                    r["frame"]["index"],
+                    r["objects"]
+                        .as_array()
+                        .map(|o| o.iter().map(|x| x["track_id"].clone()).collect::<Vec<_>>())
+                ])
+            })
+            .collect()
+    };
+    assert_eq!(
+        ids(&beside),
+        ids(&alone),
+        "the same frames, objects and track ids in order"
+    );
 }

@@ -126,6 +126,11 @@ pub struct Scorer {
     fps: Option<f64>,
     notes: Vec<String>,
     warnings: Vec<String>,
+    /// How the detector was loaded, for [`Scorer::second_detector`]; `None` without one.
+    detector_source: Option<(PathBuf, BackendOptions)>,
+    /// The runtime of the detector's session once [`Scorer::second_detector`] has rebuilt it
+    /// with its share of the CPUs (after `boxes`, so that it is dropped after the session).
+    detector_backend: Option<Box<dyn Backend>>,
     // Last, so that it is dropped after the sessions it made (fields drop in order).
     _backend: Box<dyn Backend>,
 }
@@ -135,6 +140,72 @@ fn probability(name: &str, p: f64) -> Result<()> {
         Ok(())
     } else {
         Err(Error::Settings(format!("{name} must be in [0,1], got {p}")))
+    }
+}
+
+/// What [`SecondDetectorPlan::load`] needs: `Send`, so that the copy loads on the thread that
+/// runs it.
+#[derive(Debug, Clone)]
+pub struct SecondDetectorPlan {
+    path: PathBuf,
+    options: BackendOptions,
+    labels: Labels,
+    threshold: f32,
+    proposals: usize,
+}
+
+impl SecondDetectorPlan {
+    /// The copy: the same file in a runtime of its own, with the plan's thread count.
+    pub fn load(self) -> Result<SecondDetector> {
+        let backend = runtime::open(&self.options)?;
+        let model = model::load_detector(backend.as_ref(), &self.path)?;
+        Ok(SecondDetector {
+            model,
+            labels: self.labels,
+            threshold: self.threshold,
+            proposals: self.proposals,
+            _backend: backend,
+        })
+    }
+}
+
+/// A second session of a [`Scorer`]'s detector ([`Scorer::second_detector`]), to run on another
+/// thread; what it keeps of a frame is what the scorer's own session would keep.
+pub struct SecondDetector {
+    model: DetectorModel,
+    labels: Labels,
+    threshold: f32,
+    proposals: usize,
+    // Last, so that it is dropped after the session it made.
+    _backend: Box<dyn Backend>,
+}
+
+/// What a [`SecondDetector`] found on one frame, for the scorer to use instead of running its
+/// own detector there.
+#[derive(Debug, Clone)]
+pub struct Detected {
+    /// The frame's kept proposals, in its pixels, best first.
+    pub proposals: Vec<Proposal>,
+    /// The detector's milliseconds (its `timings_ms.detect`).
+    pub detect_ms: f64,
+}
+
+impl SecondDetector {
+    /// The detector on one frame's input, as [`Scorer`] runs its own.
+    pub fn detect(&mut self, input: &DetectorInput) -> Result<Detected> {
+        let mut timings = Timings::default();
+        let proposals = detect_and_select(
+            &mut self.model,
+            &self.labels,
+            self.threshold,
+            self.proposals,
+            input,
+            &mut timings,
+        )?;
+        Ok(Detected {
+            proposals,
+            detect_ms: timings.detect,
+        })
     }
 }
 
@@ -168,14 +239,15 @@ impl Scorer {
                 return Err(Error::Settings(format!("fps must be above 0, got {f}")));
             }
         }
-        let opened = runtime::open(&BackendOptions {
+        let backend_options = BackendOptions {
             kind: settings.backend,
             precision: settings.precision,
             threads: settings.threads,
             ort_lib: settings.ort_lib.clone(),
             openvino_lib: settings.openvino_lib.clone(),
             cache: settings.cache.clone(),
-        })?;
+        };
+        let opened = runtime::open(&backend_options)?;
         let runtime = opened.as_ref();
         // Building a session is mostly single-threaded: the two models load side by side. The
         // importance model's problems are still reported first.
@@ -309,7 +381,60 @@ impl Scorer {
             fps: settings.fps,
             notes,
             warnings,
+            detector_source: match &settings.boxes {
+                BoxSource::Detector(path) => Some((path.clone(), backend_options)),
+                BoxSource::Proposals(_) | BoxSource::Detections(_) => None,
+            },
+            detector_backend: None,
             _backend: opened,
+        })
+    }
+
+    /// How to load a second copy of this scorer's detector, with its labels and threshold, on
+    /// another thread: `stream` runs one on the decode thread for every other scored frame,
+    /// beside the models on the frame before ([`crate::pipeline::sliding`]). Only when the
+    /// thread count is the runtime's choice (an explicit `--threads` is the user's budget) and
+    /// this process may use at least two CPUs: the copy then gets half of them, and this
+    /// scorer's own detector is rebuilt with the other half (two sessions of every CPU each
+    /// take turns on the cores: measured on 2 CPUs, a two-thread and a one-thread session side
+    /// by side detected 1.06× as fast as the two-thread one alone, two one-thread sessions
+    /// 1.30×). `None` otherwise, without a detector, or when the rebuild fails (the scorer's
+    /// detector is then as it was).
+    pub fn second_detector(&mut self) -> Option<SecondDetectorPlan> {
+        let (
+            Some((path, options)),
+            Boxes::Detector {
+                model,
+                labels,
+                threshold,
+            },
+        ) = (&self.detector_source, &mut self.boxes)
+        else {
+            return None;
+        };
+        let cpus = runtime::max_threads();
+        if options.threads.is_some() || cpus < 2 {
+            return None;
+        }
+        if self.detector_backend.is_none() {
+            let own = BackendOptions {
+                threads: Some(cpus - cpus / 2),
+                ..options.clone()
+            };
+            let backend = runtime::open(&own).ok()?;
+            let rebuilt = model::load_detector(backend.as_ref(), path).ok()?;
+            model.session = rebuilt.session;
+            self.detector_backend = Some(backend);
+        }
+        Some(SecondDetectorPlan {
+            path: path.clone(),
+            options: BackendOptions {
+                threads: Some(cpus / 2),
+                ..options.clone()
+            },
+            labels: labels.clone(),
+            threshold: *threshold,
+            proposals: self.importance.meta.proposals,
         })
     }
 
@@ -574,16 +699,23 @@ impl Scorer {
                     threshold,
                 },
             ) => {
-                let t = Instant::now();
-                let input = match prepared.detector_input.take() {
-                    Some(input) => input,
-                    None => detect::input(&prepared.target, model.meta.working_size)?,
-                };
-                timings.preprocess += elapsed_ms(t);
-                (
-                    None,
-                    detect_and_select(model, labels, *threshold, n, &input, timings)?,
-                )
+                if let Some(detected) = prepared.detected.take() {
+                    // Found beside the models by the second detector: its time is this frame's.
+                    timings.detect += detected.detect_ms;
+                    timings.total += detected.detect_ms;
+                    (None, detected.proposals)
+                } else {
+                    let t = Instant::now();
+                    let input = match prepared.detector_input.take() {
+                        Some(input) => input,
+                        None => detect::input(&prepared.target, model.meta.working_size)?,
+                    };
+                    timings.preprocess += elapsed_ms(t);
+                    (
+                        None,
+                        detect_and_select(model, labels, *threshold, n, &input, timings)?,
+                    )
+                }
             }
             (None, Boxes::Proposals { proposals, .. }) => {
                 (None, proposals::rank(proposals.clone(), n))
@@ -622,6 +754,7 @@ impl Scorer {
             mut timings,
             earlier: _,
             detector_input: _,
+            detected: _,
             history: _,
         } = prepared;
         let (width, height) = (last.width, last.height);
@@ -844,6 +977,9 @@ pub struct Prepared {
     /// The detector's input, when it was made while decoding ([`Scorer::shrinks_for_detector`];
     /// `target` then has no pixels); `None`: made from `target` when the detector runs.
     pub detector_input: Option<DetectorInput>,
+    /// The target frame's detections, when a [`SecondDetector`] found them while decoding;
+    /// the scorer's detector then does not run on it.
+    pub detected: Option<Detected>,
     /// For a model that reads `tracks` with the detector: the earlier frames nearest each of
     /// its history's rows ([`history::frames_for_rows`]), with their pixels, oldest first; the
     /// detector and the tracker run on them before the target frame. Empty otherwise.
@@ -998,6 +1134,7 @@ impl Preparer {
             },
             earlier,
             detector_input: None,
+            detected: None,
             history: Vec::new(),
         })
     }

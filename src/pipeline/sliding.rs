@@ -8,12 +8,19 @@
 //! on the length of the video. A window is packed with [`Preparer::prepare_window`] and
 //! scored with [`Scorer::score_tracked`] with one tracker for the whole video, so each record is
 //! what `score --frame K` gives for the same K but for its track ids.
+//!
+//! When the decode thread makes the detector's input itself (see [`StreamScorer::ahead`]) and
+//! the scorer offers a second copy of its detector ([`Scorer::second_detector`]), the decode
+//! thread also runs that copy on every second frame it converts: the models of one record and
+//! the detector of the next then run side by side. Which frames it takes depends only on their
+//! order, never on timing, and the records are those of one detector: the same kept boxes,
+//! written in the same order, with the same errors at the same frame.
 
 use crate::error::{Error, Result, VideoError};
 use crate::model::WorkingSize;
 use crate::pipeline::detect::{self, DetectorInput};
 use crate::pipeline::detections::FrameDetections;
-use crate::pipeline::scorer::{Preparer, Scorer};
+use crate::pipeline::scorer::{Detected, Preparer, Scorer, SecondDetector, SecondDetectorPlan};
 use crate::pipeline::track::Tracker;
 use crate::report::json::Report;
 use crate::video::{self, Frame, FrameStream, FramesAhead, RgbView, Window};
@@ -150,9 +157,11 @@ pub struct StreamScorer<'s> {
     /// The last frames converted, contiguous, at most T.
     ring: VecDeque<Frame>,
     /// The detector's input made on the decode thread from the ring's last frame (then
-    /// without pixels), and the milliseconds it took.
-    shrunk: Option<(Result<DetectorInput>, f64)>,
+    /// without pixels), the milliseconds it took, and what the second detector found there.
+    shrunk: Option<Shrunk>,
     emitted: u64,
+    /// Records whose boxes the decode thread's second detector found.
+    detected_beside: u64,
     /// The last frame read: index and timestamp.
     last: Option<(u64, f64)>,
     done: bool,
@@ -199,6 +208,7 @@ impl<'s> StreamScorer<'s> {
             ring: VecDeque::with_capacity(preparer.frames()),
             shrunk: None,
             emitted: 0,
+            detected_beside: 0,
             last: None,
             done: false,
             tracker,
@@ -253,6 +263,12 @@ impl<'s> StreamScorer<'s> {
         self.emitted
     }
 
+    /// Records so far whose boxes the decode thread's second detector found (see the module
+    /// documentation); 0 when it does not run.
+    pub fn detected_beside(&self) -> u64 {
+        self.detected_beside
+    }
+
     /// The next scored window; `None` at the end. A video shorter than one window, or one
     /// with no target frame in the range, is an error (exit 3) once the end is reached.
     pub fn next_scored(&mut self) -> Result<Option<Scored>> {
@@ -285,10 +301,15 @@ impl<'s> StreamScorer<'s> {
                     self.shrunk = None;
                     frame
                 }
-                Item::Shrunk { frame, input, ms } => {
-                    // The decode thread's time includes the resize, which is preprocessing.
-                    decode_ms = (decode_ms - ms).max(0.0);
-                    self.shrunk = Some((input, ms));
+                Item::Shrunk { frame, shrunk } => {
+                    // The decode thread's time includes the resize, which is preprocessing, and
+                    // the second detector's run, which is detection.
+                    let detect_ms = shrunk.detected.as_ref().map_or(0.0, |d| match d {
+                        Ok(found) => found.detect_ms,
+                        Err(_) => 0.0,
+                    });
+                    decode_ms = (decode_ms - shrunk.ms - detect_ms).max(0.0);
+                    self.shrunk = Some(shrunk);
                     frame
                 }
             };
@@ -318,10 +339,15 @@ impl<'s> StreamScorer<'s> {
             } else {
                 None
             };
+            let mut beside = Beside {
+                plan: shrink.and_then(|_| self.scorer.second_detector()),
+                detector: None,
+                converted: 0,
+            };
             let opened = std::mem::replace(&mut self.frames, Frames::Started);
             if let Frames::Opened(stream) = opened {
                 let needs = move |index| schedule.needs(index);
-                let take = move |view: RgbView<'_>| Item::new(view, shrink);
+                let take = move |view: RgbView<'_>| Item::new(view, shrink, &mut beside);
                 self.frames = Frames::Ahead(stream.ahead_with(AHEAD, needs, take));
             }
         }
@@ -359,11 +385,14 @@ impl<'s> StreamScorer<'s> {
         let mut prepared = self
             .preparer
             .prepare_decoded(&self.clip, window, decode_ms)?;
-        if let Some((input, ms)) = self.shrunk.take() {
-            prepared.detector_input = Some(input?);
-            prepared.timings.preprocess += ms;
-            prepared.timings.total += ms;
+        if let Some(shrunk) = self.shrunk.take() {
+            prepared.detector_input = Some(shrunk.input?);
+            prepared.timings.preprocess += shrunk.ms;
+            prepared.timings.total += shrunk.ms;
+            // The scorer's own detector would have failed here, on this frame, the same way.
+            prepared.detected = shrunk.detected.transpose()?;
         }
+        let beside = prepared.detected.is_some();
         let frame = if self.pictures {
             prepared.target.clone()
         } else {
@@ -377,6 +406,7 @@ impl<'s> StreamScorer<'s> {
             interval,
         )?;
         self.emitted += 1;
+        self.detected_beside += u64::from(beside);
         Ok(Scored { report, frame })
     }
 
@@ -429,26 +459,64 @@ enum Frames {
 enum Item {
     /// The whole frame, RGB.
     Frame(Frame),
-    /// The frame without its pixels, and the detector's input made from them (or why it could
-    /// not be made) in `ms` milliseconds.
-    Shrunk {
-        frame: Frame,
-        input: Result<DetectorInput>,
-        ms: f64,
-    },
+    /// The frame without its pixels, and what the decode thread made of them.
+    Shrunk { frame: Frame, shrunk: Shrunk },
+}
+
+/// The detector's input made from a frame on the decode thread (or why it could not be made),
+/// in `ms` milliseconds, and the second detector's findings on it when it ran there.
+struct Shrunk {
+    input: Result<DetectorInput>,
+    ms: f64,
+    detected: Option<Result<Detected>>,
+}
+
+/// The decode thread's second detector ([`Scorer::second_detector`]): loaded there at the first
+/// frame it takes, then run on every second converted frame (the 2nd, 4th, …), the scorer's
+/// own detector taking the others.
+struct Beside {
+    plan: Option<SecondDetectorPlan>,
+    detector: Option<SecondDetector>,
+    converted: u64,
+}
+
+impl Beside {
+    /// The second detector on this converted frame's input, when the frame is one of its
+    /// share; `None` leaves the frame to the scorer's detector. A copy that cannot be loaded
+    /// leaves every frame to it: it is only a speed-up.
+    fn detect(&mut self, input: &Result<DetectorInput>) -> Option<Result<Detected>> {
+        self.converted += 1;
+        let Ok(input) = input else {
+            return None;
+        };
+        if self.converted % 2 == 1 {
+            return None;
+        }
+        if let Some(plan) = self.plan.take() {
+            self.detector = plan.load().ok();
+        }
+        Some(self.detector.as_mut()?.detect(input))
+    }
 }
 
 impl Item {
     /// `view` as the scorer needs it: shrunk to the detector's input where `shrink` makes it
-    /// smaller, else whole.
-    fn new(view: RgbView<'_>, shrink: Option<WorkingSize>) -> Item {
+    /// smaller (then run through the second detector, if it is this frame's turn), else whole.
+    fn new(view: RgbView<'_>, shrink: Option<WorkingSize>, beside: &mut Beside) -> Item {
         let started = Instant::now();
         match detect::shrunk_input(view, shrink) {
-            Some(input) => Item::Shrunk {
-                frame: view.without_pixels(),
-                input,
-                ms: started.elapsed().as_secs_f64() * 1e3,
-            },
+            Some(input) => {
+                let ms = started.elapsed().as_secs_f64() * 1e3;
+                let detected = beside.detect(&input);
+                Item::Shrunk {
+                    frame: view.without_pixels(),
+                    shrunk: Shrunk {
+                        input,
+                        ms,
+                        detected,
+                    },
+                }
+            }
             None => Item::Frame(view.to_frame()),
         }
     }
