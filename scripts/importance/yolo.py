@@ -206,10 +206,12 @@ def inspect(path: Path, layout: str = "auto", rect: bool = False) -> Source:
         raise ExportError(f"{path}: its YOLOX boxes look decoded already (x, y up to {np.abs(raw[0, :, :2]).max():.0f} "
                           "px); export it without decode_in_inference")  # fmt: skip
     converted_diff = 0.0
+    # A rewritten graph must compute what the original did (the same kernels: differences are rounding).
+    tolerance = CONVERSION_TOLERANCE * max(1.0, float(np.abs(raw).max()))
     if model is not original:
         (again,) = _session(model).run([output.name], {image.name: probe})
         converted_diff = float(np.abs(again - raw).max())
-        if converted_diff > CONVERSION_TOLERANCE * max(1.0, float(np.abs(raw).max())):
+        if converted_diff > tolerance:
             raise ExportError(f"{path}: its opset {OPSET} conversion differs from the original by {converted_diff:.3g}")
     if rect:
         if height % RECT_MULTIPLE or width % RECT_MULTIPLE:
@@ -218,9 +220,10 @@ def inspect(path: Path, layout: str = "auto", rect: bool = False) -> Source:
         model = size_free(model)
         small_h, small_w = _rect_probe_size(height, width)
         try:
-            (small,) = _session(model).run([output.name], {image.name: np.full((1, 3, small_h, small_w), 0.5,
-                                                                                np.float32)})  # fmt: skip
-            (again,) = _session(model).run([output.name], {image.name: probe})
+            size_free_session = _session(model)
+            (small,) = size_free_session.run([output.name], {image.name: np.full((1, 3, small_h, small_w), 0.5,
+                                                                                  np.float32)})  # fmt: skip
+            (again,) = size_free_session.run([output.name], {image.name: probe})
         except Exception as error:  # onnxruntime raises its own exception types
             raise ExportError(f"{path}: --rect: the network does not run at {small_h}x{small_w}, only at its own "
                               f"{height}x{width} ({str(error).splitlines()[0]})") from error  # fmt: skip
@@ -229,7 +232,7 @@ def inspect(path: Path, layout: str = "auto", rect: bool = False) -> Source:
         if tuple(small.shape) != expected:
             raise ExportError(f"{path}: --rect: at {small_h}x{small_w} its output is {list(small.shape)}, not the "
                               f"{found_layout} layout's {list(expected)}")  # fmt: skip
-        if float(np.abs(again - raw).max()) > CONVERSION_TOLERANCE * max(1.0, float(np.abs(raw).max())):
+        if float(np.abs(again - raw).max()) > tolerance:
             raise ExportError(f"{path}: --rect: without its shape annotations it computes something else")
     return Source(path=path, model=model, input_name=image.name, output_name=output.name, height=height, width=width,
                   layout=found_layout, classes=classes, anchors=anchors, opset=opset,

@@ -304,10 +304,11 @@ impl<'s> StreamScorer<'s> {
                 Item::Shrunk { frame, shrunk } => {
                     // The decode thread's time includes the resize, which is preprocessing, and
                     // the second detector's run, which is detection.
-                    let detect_ms = shrunk.detected.as_ref().map_or(0.0, |d| match d {
-                        Ok(found) => found.detect_ms,
-                        Err(_) => 0.0,
-                    });
+                    let detect_ms = shrunk
+                        .detected
+                        .as_ref()
+                        .and_then(|d| d.as_ref().ok())
+                        .map_or(0.0, |found| found.detect_ms);
                     decode_ms = (decode_ms - shrunk.ms - detect_ms).max(0.0);
                     self.shrunk = Some(shrunk);
                     frame
